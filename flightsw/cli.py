@@ -1,0 +1,64 @@
+"""``flightsw`` command line: one sub-command per module in ``flightsw/commands``.
+
+Each command module defines ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int``.  Modules are imported only when their command runs, so a
+missing optional dependency of one command never breaks the others.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: command name -> module under flightsw.commands
+COMMANDS: dict[str, str] = {
+    "envelope": "envelope",   # solar-powered speed and acceleration bound (Section VI)
+    "ouq": "ouq",             # OUQ bounds on P[P_non > 1] for a problem file (Section V)
+    "gains": "gains",         # gain maps (Figs. 23-26), selection, Table 1 check
+    "sim": "sim",             # run sim_hil as a MAVLink vehicle
+    "run": "run",             # the companion-computer service
+    "demo": "demo",           # sim_hil + service on loopback, cloud scenario
+    "restore": "restore",     # put saved original parameters back on the vehicle
+    "journal": "journal",     # read the decision journal
+    "config": "config",       # print / check the service config
+    "replay": "replay",       # the pipeline over flight logs
+}
+
+
+def _load(name: str):
+    return importlib.import_module(f"flightsw.commands.{COMMANDS[name]}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flightsw",
+        description="Energy-aware flight software for solar-powered buoyancy-assisted multirotor UAVs.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = _load(name)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.startswith("flightsw.commands"):
+                continue  # command not built yet
+            raise
+        p = sub.add_parser(name, help=getattr(mod, "HELP", ""), description=getattr(mod, "HELP", ""))
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,328 @@
+"""Vehicle description: hull, PV array, motors, rotors, battery (SI units).
+
+A vehicle is a TOML file (``flightsw/vehicles/*.toml`` ships the paper's
+vehicles).  Every value the paper does not give is marked ``# assumed`` in
+the file.  :func:`load_vehicle` takes a shipped name or a path and refuses a
+malformed or physically impossible file with a :class:`VehicleError` that
+names the offending key.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, is_dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+#: Air density the paper's Section VI numbers imply [kg/m^3] (derived in
+#: ``flightsw.physics.envelope``: 7.9, 5.07, 16.82 and 21.19 m/s all give 1.20).
+PAPER_AIR_DENSITY_KG_M3 = 1.2
+#: Standard gravity [m/s^2].
+GRAVITY_M_S2 = 9.80665
+
+
+class VehicleError(ValueError):
+    """A vehicle file is malformed or physically impossible; names the key."""
+
+
+@dataclass(frozen=True)
+class Hull:
+    """Buoyancy hull geometry.
+
+    shape: "cuboid", "ellipsoid" or "sphere".
+    length_m (L), width_m, height_m.  Cuboid (Section VI, a x b x L): width_m is
+    the paper's a (PV on the a x L top face), height_m its b, frontal area a*b,
+    so the paper's L/b is length_m / height_m.  Ellipsoid (Section VI): width_m
+    is b, height_m is D; frontal area pi b D / 4, projected PV area pi b L / 4.
+    """
+
+    shape: str
+    length_m: float
+    width_m: float
+    height_m: float
+    frontal_area_m2: float
+    drag_coefficient: float
+    volume_m3: float = 0.0
+
+
+@dataclass(frozen=True)
+class PVArray:
+    """PV array: overall system efficiency plus a single-diode cell model.
+
+    area_m2: total PV cell area A_PV.
+    efficiency: the paper's overall eta (irradiance to bus, Section IV).
+    cell_*: datasheet point of one cell at STC (1000 W/m^2, 25 C), used to fit
+        the single-diode model of Eq. (18)-(20).
+    cells_series, strings_parallel: array wiring.
+    mppt_efficiency: DC/DC efficiency of the MPPT between array and bus.
+    """
+
+    area_m2: float
+    efficiency: float
+    cell_isc_a: float = 6.2
+    cell_voc_v: float = 0.68
+    cell_vmp_v: float = 0.58
+    cell_imp_a: float = 5.93
+    cell_area_m2: float = 0.015625
+    cells_series: int = 36
+    strings_parallel: int = 1
+    ideality: float = 1.3
+    mppt_efficiency: float = 0.95
+    temp_coeff_isc_per_k: float = 0.0005
+    temp_coeff_voc_v_per_k: float = -0.0021
+
+
+@dataclass(frozen=True)
+class Motor:
+    """Brushless DC motor and propeller (Eq. 8-17), per rotor.
+
+    kt_nm_a: torque constant K_t [N m/A];  ke_v_s_rad: K_e [V s/rad].
+    resistance_ohm: R_a; inductance_h: L_a; rotor_inertia_kg_m2: J_m.
+    prop_damping_nm_s_rad: b_p of Eq. (8) (linear aero damping).
+    prop_drag_nm_s2_rad2: quadratic propeller torque coefficient.
+    thrust_constant_n_s2_rad2: k of Eq. (5), f = k w^2.
+    max_speed_rad_s: rotor speed limit.
+    """
+
+    kt_nm_a: float
+    ke_v_s_rad: float
+    resistance_ohm: float
+    inductance_h: float
+    rotor_inertia_kg_m2: float
+    prop_damping_nm_s_rad: float
+    prop_drag_nm_s2_rad2: float
+    thrust_constant_n_s2_rad2: float
+    max_speed_rad_s: float
+    esc_efficiency: float = 0.95
+
+
+@dataclass(frozen=True)
+class Rotors:
+    """Rotor layout: count, arm length l_i [m] and thrust directions.
+
+    tilt_deg: per-rotor thrust tilt from body -z toward body +x [deg]
+    (Section III's alpha_i); a 2-rotor longitudinal vehicle uses one vertical
+    and one horizontal rotor (tilt 0 and 90).
+    """
+
+    count: int
+    arm_length_m: float
+    tilt_deg: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class Battery:
+    """Battery pack: series cells, capacity, internal resistance."""
+
+    cells_series: int
+    capacity_ah: float
+    internal_resistance_ohm: float
+    cell_voltage_full_v: float = 4.2
+    cell_voltage_empty_v: float = 3.3
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A complete vehicle.  mass_kg includes added (virtual) mass (Section III)."""
+
+    name: str
+    description: str
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]
+    buoyancy_fraction: float
+    avionics_power_w: float
+    hull: Hull
+    pv: PVArray
+    motor: Motor
+    rotors: Rotors
+    battery: Battery
+    air_density_kg_m3: float = PAPER_AIR_DENSITY_KG_M3
+    irradiance_w_m2: float = 1000.0
+    assumed: tuple[str, ...] = field(default=())
+
+    @property
+    def solar_power_w(self) -> float:
+        """P_g = eta * G * A_PV at the vehicle's nominal irradiance [W] (Section VI)."""
+        return self.pv.efficiency * self.irradiance_w_m2 * self.pv.area_m2
+
+    @property
+    def pv_isc_array_a(self) -> float:
+        """Array short-circuit current at STC [A]."""
+        return self.pv.cell_isc_a * self.pv.strings_parallel
+
+    @property
+    def battery_nominal_v(self) -> float:
+        """Nominal pack voltage [V] (3.7 V per Li-ion cell)."""
+        return 3.7 * self.battery.cells_series
+
+
+# --- loading ---------------------------------------------------------------
+
+_POSITIVE = {
+    "mass_kg", "length_m", "width_m", "height_m", "frontal_area_m2", "drag_coefficient",
+    "area_m2", "cell_isc_a", "cell_voc_v", "cell_vmp_v", "cell_imp_a", "cell_area_m2",
+    "kt_nm_a", "ke_v_s_rad", "resistance_ohm", "rotor_inertia_kg_m2",
+    "thrust_constant_n_s2_rad2", "max_speed_rad_s", "arm_length_m", "capacity_ah",
+    "internal_resistance_ohm", "air_density_kg_m3", "ideality", "cells_series",
+    "strings_parallel", "count", "cell_voltage_full_v", "cell_voltage_empty_v",
+}
+_NONNEGATIVE = {
+    "inductance_h", "prop_damping_nm_s_rad", "prop_drag_nm_s2_rad2", "avionics_power_w",
+    "irradiance_w_m2", "buoyancy_fraction", "volume_m3",
+}
+_FRACTION = {"efficiency", "mppt_efficiency", "esc_efficiency"}
+
+
+def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
+    if not isinstance(data, Mapping):
+        raise VehicleError(f"{where}: expected a table, got {type(data).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(data) - set(known)
+    if unknown:
+        raise VehicleError(f"{where}.{sorted(unknown)[0]}: unknown key")
+    kwargs: dict[str, Any] = {}
+    for name, f in known.items():
+        key = f"{where}.{name}" if where else name
+        if name not in data:
+            if f.default is f.default_factory:  # both MISSING: required
+                raise VehicleError(f"{key}: missing required key")
+            continue
+        value = data[name]
+        ftype = str(f.type)
+        if ftype in ("float", "int"):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise VehicleError(f"{key}: expected a number, got {value!r}")
+            if not math.isfinite(value):
+                raise VehicleError(f"{key}: must be finite, got {value!r}")
+            if ftype == "int":
+                if int(value) != value:
+                    raise VehicleError(f"{key}: expected an integer, got {value!r}")
+                value = int(value)
+            else:
+                value = float(value)
+            if name in _POSITIVE and value <= 0:
+                raise VehicleError(f"{key}: must be > 0, got {value!r}")
+            if name in _NONNEGATIVE and value < 0:
+                raise VehicleError(f"{key}: must be >= 0, got {value!r}")
+            if name in _FRACTION and not 0 < value <= 1:
+                raise VehicleError(f"{key}: must be in (0, 1], got {value!r}")
+        elif ftype == "str":
+            if not isinstance(value, str):
+                raise VehicleError(f"{key}: expected a string, got {value!r}")
+        elif ftype.startswith("tuple[str"):
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                raise VehicleError(f"{key}: expected a list of strings, got {value!r}")
+            value = tuple(value)
+        elif ftype.startswith("tuple"):
+            if not isinstance(value, (list, tuple)) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in value
+            ):
+                raise VehicleError(f"{key}: expected a list of finite numbers, got {value!r}")
+            value = tuple(float(v) for v in value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def vehicle_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Vehicle:
+    """Build and validate a :class:`Vehicle` from a parsed TOML mapping."""
+    data = dict(data)
+    sections = {"hull": Hull, "pv": PVArray, "motor": Motor, "rotors": Rotors, "battery": Battery}
+    top = {k: v for k, v in data.items() if k not in sections}
+    try:
+        parts = {name: _build(cls, data.get(name, {}), name) for name, cls in sections.items()}
+        for name in sections:
+            if name not in data:
+                raise VehicleError(f"{name}: missing required table")
+        vehicle_fields = {f.name for f in fields(Vehicle)} - set(sections)
+        unknown = set(top) - vehicle_fields
+        if unknown:
+            raise VehicleError(f"{sorted(unknown)[0]}: unknown key")
+        base = _build(_VehicleTop, top, "")
+    except VehicleError as exc:
+        raise VehicleError(f"{source}: {exc}") from None
+    v = Vehicle(**{f.name: getattr(base, f.name) for f in fields(_VehicleTop)}, **parts)
+    _check_physics(v, source)
+    return v
+
+
+@dataclass(frozen=True)
+class _VehicleTop:
+    name: str
+    description: str
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]
+    buoyancy_fraction: float
+    avionics_power_w: float
+    air_density_kg_m3: float = PAPER_AIR_DENSITY_KG_M3
+    irradiance_w_m2: float = 1000.0
+    assumed: tuple[str, ...] = ()
+
+
+def _check_physics(v: Vehicle, source: str) -> None:
+    def bad(key: str, why: str) -> VehicleError:
+        return VehicleError(f"{source}: {key}: {why}")
+
+    if len(v.inertia_kg_m2) != 3 or min(v.inertia_kg_m2) <= 0:
+        raise bad("inertia_kg_m2", "needs three positive principal moments [kg m^2]")
+    if v.hull.shape not in ("cuboid", "ellipsoid", "sphere"):
+        raise bad("hull.shape", f"must be cuboid, ellipsoid or sphere, got {v.hull.shape!r}")
+    if v.buoyancy_fraction > 1.5:
+        raise bad("buoyancy_fraction", f"{v.buoyancy_fraction} > 1.5 is not a plausible hull")
+    if v.pv.cell_vmp_v >= v.pv.cell_voc_v:
+        raise bad("pv.cell_vmp_v", "must be below pv.cell_voc_v")
+    if v.pv.cell_imp_a >= v.pv.cell_isc_a:
+        raise bad("pv.cell_imp_a", "must be below pv.cell_isc_a")
+    if v.rotors.tilt_deg and len(v.rotors.tilt_deg) != v.rotors.count:
+        raise bad("rotors.tilt_deg", f"needs {v.rotors.count} entries, one per rotor")
+    if v.battery.cell_voltage_empty_v >= v.battery.cell_voltage_full_v:
+        raise bad("battery.cell_voltage_empty_v", "must be below battery.cell_voltage_full_v")
+    # The rotors must be able to hold the weight the hull does not carry.
+    net_weight_n = max(0.0, (1.0 - v.buoyancy_fraction) * v.mass_kg * GRAVITY_M_S2)
+    max_thrust_n = v.rotors.count * v.motor.thrust_constant_n_s2_rad2 * v.motor.max_speed_rad_s**2
+    if net_weight_n > max_thrust_n:
+        raise bad("buoyancy_fraction", f"rotors give {max_thrust_n:.1f} N but {net_weight_n:.1f} N of weight is not buoyed")
+
+
+SHIPPED = ("brunel-quadrotor", "brunel-octorotor", "brunel-trirotor", "section7-sphere")
+
+
+def shipped_vehicle_path(name: str) -> Path:
+    """Path of a shipped vehicle file by name (see :data:`SHIPPED`)."""
+    return Path(str(resources.files("flightsw") / "vehicles" / f"{name}.toml"))
+
+
+def load_vehicle(name_or_path: str | Path) -> Vehicle:
+    """Load a shipped vehicle by name or a TOML vehicle file by path."""
+    p = Path(name_or_path)
+    if not p.suffix and str(name_or_path) in SHIPPED:
+        p = shipped_vehicle_path(str(name_or_path))
+    if not p.exists():
+        raise VehicleError(
+            f"{name_or_path}: no such vehicle file (shipped vehicles: {', '.join(SHIPPED)})"
+        )
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise VehicleError(f"{p}: not valid TOML: {exc}") from None
+    return vehicle_from_dict(data, source=str(p))
+
+
+def with_overrides(v: Vehicle, **changes: Any) -> Vehicle:
+    """A copy of ``v`` with dotted-key overrides, e.g. ``{"pv.efficiency": 0.2}``."""
+    import dataclasses
+
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in changes.items():
+        if "." in key:
+            sec, sub = key.split(".", 1)
+            nested.setdefault(sec, {})[sub] = value
+        else:
+            top[key] = value
+    for sec, vals in nested.items():
+        part = getattr(v, sec)
+        assert is_dataclass(part)
+        top[sec] = dataclasses.replace(part, **vals)
+    return dataclasses.replace(v, **top)
