@@ -51,23 +51,28 @@ class PVArray:
     """PV array: overall system efficiency plus a single-diode cell model.
 
     area_m2: total PV cell area A_PV.
-    efficiency: the paper's overall eta (irradiance to bus, Section IV).
+    efficiency: the paper's overall eta (irradiance to bus, Section IV).  It
+        already includes incidence, temperature, wiring and MPPT losses:
+        ``flightsw.physics.pv.array_model`` derates the fitted array so its
+        maximum power at 1000 W/m^2, 25 C is eta * 1000 * area_m2.
     cell_*: datasheet point of one cell at STC (1000 W/m^2, 25 C), used to fit
-        the single-diode model of Eq. (18)-(20).
+        the single-diode model of Eq. (18)-(20); cell_area_m2 its area.
     cells_series, strings_parallel: array wiring.
-    mppt_efficiency: DC/DC efficiency of the MPPT between array and bus.
+    ideality: diode ideality n_i of the fit (1 to 2, Section IV).
+    mppt_efficiency: DC/DC efficiency of the MPPT between array and bus
+        (informative: part of eta, not applied again by the physics layer).
     """
 
     area_m2: float
     efficiency: float
-    cell_isc_a: float = 6.2
-    cell_voc_v: float = 0.68
+    cell_isc_a: float = 6.28
+    cell_voc_v: float = 0.682
     cell_vmp_v: float = 0.58
     cell_imp_a: float = 5.93
     cell_area_m2: float = 0.015625
     cells_series: int = 36
     strings_parallel: int = 1
-    ideality: float = 1.3
+    ideality: float = 1.2
     mppt_efficiency: float = 0.95
     temp_coeff_isc_per_k: float = 0.0005
     temp_coeff_voc_v_per_k: float = -0.0021
@@ -274,6 +279,21 @@ def _check_physics(v: Vehicle, source: str) -> None:
         raise bad("pv.cell_vmp_v", "must be below pv.cell_voc_v")
     if v.pv.cell_imp_a >= v.pv.cell_isc_a:
         raise bad("pv.cell_imp_a", "must be below pv.cell_isc_a")
+    cell_eff = v.pv.cell_vmp_v * v.pv.cell_imp_a / (1000.0 * v.pv.cell_area_m2)
+    if cell_eff > 0.5:
+        raise bad("pv.cell_area_m2", f"cell efficiency {cell_eff:.0%} at 1000 W/m^2 is not physical (check the cell area)")
+    if v.pv.efficiency > cell_eff + 1e-9:
+        raise bad("pv.efficiency", f"overall eta {v.pv.efficiency:.3f} exceeds the cells' own efficiency {cell_eff:.3f}")
+    cells_area = v.pv.cells_series * v.pv.strings_parallel * v.pv.cell_area_m2
+    if cells_area > 1.01 * v.pv.area_m2:
+        raise bad("pv.area_m2", f"{v.pv.cells_series} x {v.pv.strings_parallel} cells cover {cells_area:.3f} m^2, "
+                  f"more than pv.area_m2 = {v.pv.area_m2}")
+    from flightsw.physics.pv import fit_single_diode  # lazy: scipy only when a file is loaded
+
+    try:
+        fit_single_diode(v.pv.cell_isc_a, v.pv.cell_voc_v, v.pv.cell_vmp_v, v.pv.cell_imp_a, ideality=v.pv.ideality)
+    except ValueError as exc:
+        raise bad("pv.ideality", f"the pv.cell_* datasheet point cannot be fitted: {exc}") from None
     if v.rotors.tilt_deg and len(v.rotors.tilt_deg) != v.rotors.count:
         raise bad("rotors.tilt_deg", f"needs {v.rotors.count} entries, one per rotor")
     if v.battery.cell_voltage_empty_v >= v.battery.cell_voltage_full_v:

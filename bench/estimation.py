@@ -1,0 +1,206 @@
+"""Score the power estimator against the sim_hil truth, and time one update.
+
+Runs each scenario in lockstep in-process (no MAVLink): step the plant,
+take ``truth()`` and ``measure()``, feed ``state_to_sample(measure())`` to
+:class:`flightsw.estimation.PowerEstimator` started from a wrong prior
+(I_PV = 0 A), and score against the truth:
+
+- ``ipv_rmse_pct_isc``: RMSE of I_PV after the warm-up, % of the array I_SC;
+- ``pc_rmse_pct``: RMSE of P_c = V I_L after the warm-up, % of the mean true P_c;
+- ``nees_in_band_frac``: fraction of samples whose NEES on (I_PV, I_L) lies
+  in the two-sided 95 % chi-square band (2 dof);
+- ``nis_in_band_frac``: same for the NIS of the fused measurements (dof = rows);
+- ``converge_s``: time after which the I_PV error stays within 5 % of I_SC;
+- ``updates_per_s``: one estimator step (sample -> Estimate), compared with a
+  bare filterpy ``predict`` + ``update`` of the same size in the same run.
+
+``python bench/estimation.py [--json] [--duration S] [--scenario NAME ...]``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import chi2
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from flightsw.estimation import EstimatorParams, PowerEstimator  # noqa: E402
+from flightsw.records import Sample  # noqa: E402
+from flightsw.vehicle import load_vehicle  # noqa: E402
+
+SCENARIOS = ("clear-sky", "passing-clouds", "gusty", "pv-sensor-absent", "pv-sensor-stuck")
+#: Two-sided 95 % NEES band for the 2-dof (I_PV, I_L) error.
+NEES_BAND = tuple(chi2.ppf([0.025, 0.975], 2))
+
+
+def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: int):
+    """Yield (vehicle, scenario) then (measured Sample, truth Sample) pairs from sim_hil."""
+    from sim_hil.samples import state_to_sample
+    from sim_hil.scenario import load_scenario
+    from sim_hil.simulation import Simulation
+
+    sc = load_scenario(name)
+    vehicle = load_vehicle(sc.vehicle)
+    sim = Simulation(vehicle, sc, seed=seed, model=sc.model)
+    if not sc.reference.auto:  # fly it: arm, take off, hold
+        sim.arm()
+        sim.takeoff()
+    yield vehicle, sc
+    n = max(1, round(sample_dt_s / sim.dt_s))
+    t_end = sc.duration_s if duration_s is None else min(duration_s, sc.duration_s)
+    while sim.t_s < t_end:
+        for _ in range(n):
+            sim.step()
+        yield state_to_sample(sim.measure(), source="sim"), state_to_sample(sim.truth(), source="truth")
+
+
+def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int = 0,
+          warmup_s: float = 10.0, keep_samples: list | None = None) -> dict:
+    gen = _sim_stream(name, duration_s, sample_dt_s, seed)
+    vehicle, sc = next(gen)
+    isc = vehicle.pv_isc_array_a
+    est = PowerEstimator(vehicle, EstimatorParams(prior_ipv_a=0.0))
+    rows = []
+    for meas, truth in gen:
+        e = est.update(meas)
+        if keep_samples is not None:
+            keep_samples.append(meas)
+        ipv_t = truth.pv_current_a if truth.pv_current_a is not None else 0.0
+        load_t = truth.battery_current_a + ipv_t  # Eq. (16): I_b = I_L - I_PV
+        v_t = truth.battery_voltage_v
+        P = np.array(e.covariance)[:2, :2]
+        err = np.array([e.ipv_a - ipv_t, e.pc_w / e.bus_voltage_v - load_t])
+        try:
+            nees = float(err @ np.linalg.solve(P, err))
+        except np.linalg.LinAlgError:
+            nees = math.inf
+        nis_p = chi2.cdf(est.last_nis, est.last_nis_dof) if est.last_nis_dof else math.nan
+        rows.append((meas.t_s, e.ipv_a, ipv_t, e.pc_w, v_t * load_t, nees, nis_p, e.degraded))
+    a = np.array(rows, dtype=float)
+    t, ipv_e, ipv_t, pc_e, pc_t, nees, nis_p, degr = a.T
+    within = np.abs(ipv_e - ipv_t) <= 0.05 * isc
+    bad = np.flatnonzero(~within)
+    converge_s = float(t[bad[-1] + 1] - t[0]) if bad.size and bad[-1] + 1 < t.size else (
+        0.0 if not bad.size else math.inf)
+    late = t >= t[0] + warmup_s
+    nis_ok = ~np.isnan(nis_p[late])
+    out = {
+        "vehicle": vehicle.name,
+        "samples": int(t.size),
+        "duration_s": float(t[-1] - t[0]),
+        "isc_a": isc,
+        "ipv_rmse_pct_isc": float(np.sqrt(np.mean((ipv_e[late] - ipv_t[late]) ** 2)) / isc * 100),
+        "pc_rmse_pct": float(np.sqrt(np.mean((pc_e[late] - pc_t[late]) ** 2)) / abs(np.mean(pc_t[late])) * 100),
+        "mean_pc_w": float(np.mean(pc_t[late])),
+        "mean_ipv_a": float(np.mean(ipv_t[late])),
+        "nees_in_band_frac": float(np.mean((nees[late] >= NEES_BAND[0]) & (nees[late] <= NEES_BAND[1]))),
+        "nees_below_upper_frac": float(np.mean(nees[late] <= NEES_BAND[1])),
+        "nis_in_band_frac": float(np.mean((nis_p[late][nis_ok] >= 0.025) & (nis_p[late][nis_ok] <= 0.975))),
+        "converge_s": converge_s,
+        "degraded_frac": float(np.mean(degr[late])),
+        "pv_sensor": bool(sc.sensors.pv),
+        "pv_sensor_noise_pct_isc": float(sc.sensors.noise.get("pv_current_a", 0.0)) / isc * 100,
+        "stats": {k: v for k, v in est.stats.items() if v},
+    }
+    return out
+
+
+def synthetic_samples(n: int = 4000, seed: int = 0) -> list[Sample]:
+    """Seeded steady-state samples (physics.motor) when no sim run is available."""
+    from flightsw.physics import motor as pm
+
+    v = load_vehicle("brunel-quadrotor")
+    rng = np.random.default_rng(seed)
+    out, t = [], 0.0
+    for _ in range(n):
+        t += 0.05
+        d = np.clip(0.45 + 0.1 * np.sin(t / 3 + np.arange(4)), 0, 1)
+        w = pm.steady_rotor_speed_rad_s(v.motor, d * 15.5)
+        ia = pm.armature_current_a(v.motor, d * 15.5, w)
+        load = float(np.sum(d * 15.5 * ia)) / (0.95 * 15.5) + v.avionics_power_w / 15.5
+        out.append(Sample(t_s=t, battery_voltage_v=15.5 + rng.normal(0, 0.02),
+                          battery_current_a=load - 5.0 + rng.normal(0, 0.1),
+                          motor_duty=tuple(d), rotor_speed_rad_s=tuple(w + rng.normal(0, 2, 4))))
+    return out
+
+
+def time_updates(vehicle, samples: list[Sample], repeat: int = 3) -> dict:
+    from filterpy.kalman import predict, update
+
+    best = math.inf
+    for _ in range(repeat):
+        est = PowerEstimator(vehicle)
+        t0 = time.perf_counter()
+        for s in samples:
+            est.update(s)
+        best = min(best, time.perf_counter() - t0)
+    x, P, F, Q = np.zeros(4), np.eye(4), np.eye(4), np.eye(4) * 1e-3
+    H = np.array([[-1.0, 1, 1, 0], [0, 1, 0, -3.0]])
+    R, z = np.diag([0.01, 0.02]), np.array([1.0, 0.5])
+    n = len(samples)
+    base = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            x1, P1 = predict(x, P, F, Q)
+            update(x1, P1, z, R, H)
+        base = min(base, time.perf_counter() - t0)
+    return {"updates_per_s": n / best, "us_per_update": best / n * 1e6,
+            "baseline_filterpy_predict_update_per_s": n / base,
+            "baseline_us": base / n * 1e6, "timed_samples": n}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--duration", type=float, default=120.0, help="seconds of each scenario [s]")
+    ap.add_argument("--sample-dt", type=float, default=0.05, help="telemetry period fed to the estimator [s]")
+    ap.add_argument("--scenario", action="append", help="scenario name (repeatable); default: the five")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    result: dict = {"scenarios": {}}
+    kept: list[Sample] = []
+    vehicle = None
+    try:
+        import sim_hil.simulation  # noqa: F401
+        have_sim = True
+    except ImportError as exc:
+        have_sim = False
+        result["sim_missing"] = str(exc)
+    if have_sim:
+        for name in a.scenario or SCENARIOS:
+            keep = kept if not kept else None
+            result["scenarios"][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
+                                              seed=a.seed, keep_samples=keep)
+            if vehicle is None:
+                vehicle = load_vehicle(result["scenarios"][name]["vehicle"])
+    if not kept:
+        kept = synthetic_samples()
+        vehicle = load_vehicle("brunel-quadrotor")
+        result["timing_source"] = "synthetic"
+    else:
+        result["timing_source"] = "sim"
+    result.update(time_updates(vehicle, kept[:4000]))
+    result["command"] = "python bench/estimation.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if a.json:
+        print(json.dumps(result, indent=2, default=float))
+    else:
+        for name, r in result["scenarios"].items():
+            print(f"{name:18s} I_PV RMSE {r['ipv_rmse_pct_isc']:5.2f} % Isc  P_c RMSE {r['pc_rmse_pct']:5.2f} %"
+                  f"  NEES in band {r['nees_in_band_frac']:.2f}  NIS in band {r['nis_in_band_frac']:.2f}"
+                  f"  converge {r['converge_s']:.2f} s  (pv sensor: {r['pv_sensor']})")
+        if "sim_missing" in result:
+            print(f"sim_hil.simulation not available ({result['sim_missing']}): timing only")
+        print(f"updates_per_s {result['updates_per_s']:.0f} ({result['us_per_update']:.1f} us); "
+              f"bare filterpy predict+update {result['baseline_filterpy_predict_update_per_s']:.0f}/s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

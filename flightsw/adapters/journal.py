@@ -1,0 +1,305 @@
+"""Decision journal: one SQLite file (WAL) holding what the service saw and did.
+
+Tables (every row carries ``t_s`` = vehicle time [s] and ``wall_s`` = Unix time [s]):
+
+* ``samples``, ``estimates``, ``margins``, ``decisions``: one row each per
+  pipeline step, keyed by ``step_id``; the full record is kept as JSON next to
+  a few columns worth querying directly.
+* ``param_writes``: every parameter write: value before, value requested,
+  value read back, the acknowledgement / verification result and the retune
+  transaction it belongs to.
+* ``originals``: the autopilot's values saved before the first change (first
+  save wins, so a restarted service never overwrites the true originals with
+  its own retuned values); ``restored_wall_s`` is set once they are put back.
+* ``events``: free text (start, stop, rollback, link loss, reboot, ...).
+
+Crash safety: WAL with ``synchronous=FULL`` by default and one transaction
+per batch of records, so after a crash or ``kill -9`` the file opens
+consistent and holds every batch that was committed (SQLite's atomic commit).
+Steps are buffered and committed together by :meth:`Journal.flush`; parameter
+writes, originals and events commit at once because they matter for safety.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import math
+import sqlite3
+import time
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from flightsw.records import Step
+
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS samples (
+    step_id INTEGER PRIMARY KEY, t_s REAL, wall_s REAL,
+    battery_voltage_v REAL, battery_current_a REAL, pv_current_a REAL,
+    ground_speed_m_s REAL, source TEXT, json TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS estimates (
+    step_id INTEGER PRIMARY KEY, t_s REAL, ipv_a REAL, ipv_std_a REAL,
+    pg_w REAL, pc_w REAL, pnon REAL, pnon_std REAL, degraded INTEGER,
+    json TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS margins (
+    step_id INTEGER PRIMARY KEY, t_s REAL, upper_bound REAL, lower_bound REAL,
+    epsilon REAL, pnon_sup REAL, ok INTEGER, certified_speed_m_s REAL,
+    json TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS decisions (
+    step_id INTEGER PRIMARY KEY, t_s REAL, action TEXT, reason TEXT,
+    mode TEXT, executed INTEGER, json TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS param_writes (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, txn_id TEXT, t_s REAL, wall_s REAL,
+    name TEXT NOT NULL, before REAL, requested REAL, after REAL,
+    ok INTEGER NOT NULL, result TEXT, kind TEXT);
+CREATE TABLE IF NOT EXISTS originals (
+    name TEXT PRIMARY KEY, value REAL NOT NULL, saved_wall_s REAL,
+    session TEXT, restored_wall_s REAL);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, t_s REAL, wall_s REAL,
+    kind TEXT NOT NULL, text TEXT);
+"""
+
+_STEP_TABLES = ("samples", "estimates", "margins", "decisions")
+
+
+class JournalError(RuntimeError):
+    """The journal file cannot be opened or is not a flightsw journal."""
+
+
+def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)  # keep NaN / inf visible without relying on non-standard JSON
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalar
+        return _jsonable(obj.item())
+    return obj
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(_jsonable(obj), separators=(",", ":"))
+
+
+def _num(x: Any) -> float | None:
+    try:
+        return float(x) if x is not None else None
+    except (TypeError, ValueError):
+        return None
+
+
+def _connect(path: Path, synchronous: str) -> sqlite3.Connection:
+    try:
+        con = sqlite3.connect(str(path), timeout=5.0, isolation_level=None)
+        con.execute("PRAGMA journal_mode=WAL")
+        con.execute(f"PRAGMA synchronous={synchronous}")
+        con.execute("PRAGMA busy_timeout=5000")
+    except sqlite3.DatabaseError as exc:
+        raise JournalError(f"{path}: cannot open journal: {exc}") from exc
+    return con
+
+
+class Journal:
+    """Writer.  Not thread-safe: use from one thread (the service's event loop).
+
+    ``synchronous``: "FULL" (default, durable on power loss) or "NORMAL"
+    (durable on process crash / kill -9; the last commits may be lost on
+    power loss).
+    """
+
+    def __init__(self, path: str | Path, *, synchronous: str = "FULL", session: str | None = None):
+        if synchronous.upper() not in ("FULL", "NORMAL", "EXTRA"):
+            raise JournalError(f"journal.synchronous: must be FULL, NORMAL or EXTRA, not {synchronous!r}")
+        self.path = Path(path)
+        if self.path.parent and not self.path.parent.exists():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._con = _connect(self.path, synchronous.upper())
+        self._con.executescript(_SCHEMA)
+        self._con.execute(
+            "INSERT OR IGNORE INTO meta(key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        row = self._con.execute("SELECT COALESCE(MAX(step_id), 0) FROM samples").fetchone()
+        self._next_step = int(row[0]) + 1
+        self.session = session or time.strftime("%Y%m%dT%H%M%S")
+        self._pending: list[tuple[int, Step, str, bool, float]] = []
+
+    # ---- steps (batched) -------------------------------------------------
+    def record_step(self, step: Step, *, mode: str = "", executed: bool = False,
+                    wall_s: float | None = None) -> int:
+        """Buffer one pipeline step; returns its step id.  Committed by :meth:`flush`."""
+        sid = self._next_step
+        self._next_step += 1
+        self._pending.append((sid, step, mode, executed, time.time() if wall_s is None else wall_s))
+        return sid
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)
+
+    def flush(self) -> int:
+        """Commit every buffered step in one transaction; returns how many."""
+        if not self._pending:
+            return 0
+        batch, self._pending = self._pending, []
+        s_rows, e_rows, m_rows, d_rows = [], [], [], []
+        for sid, st, mode, executed, wall in batch:
+            s, e, m, d = st.sample, st.estimate, st.margin, st.decision
+            s_rows.append((sid, s.t_s, wall, _num(s.battery_voltage_v), _num(s.battery_current_a),
+                           _num(s.pv_current_a), _num(s.ground_speed_m_s), s.source, _dumps(s)))
+            e_rows.append((sid, e.t_s, _num(e.ipv_a), _num(e.ipv_std_a), _num(e.pg_w), _num(e.pc_w),
+                           _num(e.pnon), _num(e.pnon_std), int(bool(e.degraded)), _dumps(e)))
+            m_rows.append((sid, m.t_s, _num(m.upper_bound), _num(m.lower_bound), _num(m.epsilon),
+                           _num(m.pnon_sup), int(bool(m.ok)), _num(m.certified_speed_m_s), _dumps(m)))
+            d_rows.append((sid, d.t_s, getattr(d.action, "value", str(d.action)), d.reason, mode,
+                           int(executed), _dumps(d)))
+        con = self._con
+        try:
+            con.execute("BEGIN")
+            con.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?)", s_rows)
+            con.executemany("INSERT INTO estimates VALUES (?,?,?,?,?,?,?,?,?,?)", e_rows)
+            con.executemany("INSERT INTO margins VALUES (?,?,?,?,?,?,?,?,?)", m_rows)
+            con.executemany("INSERT INTO decisions VALUES (?,?,?,?,?,?,?)", d_rows)
+            con.execute("COMMIT")
+        except BaseException:
+            if con.in_transaction:
+                con.execute("ROLLBACK")
+            raise
+        return len(batch)
+
+    # ---- safety records (committed at once) --------------------------------
+    def record_param_write(self, name: str, *, before: float | None, requested: float | None,
+                           after: float | None, ok: bool, result: str, txn_id: str = "",
+                           kind: str = "write", t_s: float | None = None) -> None:
+        """One parameter write (kind: write | rollback | restore)."""
+        self._con.execute(
+            "INSERT INTO param_writes(txn_id, t_s, wall_s, name, before, requested, after, ok, result, kind)"
+            " VALUES (?,?,?,?,?,?,?,?,?,?)",
+            (txn_id, t_s, time.time(), name, _num(before), _num(requested), _num(after), int(ok), result, kind))
+
+    def save_originals(self, values: Mapping[str, float]) -> dict[str, float]:
+        """Save originals not already held (first save wins); returns what is stored now."""
+        con = self._con
+        con.execute("BEGIN")
+        try:
+            # A value restored earlier is a finished episode: a new save replaces it.
+            for name, value in values.items():
+                con.execute("DELETE FROM originals WHERE name=? AND restored_wall_s IS NOT NULL", (name,))
+                con.execute("INSERT OR IGNORE INTO originals(name, value, saved_wall_s, session) VALUES (?,?,?,?)",
+                            (name, float(value), time.time(), self.session))
+            con.execute("COMMIT")
+        except BaseException:
+            if con.in_transaction:
+                con.execute("ROLLBACK")
+            raise
+        return self.originals()
+
+    def originals(self) -> dict[str, float]:
+        """Saved originals that have not been restored yet."""
+        return dict(self._con.execute(
+            "SELECT name, value FROM originals WHERE restored_wall_s IS NULL ORDER BY name").fetchall())
+
+    def mark_restored(self, names: Iterable[str]) -> None:
+        now = time.time()
+        self._con.execute("BEGIN")
+        self._con.executemany("UPDATE originals SET restored_wall_s=? WHERE name=? AND restored_wall_s IS NULL",
+                              [(now, n) for n in names])
+        self._con.execute("COMMIT")
+
+    def event(self, kind: str, text: str = "", *, t_s: float | None = None) -> None:
+        self._con.execute("INSERT INTO events(t_s, wall_s, kind, text) VALUES (?,?,?,?)",
+                          (t_s, time.time(), kind, text))
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            self._con.close()
+
+    def __enter__(self) -> "Journal":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class JournalReader:
+    """Read-only view of a journal file (safe while a writer is running)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise JournalError(f"{self.path}: no such journal file")
+        try:
+            self._con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=5.0)
+            self._con.row_factory = sqlite3.Row
+            tables = {r[0] for r in self._con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        except sqlite3.DatabaseError as exc:
+            raise JournalError(f"{self.path}: not a SQLite journal: {exc}") from exc
+        missing = {"samples", "param_writes", "originals", "events"} - tables
+        if missing:
+            raise JournalError(f"{self.path}: not a flightsw journal (missing tables {sorted(missing)})")
+
+    def integrity_check(self) -> str:
+        """SQLite's ``PRAGMA integrity_check`` ("ok" when consistent)."""
+        return str(self._con.execute("PRAGMA integrity_check").fetchone()[0])
+
+    def counts(self) -> dict[str, int]:
+        out = {}
+        for t in (*_STEP_TABLES, "param_writes", "originals", "events"):
+            out[t] = int(self._con.execute(f"SELECT COUNT(*) FROM {t}").fetchone()[0])
+        return out
+
+    def steps(self, tail: int | None = None) -> list[dict[str, Any]]:
+        """Joined step rows, oldest first (the last ``tail`` when given)."""
+        q = ("SELECT s.step_id, s.t_s, s.wall_s, s.battery_voltage_v, s.battery_current_a, s.pv_current_a,"
+             " s.ground_speed_m_s, e.ipv_a, e.ipv_std_a, e.pg_w, e.pc_w, e.pnon, e.pnon_std, e.degraded,"
+             " m.upper_bound, m.lower_bound, m.epsilon, m.pnon_sup, m.ok, m.certified_speed_m_s,"
+             " d.action, d.reason, d.mode, d.executed, d.json AS decision_json"
+             " FROM samples s JOIN estimates e USING(step_id) JOIN margins m USING(step_id)"
+             " JOIN decisions d USING(step_id)")
+        if tail is not None:
+            q = f"SELECT * FROM ({q} ORDER BY s.step_id DESC LIMIT {int(tail)}) ORDER BY step_id"
+        else:
+            q += " ORDER BY s.step_id"
+        rows = []
+        for r in self._con.execute(q):
+            d = dict(r)
+            d["writes"] = json.loads(d.pop("decision_json")).get("writes", [])
+            rows.append(d)
+        return rows
+
+    def step_json(self, step_id: int) -> dict[str, Any]:
+        out = {}
+        for t in _STEP_TABLES:
+            r = self._con.execute(f"SELECT json FROM {t} WHERE step_id=?", (step_id,)).fetchone()
+            out[t[:-1]] = json.loads(r[0]) if r else None
+        return out
+
+    def param_writes(self) -> list[dict[str, Any]]:
+        return [dict(r) for r in self._con.execute("SELECT * FROM param_writes ORDER BY id")]
+
+    def originals(self, *, include_restored: bool = False) -> dict[str, float]:
+        q = "SELECT name, value FROM originals"
+        if not include_restored:
+            q += " WHERE restored_wall_s IS NULL"
+        return {r[0]: r[1] for r in self._con.execute(q + " ORDER BY name")}
+
+    def events(self) -> list[dict[str, Any]]:
+        return [dict(r) for r in self._con.execute("SELECT * FROM events ORDER BY id")]
+
+    def close(self) -> None:
+        self._con.close()
+
+    def __enter__(self) -> "JournalReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

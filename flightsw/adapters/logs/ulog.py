@@ -1,0 +1,187 @@
+"""PX4 ULog (.ulg) reader, through ``pyulog``.
+
+``t_s`` is the PX4 boot time (each topic's ``timestamp`` in microseconds).
+
+Topics read (PX4 uORB names):
+  battery_status (instance 0) -> voltage_v, current_a, remaining.  Trigger.
+  vehicle_local_position -> x, y, z, vx, vy, vz.
+  vehicle_attitude -> q[0..3] -> roll, pitch, yaw.
+  actuator_motors (control[i] in [0, 1]) or actuator_outputs (output[i], PWM).
+  esc_status -> esc[i].esc_rpm, esc[i].esc_current.
+  airspeed_validated -> true_airspeed_m_s.
+Parameters: the log's initial parameters and in-flight changes.
+"""
+from __future__ import annotations
+
+import math
+from typing import Iterator
+
+import numpy as np
+
+from flightsw.adapters.logs.base import LogFormatError, LogReader, duty_from_outputs
+from flightsw.records import Sample
+
+_RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+TOPICS = ["battery_status", "vehicle_local_position", "vehicle_attitude", "actuator_motors",
+          "actuator_outputs", "esc_status", "airspeed_validated"]
+
+
+def _quat_to_rpy(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Hamilton quaternion (body to NED) -> roll, pitch, yaw [rad] (ZYX)."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    pitch = math.asin(s)
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class UlogReader(LogReader):
+    format = "ulog"
+
+    def __init__(self, path, **kw) -> None:
+        super().__init__(path, **kw)
+        self.report.clock = "PX4 boot time (timestamp, us)"
+        self.report.autopilot = "px4"
+
+    def _open(self):
+        from pyulog import ULog
+
+        with open(self.path, "rb") as fh:
+            head = fh.read(7)
+        if head[:4] != b"ULog":
+            raise LogFormatError(f"{self.path}: not a PX4 ULog file (no 'ULog' magic)")
+        try:
+            return ULog(self.path, message_name_filter_list=TOPICS)
+        except Exception as exc:
+            raise LogFormatError(f"{self.path}: pyulog cannot parse it: {type(exc).__name__}: {exc}") from exc
+
+    def _iterate(self) -> Iterator[Sample]:
+        rep = self.report
+        ulog = self._open()
+        if getattr(ulog, "file_corruption", False):
+            rep.notes.append("pyulog detected file corruption; data up to it were read")
+        self._params({k: float(v) for k, v in ulog.initial_parameters.items()
+                      if isinstance(v, (int, float)) and math.isfinite(v)})
+        changes = sorted((int(ts), name, float(val)) for ts, name, val in getattr(ulog, "changed_parameters", []))
+
+        # one event list across topics: (timestamp_us, topic_index, row)
+        streams = []
+        for d in ulog.data_list:
+            name, inst = d.name, d.multi_id
+            if name == "battery_status" and inst != 0:
+                continue
+            if name in ("actuator_outputs", "esc_status") and inst != 0:
+                continue
+            ts = np.asarray(d.data.get("timestamp", []), dtype=np.int64)
+            if ts.size == 0:
+                continue
+            streams.append((name, d.data, ts))
+            rep.message_counts[name] = rep.message_counts.get(name, 0) + int(ts.size)
+        rep.messages_read = sum(rep.message_counts.values())
+        if not streams:
+            rep.stop_reason = "no topic of interest in the log"
+            return
+        has_motors = any(n == "actuator_motors" for n, _, _ in streams)
+        all_ts = np.concatenate([s[2] for s in streams])
+        which = np.concatenate([np.full(s[2].size, i, dtype=np.int32) for i, s in enumerate(streams)])
+        rows = np.concatenate([np.arange(s[2].size, dtype=np.int64) for s in streams])
+        order = np.argsort(all_ts, kind="stable")
+        merger = self.merger
+        upd = merger.update
+        motors = self.motor_count
+        ci = 0
+        # pre-pull columns once: attribute lookups per row would dominate
+        cols = []
+        for name, data, _ in streams:
+            c = {}
+            if name == "battery_status":
+                c = {k: data.get(k) for k in ("voltage_v", "current_a", "remaining")}
+            elif name == "vehicle_local_position":
+                c = {k: data.get(k) for k in ("x", "y", "z", "vx", "vy", "vz")}
+            elif name == "vehicle_attitude":
+                c = {k: data.get(f"q[{i}]") for i, k in enumerate("wxyz")}
+            elif name == "actuator_motors":
+                n = 0
+                while f"control[{n}]" in data:
+                    n += 1
+                c = {"out": np.column_stack([data[f"control[{i}]"] for i in range(n)]) if n else None}
+            elif name == "actuator_outputs":
+                n = 0
+                while f"output[{n}]" in data:
+                    n += 1
+                c = {"out": np.column_stack([data[f"output[{i}]"] for i in range(n)]) if n else None,
+                     "n": data.get("noutputs")}
+            elif name == "esc_status":
+                n = 0
+                while f"esc[{n}].esc_rpm" in data:
+                    n += 1
+                c = {"rpm": np.column_stack([data[f"esc[{i}].esc_rpm"] for i in range(n)]) if n else None,
+                     "cur": np.column_stack([data[f"esc[{i}].esc_current"] for i in range(n)]) if n else None,
+                     "n": data.get("esc_count")}
+            elif name == "airspeed_validated":
+                c = {"tas": data.get("true_airspeed_m_s")}
+            cols.append((name, c))
+        for k in order:
+            ts = int(all_ts[k])
+            t = ts * 1e-6
+            while ci < len(changes) and changes[ci][0] <= ts:
+                self._params({changes[ci][1]: changes[ci][2]})
+                ci += 1
+            s = merger.poll(t)
+            if s is not None:
+                yield s
+            name, c = cols[which[k]]
+            r = rows[k]
+            if name == "battery_status":
+                v = c["voltage_v"]
+                if v is not None and float(v[r]) > 0:
+                    upd(t, "battery_voltage_v", float(v[r]), name)
+                i = c["current_a"]
+                if i is not None and float(i[r]) != -1.0:
+                    upd(t, "battery_current_a", float(i[r]), name)
+                rem = c["remaining"]
+                if rem is not None and 0.0 <= float(rem[r]) <= 1.0:
+                    upd(t, "battery_remaining_frac", float(rem[r]), name)
+                merger.trigger(t)
+                continue
+            if name == "vehicle_local_position":
+                if c["x"] is not None:
+                    upd(t, "position_ned_m", (float(c["x"][r]), float(c["y"][r]), float(c["z"][r])), name)
+                if c["vx"] is not None:
+                    upd(t, "velocity_ned_m_s", (float(c["vx"][r]), float(c["vy"][r]), float(c["vz"][r])), name)
+            elif name == "vehicle_attitude":
+                if c["w"] is not None:
+                    upd(t, "attitude_rpy_rad", _quat_to_rpy(float(c["w"][r]), float(c["x"][r]),
+                                                            float(c["y"][r]), float(c["z"][r])), name)
+            elif name == "actuator_motors":
+                out = c["out"]
+                if out is not None:
+                    vals = [float(x) for x in out[r]]
+                    n = motors or sum(1 for x in vals if math.isfinite(x))
+                    upd(t, "motor_duty", duty_from_outputs(vals, n), name)
+            elif name == "actuator_outputs" and not has_motors:
+                out = c["out"]
+                if out is not None:
+                    n = motors or (int(c["n"][r]) if c["n"] is not None else None)
+                    upd(t, "motor_duty", duty_from_outputs([float(x) for x in out[r]], n), name)
+            elif name == "esc_status":
+                rpm = c["rpm"]
+                if rpm is not None:
+                    n = motors or (int(c["n"][r]) if c["n"] is not None else rpm.shape[1])
+                    n = min(n, rpm.shape[1])
+                    if n > 0:
+                        upd(t, "rotor_speed_rad_s", tuple(abs(float(x)) * _RPM_TO_RAD_S for x in rpm[r, :n]), name)
+                        upd(t, "esc_current_a", tuple(float(x) for x in c["cur"][r, :n]), name)
+            elif name == "airspeed_validated":
+                tas = c["tas"]
+                if tas is not None and math.isfinite(float(tas[r])):
+                    upd(t, "airspeed_m_s", float(tas[r]), name)
+        s = merger.flush()
+        if s is not None:
+            yield s
+        rep.bytes_read = rep.file_size_bytes
+        if getattr(ulog, "file_corruption", False):
+            rep.stop_reason = "pyulog reported corruption; read up to the last intact message"
+        else:
+            rep.complete = True
+        rep.stopped_at = f"timestamp {int(all_ts.max())} us"

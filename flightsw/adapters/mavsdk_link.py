@@ -1,0 +1,631 @@
+"""MAVLink link to the autopilot through MAVSDK 4.x (native binding, ``mavsdk.asyncio``).
+
+What it does:
+
+* connects (``udpin://127.0.0.1:14540``, ``serial:///dev/ttyAMA0:921600``, ...) as
+  a companion computer (sysid 1, compid 195), waits for the autopilot's first
+  HEARTBEAT with a timeout and reads the autopilot type (PX4 / ArduPilot);
+* asks for the streams it needs: ``TelemetryAsync.set_rate_*`` and, for
+  messages the plugins do not cover (ESC_STATUS, SERVO_OUTPUT_RAW, ArduPilot's
+  ESC telemetry), MAV_CMD_SET_MESSAGE_INTERVAL through mavlink_direct;
+  ArduPilot sends nothing but HEARTBEAT until asked;
+* subscribes battery (every instance, by id), position/velocity NED, attitude,
+  actuator outputs and ESC telemetry and assembles :class:`flightsw.records.Sample`
+  at most ``telemetry_rate_hz`` times a second, each triggered by a message
+  arrival (``samples()`` yields ``(sample, arrival_ns)`` with the
+  ``time.perf_counter_ns`` of that arrival, for latency measurement);
+* tracks the HEARTBEAT (link loss) and the vehicle's boot time (reboot):
+  ``generation`` increases on each, so a parameter transaction can tell that
+  the vehicle it talked to may have changed under it;
+* parameter get/set with read-back verification, per-call timeouts and a
+  bound on concurrent calls;
+* NAMED_VALUE_FLOAT and STATUSTEXT to the ground through mavlink_direct.
+
+Shutdown never hangs: MAVSDK's ``destroy()`` blocks forever behind a param
+call still waiting for its reply, and cancelling the asyncio side does not end
+the C++ call.  So every blocking MAVSDK call runs on this module's own daemon
+threads and is tracked; :meth:`close` cancels the subscription tasks, then
+waits (bounded) until every tracked call has returned before ``destroy()``.
+"""
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, AsyncIterator, Callable
+
+from flightsw.records import Sample
+
+log = logging.getLogger("flightsw.link")
+
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
+#: MAVLink message ids asked for with SET_MESSAGE_INTERVAL beyond the telemetry plugin's set_rate_*
+MSG_ID = {"ATTITUDE": 30, "LOCAL_POSITION_NED": 32, "SERVO_OUTPUT_RAW": 36, "SYS_STATUS": 1,
+          "BATTERY_STATUS": 147, "ESC_STATUS": 291, "ESC_INFO": 290, "ESC_TELEMETRY_1_TO_4": 11030,
+          "ESC_TELEMETRY_5_TO_8": 11031, "ACTUATOR_OUTPUT_STATUS": 375}
+#: MAV_SEVERITY
+SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6,
+            "debug": 7}
+
+
+class LinkError(RuntimeError):
+    """The link cannot do what was asked (no autopilot, closed, call failed)."""
+
+
+class CallTimeout(LinkError):
+    """A MAVSDK call did not return within its timeout (it may still complete later)."""
+
+
+class ParamCallError(LinkError):
+    """A parameter get/set failed; ``result`` is MAVSDK's ParamResult name or TIMEOUT."""
+
+    def __init__(self, name: str, op: str, result: str, detail: str = ""):
+        self.name, self.op, self.result = name, op, result
+        super().__init__(f"{op} {name}: {result}{(' (' + detail + ')') if detail else ''}")
+
+
+# ---------------------------------------------------------------------------
+# daemon worker pool: tracked futures, never joined at interpreter exit
+
+
+class _DaemonPool:
+    def __init__(self, workers: int, name: str = "mavsdk-call"):
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._threads = [threading.Thread(target=self._run, name=f"{name}-{i}", daemon=True) for i in range(workers)]
+        for t in self._threads:
+            t.start()
+        self.inflight: set[concurrent.futures.Future] = set()
+        self._lock = threading.Lock()
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            fut, fn, args = item
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(*args))
+            except BaseException as exc:  # delivered to the awaiting side
+                fut.set_exception(exc)
+            finally:
+                with self._lock:
+                    self.inflight.discard(fut)
+
+    def submit(self, fn: Callable, *args: Any) -> concurrent.futures.Future:
+        fut: concurrent.futures.Future = concurrent.futures.Future()
+        with self._lock:
+            self.inflight.add(fut)
+        self._q.put((fut, fn, args))
+        return fut
+
+    def pending(self) -> list[concurrent.futures.Future]:
+        with self._lock:
+            return [f for f in self.inflight if not f.done()]
+
+    def shutdown(self) -> None:
+        for _ in self._threads:
+            self._q.put(None)
+
+
+# ---------------------------------------------------------------------------
+# telemetry state
+
+
+def _finite(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def output_to_duty(value: float) -> float | None:
+    """Actuator output -> duty in [0, 1]: PWM microseconds (1000-2000) or an already normalized value."""
+    v = _finite(value)
+    if v is None:
+        return None
+    if v > 2.0:  # PWM [us]
+        return min(max((v - 1000.0) / 1000.0, 0.0), 1.0)
+    return min(max(v, 0.0), 1.0)
+
+
+@dataclass
+class _Telemetry:
+    battery: dict[int, tuple[float | None, float | None, float | None, float]] = field(default_factory=dict)
+    position: tuple[float, float, float] | None = None
+    velocity: tuple[float, float, float] | None = None
+    attitude: tuple[float, float, float] | None = None
+    duty: tuple[float, ...] | None = None
+    rpm_rad_s: list[float | None] = field(default_factory=list)
+    esc_current: list[float | None] = field(default_factory=list)
+    esc_t: float = 0.0
+    boot_s: float | None = None       # vehicle time at the last timestamped message [s]
+    boot_local: float = 0.0           # local monotonic time of that message [s]
+
+
+@dataclass(frozen=True)
+class LinkStatus:
+    connected: bool
+    autopilot: str
+    heartbeat_age_s: float
+    generation: int
+    reboots: int
+    link_losses: int
+    samples: int
+    dropped_samples: int
+    pending_calls: int
+
+
+class MavsdkLink:
+    """One autopilot over MAVSDK.  Use ``async with MavsdkLink(url, ...) as link:``."""
+
+    def __init__(self, url: str, *, autopilot: str = "auto", system_wait_s: float = 30.0,
+                 telemetry_rate_hz: float = 10.0, param_timeout_s: float = 3.0, command_timeout_s: float = 5.0,
+                 max_concurrent_calls: int = 2, executor_workers: int = 16, heartbeat_timeout_s: float = 3.0,
+                 main_battery_id: int = 0, pv_battery_id: int = -1, pv_current_sign: float = 1.0,
+                 n_motors: int = 4, system_id: int = 1, component_id: int = 195, sample_queue: int = 64):
+        self.url = url
+        self.autopilot_hint = autopilot
+        self.system_wait_s = system_wait_s
+        self.telemetry_rate_hz = telemetry_rate_hz
+        self.param_timeout_s = param_timeout_s
+        self.command_timeout_s = command_timeout_s
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.main_battery_id = main_battery_id
+        self.pv_battery_id = pv_battery_id
+        self.pv_current_sign = pv_current_sign
+        self.n_motors = max(int(n_motors), 1)
+        self.system_id = system_id
+        self.component_id = component_id
+        self._workers = executor_workers
+        self._max_calls = max_concurrent_calls
+        self._qsize = sample_queue
+        self.autopilot = "unknown"
+        self.target_system_id = 1
+        self.generation = 0           # +1 on link loss and on reboot
+        self.reboots = 0
+        self.link_losses = 0
+        self.samples_emitted = 0
+        self.samples_dropped = 0
+        self.connected = False
+        self.stream_errors: list[str] = []
+        self._event_handlers: list[Callable[[str, str], None]] = []
+        self._tel = _Telemetry()
+        self._hb_local = 0.0
+        self._last_emit = 0.0
+        self._t0 = time.monotonic()
+        self._param_types: dict[str, str] = {}
+        self._mav = None
+        self._system = None
+        self._plugins: dict[str, Any] = {}
+        self._tasks: list[asyncio.Task] = []
+        self._queue: asyncio.Queue | None = None
+        self._pool: _DaemonPool | None = None
+        self._sem: asyncio.Semaphore | None = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ events
+    def on_event(self, handler: Callable[[str, str], None]) -> None:
+        """``handler(kind, text)`` for "link_lost", "link_back", "reboot"."""
+        self._event_handlers.append(handler)
+
+    def _event(self, kind: str, text: str) -> None:
+        log.warning("%s: %s", kind, text)
+        for h in self._event_handlers:
+            try:
+                h(kind, text)
+            except Exception:  # a handler bug must not kill the link
+                log.exception("event handler failed")
+
+    # ------------------------------------------------------------------ calls
+    async def _call(self, fn: Callable, *args: Any, timeout_s: float, bounded: bool = True) -> Any:
+        """Run a blocking MAVSDK call on the tracked pool, at most ``max_concurrent_calls`` at once."""
+        if self._closed or self._pool is None:
+            raise LinkError("link is closed")
+        if bounded:
+            assert self._sem is not None
+            try:
+                await asyncio.wait_for(self._sem.acquire(), timeout_s)
+            except asyncio.TimeoutError:
+                raise CallTimeout(f"{getattr(fn, '__name__', fn)}: no free call slot within {timeout_s:.1f} s") from None
+        try:
+            fut = self._pool.submit(fn, *args)
+            try:
+                return await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(fut)), timeout_s)
+            except asyncio.TimeoutError:
+                raise CallTimeout(f"{getattr(fn, '__name__', fn)} did not return within {timeout_s:.1f} s") from None
+        finally:
+            if bounded:
+                self._sem.release()
+
+    # ------------------------------------------------------------------ connect
+    async def connect(self) -> "MavsdkLink":
+        from mavsdk.asyncio import Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.asyncio.plugins.param import ParamAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        self._pool = _DaemonPool(self._workers)
+        self._sem = asyncio.Semaphore(self._max_calls)
+        self._queue = asyncio.Queue(maxsize=self._qsize)
+        cfg = Configuration.create_manual(self.system_id, self.component_id, True)
+        self._mav = Mavsdk(cfg)
+        try:
+            await self._mav.add_any_connection(self.url)
+        except Exception as exc:
+            self._mav.destroy()
+            self._mav = None
+            self._pool.shutdown()
+            raise LinkError(f"cannot open {self.url!r}: {exc}") from exc
+        system = await self._mav.first_autopilot(self.system_wait_s)
+        if system is None:
+            await self.close()
+            raise LinkError(f"no autopilot HEARTBEAT on {self.url} within {self.system_wait_s:.1f} s")
+        self._system = system
+        self.target_system_id = await system.get_system_id()
+        from mavsdk.asyncio import Autopilot
+        ap = await system.autopilot_type()
+        detected = {Autopilot.PX4: "px4", Autopilot.ARDUPILOT: "ardupilot"}.get(ap, "generic")
+        self.autopilot = detected if self.autopilot_hint == "auto" else self.autopilot_hint
+        if self.autopilot_hint != "auto" and detected not in (self.autopilot_hint, "generic"):
+            log.warning("configured autopilot %s but the HEARTBEAT says %s", self.autopilot_hint, detected)
+        self._plugins = {"telemetry": TelemetryAsync(system), "param": ParamAsync(system),
+                         "direct": MavlinkDirectAsync(system)}
+        self._hb_local = time.monotonic()
+        self.connected = True
+        self._start_subscriptions()
+        self._tasks.append(asyncio.create_task(self._watch_heartbeat(), name="link-heartbeat-watch"))
+        await self.request_streams(self.telemetry_rate_hz)
+        return self
+
+    async def __aenter__(self) -> "MavsdkLink":
+        return await self.connect()
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    def _start_subscriptions(self) -> None:
+        tel = self._plugins["telemetry"]
+        direct = self._plugins["direct"]
+        subs: list[tuple[str, AsyncIterator, Callable]] = [
+            ("battery", tel.subscribe_battery(), self._on_battery),
+            ("posvel", tel.subscribe_position_velocity_ned(), self._on_posvel),
+            ("attitude", tel.subscribe_attitude_euler(), self._on_attitude),
+            ("actuators", tel.subscribe_actuator_output_status(), self._on_actuators),
+            ("heartbeat", direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
+            ("esc", direct.subscribe_message("ESC_STATUS"), self._on_esc_status),
+            ("servo", direct.subscribe_message("SERVO_OUTPUT_RAW"), self._on_servo),
+        ]
+        for name, gen, handler in subs:
+            self._tasks.append(asyncio.create_task(self._consume(name, gen, handler), name=f"link-sub-{name}"))
+
+    async def _consume(self, name: str, gen: AsyncIterator, handler: Callable) -> None:
+        try:
+            async for item in gen:
+                arrival = time.perf_counter_ns()
+                try:
+                    handler(item, arrival)
+                except Exception:  # bad message content: log and keep the stream
+                    log.exception("bad %s message", name)
+        finally:
+            await gen.aclose()  # unsubscribes in MAVSDK
+
+    async def request_streams(self, rate_hz: float) -> list[str]:
+        """Ask for every stream; failures are noted (``stream_errors``), not fatal."""
+        tel = self._plugins["telemetry"]._plugin
+        calls: list[tuple[str, Callable, tuple]] = [
+            ("battery", tel.set_rate_battery, (rate_hz,)),
+            ("position_velocity_ned", tel.set_rate_position_velocity_ned, (rate_hz,)),
+            ("attitude_euler", tel.set_rate_attitude_euler, (rate_hz,)),
+            ("actuator_output_status", tel.set_rate_actuator_output_status, (rate_hz,)),
+        ]
+        extra = ["ESC_STATUS"]
+        if self.autopilot == "ardupilot":
+            # ArduPilot streams nothing until asked; its ESC telemetry has its own messages.
+            extra = ["BATTERY_STATUS", "ATTITUDE", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", "SYS_STATUS",
+                     "ESC_TELEMETRY_1_TO_4", "ESC_TELEMETRY_5_TO_8"]
+        for m in extra:
+            calls.append((m, self._set_message_interval_blocking, (MSG_ID[m], rate_hz)))
+
+        async def one(name, fn, args):
+            try:
+                await self._call(fn, *args, timeout_s=self.command_timeout_s, bounded=False)
+            except Exception as exc:
+                self.stream_errors.append(f"{name}: {exc}")
+
+        await asyncio.gather(*(one(*c) for c in calls))
+        if self.stream_errors:
+            log.info("stream requests not acknowledged: %s", "; ".join(self.stream_errors))
+        return self.stream_errors
+
+    def _set_message_interval_blocking(self, msg_id: int, rate_hz: float) -> None:
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+        direct = self._plugins["direct"]._plugin
+        fields = {"target_system": self.target_system_id, "target_component": 1,
+                  "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0, "param1": float(msg_id),
+                  "param2": float(1e6 / rate_hz), "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0,
+                  "param7": 0.0}
+        ack = direct.send_command(MavlinkMessage("COMMAND_LONG", self.system_id, self.component_id,
+                                                 self.target_system_id, 1, json.dumps(fields)))
+        result = json.loads(ack.fields_json or "{}").get("result", -1)
+        if result != 0:
+            raise LinkError(f"SET_MESSAGE_INTERVAL({msg_id}) result {result}")
+
+    # ------------------------------------------------------------------ handlers (loop thread)
+    def _on_battery(self, b: Any, arrival: int) -> None:
+        rem = _finite(b.remaining_percent)
+        self._tel.battery[int(b.id)] = (_finite(b.voltage_v), _finite(b.current_battery_a),
+                                        None if rem is None else min(max(rem / 100.0, 0.0), 1.0), time.monotonic())
+        self._maybe_emit(arrival)
+
+    def _on_posvel(self, pv: Any, arrival: int) -> None:
+        p, v = pv.position, pv.velocity
+        self._tel.position = (p.north_m, p.east_m, p.down_m)
+        self._tel.velocity = (v.north_m_s, v.east_m_s, v.down_m_s)
+        self._maybe_emit(arrival)
+
+    def _on_attitude(self, e: Any, arrival: int) -> None:
+        self._tel.attitude = (math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg))
+        ts = int(getattr(e, "timestamp_us", 0) or 0)
+        if ts > 0:
+            now = time.monotonic()
+            boot = ts * 1e-6
+            prev = self._tel.boot_s
+            if prev is not None:
+                expected = prev + (now - self._tel.boot_local)
+                if boot < expected - 2.0 and boot < 60.0:  # time went back to near zero: the autopilot rebooted
+                    self.reboots += 1
+                    self.generation += 1
+                    self._param_types.clear()
+                    self._event("reboot", f"autopilot boot time went from {expected:.1f} s to {boot:.1f} s")
+            self._tel.boot_s, self._tel.boot_local = boot, now
+        self._maybe_emit(arrival)
+
+    def _on_actuators(self, a: Any, arrival: int) -> None:
+        vals = [output_to_duty(x) for x in list(a.actuator)[: self.n_motors]]
+        if vals and all(v is not None for v in vals):
+            self._tel.duty = tuple(vals)  # type: ignore[arg-type]
+
+    def _on_servo(self, m: Any, arrival: int) -> None:
+        if m.system_id != self.target_system_id:
+            return
+        f = json.loads(m.fields_json)
+        vals = [output_to_duty(f.get(f"servo{i + 1}_raw", 0)) for i in range(min(self.n_motors, 16))]
+        if vals and all(v is not None for v in vals):
+            self._tel.duty = tuple(vals)  # type: ignore[arg-type]
+
+    def _on_esc_status(self, m: Any, arrival: int) -> None:
+        if m.system_id != self.target_system_id:
+            return
+        f = json.loads(m.fields_json)
+        base = int(f.get("index", 0))
+        n = self.n_motors
+        if len(self._tel.rpm_rad_s) != n:
+            self._tel.rpm_rad_s = [None] * n
+            self._tel.esc_current = [None] * n
+        for i, (rpm, cur) in enumerate(zip(f.get("rpm", []), f.get("current", []))):
+            k = base + i
+            if k < n:
+                self._tel.rpm_rad_s[k] = abs(float(rpm)) * 2.0 * math.pi / 60.0
+                self._tel.esc_current[k] = _finite(cur)
+        self._tel.esc_t = time.monotonic()
+
+    def _on_heartbeat(self, m: Any, arrival: int) -> None:
+        if m.system_id != self.target_system_id or m.component_id != 1:
+            return
+        now = time.monotonic()
+        if not self.connected:
+            self.connected = True
+            self._event("link_back", f"HEARTBEAT again after {now - self._hb_local:.1f} s")
+        self._hb_local = now
+
+    async def _watch_heartbeat(self) -> None:
+        period = min(0.2, self.heartbeat_timeout_s / 5)
+        while True:
+            await asyncio.sleep(period)
+            age = time.monotonic() - self._hb_local
+            if self.connected and age > self.heartbeat_timeout_s:
+                self.connected = False
+                self.link_losses += 1
+                self.generation += 1
+                self._event("link_lost", f"no HEARTBEAT for {age:.1f} s")
+
+    # ------------------------------------------------------------------ samples
+    def vehicle_time_s(self) -> float:
+        """Vehicle boot time now [s] (from the last timestamped message), or local time since connect."""
+        t = self._tel
+        now = time.monotonic()
+        if t.boot_s is None:
+            return now - self._t0
+        return t.boot_s + (now - t.boot_local)
+
+    def heartbeat_age_s(self) -> float:
+        return time.monotonic() - self._hb_local
+
+    def current_sample(self) -> Sample:
+        t = self._tel
+        now = time.monotonic()
+        main = t.battery.get(self.main_battery_id)
+        pv = t.battery.get(self.pv_battery_id) if self.pv_battery_id >= 0 else None
+        fresh_esc = now - t.esc_t < 2.0 and t.rpm_rad_s and all(x is not None for x in t.rpm_rad_s)
+        pv_i = None
+        if pv is not None and pv[1] is not None and now - pv[3] < 5.0:
+            pv_i = self.pv_current_sign * pv[1]
+        return Sample(
+            t_s=self.vehicle_time_s(),
+            battery_voltage_v=main[0] if main else None,
+            battery_current_a=main[1] if main else None,
+            battery_remaining_frac=main[2] if main else None,
+            pv_current_a=pv_i,
+            motor_duty=t.duty,
+            rotor_speed_rad_s=tuple(t.rpm_rad_s) if fresh_esc else None,  # type: ignore[arg-type]
+            esc_current_a=tuple(t.esc_current) if fresh_esc and all(
+                x is not None for x in t.esc_current) else None,  # type: ignore[arg-type]
+            position_ned_m=t.position,
+            velocity_ned_m_s=t.velocity,
+            attitude_rpy_rad=t.attitude,
+            source="mavsdk",
+        )
+
+    def _maybe_emit(self, arrival: int) -> None:
+        now = time.monotonic()
+        if now - self._last_emit < 0.95 / self.telemetry_rate_hz or self._queue is None:
+            return
+        if not self._tel.battery:
+            return  # nothing to estimate from yet
+        self._last_emit = now
+        item = (self.current_sample(), arrival)
+        if self._queue.full():
+            self._queue.get_nowait()  # keep the freshest: a late sample is worth less than a current one
+            self.samples_dropped += 1
+        self._queue.put_nowait(item)
+        self.samples_emitted += 1
+
+    async def next_sample(self, timeout_s: float | None = None) -> tuple[Sample, int] | None:
+        """The next assembled sample and its trigger's arrival (perf_counter_ns); None on timeout."""
+        assert self._queue is not None, "connect() first"
+        try:
+            return await asyncio.wait_for(self._queue.get(), timeout_s)
+        except asyncio.TimeoutError:
+            return None
+
+    async def samples(self) -> AsyncIterator[tuple[Sample, int]]:
+        while not self._closed:
+            item = await self.next_sample(1.0)
+            if item is not None:
+                yield item
+
+    # ------------------------------------------------------------------ params
+    def _param_blocking(self, op: str, name: str, value: float | None = None) -> float:
+        from mavsdk.plugins.param import ParamError, ParamResult
+        p = self._plugins["param"]._plugin
+        kind = self._param_types.get(name)
+        order = [kind] if kind else ["float", "int"]
+        last: Exception | None = None
+        for k in order:
+            try:
+                if op == "get":
+                    v = p.get_param_float(name) if k == "float" else p.get_param_int(name)
+                else:
+                    if k == "float":
+                        p.set_param_float(name, float(value))
+                    else:
+                        p.set_param_int(name, int(round(float(value))))
+                    v = float(value) if k == "float" else float(int(round(float(value))))
+                self._param_types[name] = k
+                return float(v)
+            except ParamError as exc:
+                last = exc
+                if exc.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH) or kind:
+                    break
+        if isinstance(last, ParamError):
+            raise ParamCallError(name, op, last.result.name)
+        raise ParamCallError(name, op, "FAILED", repr(last))
+
+    async def get_param(self, name: str) -> float:
+        try:
+            return await self._call(self._param_blocking, "get", name, timeout_s=self.param_timeout_s)
+        except CallTimeout as exc:
+            raise ParamCallError(name, "get", "TIMEOUT", str(exc)) from None
+
+    async def set_param(self, name: str, value: float) -> float:
+        """Set, then read back; returns the read-back value (the caller compares it with the request)."""
+        try:
+            await self._call(self._param_blocking, "set", name, value, timeout_s=self.param_timeout_s)
+        except CallTimeout as exc:
+            raise ParamCallError(name, "set", "TIMEOUT", str(exc)) from None
+        return await self.get_param(name)
+
+    def param_is_int(self, name: str) -> bool | None:
+        k = self._param_types.get(name)
+        return None if k is None else k == "int"
+
+    # ------------------------------------------------------------------ ground reports
+    def _send_blocking(self, name: str, fields: dict) -> None:
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+        self._plugins["direct"]._plugin.send_message(
+            MavlinkMessage(name, self.system_id, self.component_id, 0, 0, json.dumps(fields)))
+
+    async def send_named_value_float(self, name: str, value: float) -> None:
+        """NAMED_VALUE_FLOAT (name at most 10 characters) for QGroundControl / MAVProxy."""
+        if len(name) > 10:
+            raise ValueError(f"NAMED_VALUE_FLOAT name {name!r} is longer than 10 characters")
+        v = float(value)
+        if not math.isfinite(v):
+            v = 1e9 if v > 0 else (-1e9 if v < 0 else 0.0)  # JSON and GCS plots cannot carry inf/NaN
+        ms = int(self.vehicle_time_s() * 1000) & 0xFFFFFFFF
+        await self._call(self._send_blocking, "NAMED_VALUE_FLOAT", {"time_boot_ms": ms, "name": name, "value": v},
+                         timeout_s=self.command_timeout_s, bounded=False)
+
+    async def send_statustext(self, text: str, severity: str = "info") -> None:
+        """STATUSTEXT (split into 50-character chunks)."""
+        sev = SEVERITY.get(severity, 6)
+        chunks = [text[i:i + 50] for i in range(0, max(len(text), 1), 50)][:4]
+        for c in chunks:
+            await self._call(self._send_blocking, "STATUSTEXT", {"severity": sev, "text": c, "id": 0, "chunk_seq": 0},
+                             timeout_s=self.command_timeout_s, bounded=False)
+
+    # ------------------------------------------------------------------ status / close
+    def status(self) -> LinkStatus:
+        return LinkStatus(connected=self.connected, autopilot=self.autopilot, heartbeat_age_s=self.heartbeat_age_s(),
+                          generation=self.generation, reboots=self.reboots, link_losses=self.link_losses,
+                          samples=self.samples_emitted, dropped_samples=self.samples_dropped,
+                          pending_calls=len(self._pool.pending()) if self._pool else 0)
+
+    async def close(self, *, grace_s: float | None = None) -> bool:
+        """Cancel subscriptions, finish or time out every call, then destroy MAVSDK.
+
+        Returns True when MAVSDK was destroyed; False when a call was still stuck
+        after ``grace_s`` (then destroy is skipped rather than hanging the process).
+        """
+        if self._closed:
+            return True
+        self._closed = True
+        for t in self._tasks:
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        self._tasks.clear()
+        destroyed = True
+        if self._pool is not None:
+            grace = grace_s if grace_s is not None else max(self.param_timeout_s, self.command_timeout_s) + 5.0
+            deadline = time.monotonic() + grace
+            while self._pool.pending() and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+            stuck = self._pool.pending()
+            if stuck:
+                destroyed = False
+                log.error("%d MAVSDK call(s) still waiting after %.1f s: not destroying MAVSDK", len(stuck), grace)
+        if self._mav is not None and destroyed:
+            for p in self._plugins.values():
+                p.destroy()
+            self._plugins.clear()
+            self._mav.destroy()
+            self._mav = None
+        elif self._mav is not None:
+            _abandon(self._mav)
+        if self._pool is not None:
+            self._pool.shutdown()
+        self.connected = False
+        return destroyed
+
+
+_ABANDONED: list[Any] = []
+
+
+def _abandon(mav: Any) -> None:
+    """Keep a Mavsdk with a stuck call out of MAVSDK's exit-time destroy (which would hang)."""
+    _ABANDONED.append(mav)  # a strong reference: no __del__ -> destroy either
+    try:
+        from mavsdk import mavsdk as _m
+        _m._live_instances.discard(mav._mavsdk)
+    except Exception:
+        pass

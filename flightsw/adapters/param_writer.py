@@ -1,0 +1,317 @@
+"""The safe retune transaction: save, clamp, write, read back, verify, or roll back.
+
+One call of :meth:`ParamWriter.apply` is one transaction over a few autopilot
+parameters (e.g. the PX4 velocity gains and ``MPC_XY_VEL_MAX`` together):
+
+1. refuse names without a configured bound (unless ``write.allow_unlisted``);
+2. read the present values (``before``: the known-good values to fall back to);
+3. save the originals to the journal before the first change ever (first save
+   wins, so a restarted service never takes its own retuned values for them);
+4. clamp each request into the bound ``[min, max]``, the step limit around the
+   present value and the fraction limit around the original;
+5. write each, read it back, compare; also check that the link did not drop and
+   the autopilot did not reboot meanwhile (the link's ``generation``);
+6. on a failed read-back, a timeout, a link loss or a reboot: write every
+   touched parameter back to ``before`` (also the one whose reply was lost: it
+   may have been applied), verify, and say so.  A rollback that cannot complete
+   (link gone) stays pending and :meth:`ParamWriter.recover` finishes it when
+   the link is back.
+
+Every write, rollback and restore is journalled (before, requested, read-back,
+result).  :meth:`restore` puts the saved originals back and marks them restored.
+
+The target is anything with ``generation: int``, ``connected: bool``,
+``async get_param(name) -> float`` and ``async set_param(name, value) -> float``
+(the read-back), i.e. :class:`flightsw.adapters.mavsdk_link.MavsdkLink`.
+"""
+from __future__ import annotations
+
+import asyncio
+import itertools
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Awaitable, Callable, Iterable, Mapping, Protocol, Sequence
+
+from flightsw.adapters.config import Bound, WriteConfig
+from flightsw.records import ParamWrite
+
+log = logging.getLogger("flightsw.params")
+
+
+class ParamTarget(Protocol):
+    generation: int
+    connected: bool
+
+    async def get_param(self, name: str) -> float: ...
+
+    async def set_param(self, name: str, value: float) -> float: ...
+
+
+@dataclass(frozen=True)
+class WriteOutcome:
+    name: str
+    requested: float          # what the policy asked for
+    value: float              # after clamping: what was written
+    before: float | None
+    after: float | None       # read back
+    ok: bool
+    result: str               # verified | mismatch | TIMEOUT | link_lost | reboot | ...
+
+
+@dataclass(frozen=True)
+class TxnResult:
+    txn_id: str
+    ok: bool
+    reason: str
+    outcomes: tuple[WriteOutcome, ...] = ()
+    rolled_back: bool = False
+    rollback_ok: bool = True
+    clamped: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # name -> (requested, written)
+    applied: Mapping[str, float] = field(default_factory=dict)                 # verified values now on the vehicle
+
+    @property
+    def summary(self) -> str:
+        if self.ok:
+            parts = [f"{n}={v:g}" for n, v in self.applied.items()]
+            cl = f" (clamped {', '.join(self.clamped)})" if self.clamped else ""
+            return f"set {' '.join(parts)}{cl}"
+        rb = ("rolled back" if self.rollback_ok else "ROLLBACK INCOMPLETE") if self.rolled_back else "nothing written"
+        return f"retune failed: {self.reason}; {rb}"
+
+
+class WriteRefused(ValueError):
+    """A write the configuration forbids (no bound for the name)."""
+
+
+Say = Callable[[str, str], Awaitable[None] | None]
+
+
+class ParamWriter:
+    def __init__(self, target: ParamTarget, journal: Any, bounds: Mapping[str, Bound],
+                 write: WriteConfig | None = None, *, say: Say | None = None,
+                 clock: Callable[[], float] | None = None, rollback_wait_s: float = 10.0):
+        self.target = target
+        self.journal = journal
+        self.bounds = dict(bounds)
+        self.cfg = write or WriteConfig()
+        self.say_cb = say
+        self.clock = clock
+        self.rollback_wait_s = rollback_wait_s
+        self.known_good: dict[str, float] = {}
+        self.pending_rollback: dict[str, float] = {}   # name -> value still to put back
+        self._ids = itertools.count(1)
+        self._lock = asyncio.Lock()
+        self.transactions = 0
+        self.rollbacks = 0
+
+    # ------------------------------------------------------------------ helpers
+    async def _say(self, text: str, severity: str = "info") -> None:
+        log.log(logging.WARNING if severity in ("warning", "error", "critical") else logging.INFO, "%s", text)
+        if self.say_cb is not None:
+            try:
+                r = self.say_cb(text, severity)
+                if asyncio.iscoroutine(r):
+                    await r
+            except Exception:  # reporting must never break a rollback
+                log.exception("say failed")
+
+    def _t(self) -> float | None:
+        return self.clock() if self.clock else None
+
+    def _close(self, a: float | None, b: float, is_int: bool = False) -> bool:
+        if a is None or not math.isfinite(a):
+            return False
+        if is_int:
+            return round(a) == round(b)
+        return abs(a - b) <= max(self.cfg.verify_abs_tol, self.cfg.verify_rel_tol * abs(b))
+
+    def _journal_write(self, txn: str, kind: str, name: str, before, requested, after, ok, result) -> None:
+        if self.journal is not None:
+            try:
+                self.journal.record_param_write(name, before=before, requested=requested, after=after, ok=ok,
+                                                result=result, txn_id=txn, kind=kind, t_s=self._t())
+            except Exception:  # the write itself matters more than its record
+                log.exception("journal write failed")
+
+    async def _write_verify(self, name: str, value: float, gen0: int, is_int: bool) -> tuple[bool, float | None, str]:
+        """One write with retries; (ok, read_back, result)."""
+        result, after = "not attempted", None
+        for _attempt in range(1 + max(0, self.cfg.retries)):
+            if not self.target.connected:
+                return False, None, "link_lost"
+            try:
+                after = await self.target.set_param(name, value)
+            except Exception as exc:
+                result = getattr(exc, "result", None) or type(exc).__name__
+                result = str(result)
+                if self.target.generation != gen0:
+                    return False, None, "link_lost_or_reboot"
+                continue
+            if self.target.generation != gen0:
+                return False, after, "link_lost_or_reboot"
+            if self._close(after, value, is_int):
+                return True, after, "verified"
+            result = f"mismatch (read back {after!r})"
+        return False, after, result
+
+    # ------------------------------------------------------------------ originals
+    async def save_originals(self, names: Iterable[str]) -> dict[str, float]:
+        """Read and journal the present values of ``names`` not saved yet; returns all saved originals."""
+        held = self.journal.originals() if self.journal is not None else {}
+        missing = [n for n in names if n not in held]
+        vals = {}
+        for n in missing:
+            vals[n] = await self.target.get_param(n)
+        if vals and self.journal is not None:
+            held = self.journal.save_originals(vals)
+            self.journal.event("originals_saved", " ".join(f"{k}={v:g}" for k, v in vals.items()), t_s=self._t())
+        return held
+
+    # ------------------------------------------------------------------ transaction
+    async def apply(self, writes: Sequence[ParamWrite] | Mapping[str, float]) -> TxnResult:
+        """One retune transaction (see the module docstring)."""
+        async with self._lock:
+            return await self._apply(writes)
+
+    async def _apply(self, writes) -> TxnResult:
+        self.transactions += 1
+        txn = f"{int(time.time())}-{next(self._ids)}"
+        if isinstance(writes, Mapping):
+            items = [ParamWrite(n, float(v)) for n, v in writes.items()]
+        else:
+            items = list(writes)
+        if not items:
+            return TxnResult(txn, True, "nothing to write")
+        if self.pending_rollback:
+            ok = await self.recover()
+            if not ok:
+                return TxnResult(txn, False, "an earlier rollback is still pending", rolled_back=False)
+        for w in items:
+            if w.name not in self.bounds and not self.cfg.allow_unlisted:
+                self._journal_write(txn, "refused", w.name, None, w.value, None, False, "no bound configured")
+                await self._say(f"refused {w.name}: no bound configured", "warning")
+                return TxnResult(txn, False, f"{w.name} has no configured bound")
+            if not math.isfinite(w.value):
+                return TxnResult(txn, False, f"{w.name}: requested value {w.value!r} is not finite")
+        if not self.target.connected:
+            return TxnResult(txn, False, "link is down")
+        gen0 = self.target.generation
+        names = [w.name for w in items]
+        # 2-3: present values, originals saved before any change
+        try:
+            before = {n: await self.target.get_param(n) for n in names}
+            originals = await self.save_originals(names)
+        except Exception as exc:
+            return TxnResult(txn, False, f"cannot read present values: {exc}")
+        if self.target.generation != gen0:
+            return TxnResult(txn, False, "link dropped or autopilot rebooted while reading")
+        # 4: clamp
+        plan: list[tuple[ParamWrite, float]] = []
+        clamped: dict[str, tuple[float, float]] = {}
+        for w in items:
+            b = self.bounds.get(w.name)
+            v = w.value
+            if b is not None:
+                v = b.clamp(w.value, current=before[w.name], original=originals.get(w.name))
+            if w.is_int:
+                v = float(round(v))
+                if b is not None and not b.contains(v):
+                    v = float(math.ceil(b.min)) if v < b.min else float(math.floor(b.max))
+            if not self._close(v, w.value, w.is_int):
+                clamped[w.name] = (w.value, v)
+            plan.append((w, v))
+        # 5: write, read back, verify
+        outcomes: list[WriteOutcome] = []
+        touched: list[str] = []
+        failure = ""
+        for w, v in plan:
+            if self._close(before[w.name], v, w.is_int):
+                outcomes.append(WriteOutcome(w.name, w.value, v, before[w.name], before[w.name], True, "unchanged"))
+                continue
+            touched.append(w.name)
+            ok, after, result = await self._write_verify(w.name, v, gen0, w.is_int)
+            self._journal_write(txn, "write", w.name, before[w.name], v, after, ok, result)
+            outcomes.append(WriteOutcome(w.name, w.value, v, before[w.name], after, ok, result))
+            if not ok:
+                failure = f"{w.name}: {result}"
+                break
+        if not failure and self.target.generation != gen0:
+            failure = "link dropped or autopilot rebooted during the transaction"
+        if not failure:
+            applied = {o.name: (o.after if o.after is not None else o.value) for o in outcomes}
+            self.known_good.update(applied)
+            res = TxnResult(txn, True, "verified", tuple(outcomes), clamped=clamped, applied=applied)
+            if self.journal is not None:
+                self.journal.event("retune", res.summary, t_s=self._t())
+            return res
+        # 6: roll back everything touched to the known-good values read at the start
+        await self._say(f"retune failed ({failure}): rolling back {', '.join(touched)}", "warning")
+        rb_ok = await self._rollback(txn, {n: before[n] for n in touched}, bool_int={w.name: w.is_int for w in items})
+        self.rollbacks += 1
+        res = TxnResult(txn, False, failure, tuple(outcomes), rolled_back=True, rollback_ok=rb_ok, clamped=clamped)
+        if self.journal is not None:
+            self.journal.event("rollback" if rb_ok else "rollback_incomplete", res.summary, t_s=self._t())
+        await self._say(("rolled back to known-good values" if rb_ok else
+                         "ROLLBACK INCOMPLETE: will retry when the link is back"), "warning" if rb_ok else "critical")
+        return res
+
+    async def _rollback(self, txn: str, values: Mapping[str, float], *, bool_int: Mapping[str, bool] | None = None,
+                        kind: str = "rollback") -> bool:
+        """Write ``values`` back until each is verified or ``rollback_wait_s`` passes."""
+        remaining = dict(values)
+        deadline = time.monotonic() + self.rollback_wait_s
+        while remaining:
+            for n, v in list(remaining.items()):
+                if not self.target.connected:
+                    break
+                gen = self.target.generation
+                ok, after, result = await self._write_verify(n, v, gen, bool((bool_int or {}).get(n)))
+                self._journal_write(txn, kind, n, None, v, after, ok, result)
+                if ok:
+                    remaining.pop(n)
+                    self.known_good[n] = v
+            if not remaining or time.monotonic() > deadline:
+                break
+            await asyncio.sleep(0.2)  # link down or write failed: wait for it to come back
+        for n in values:
+            if n in remaining:
+                self.pending_rollback[n] = remaining[n]
+            else:
+                self.pending_rollback.pop(n, None)
+        return not remaining
+
+    async def recover(self) -> bool:
+        """Finish a pending rollback (call when the link is back); True when none is left."""
+        if not self.pending_rollback:
+            return True
+        txn = f"{int(time.time())}-{next(self._ids)}-recover"
+        ok = await self._rollback(txn, dict(self.pending_rollback))
+        if ok:
+            await self._say("pending rollback completed: known-good values restored", "warning")
+            if self.journal is not None:
+                self.journal.event("rollback", "pending rollback completed", t_s=self._t())
+        return ok
+
+    # ------------------------------------------------------------------ restore
+    async def restore(self, names: Iterable[str] | None = None) -> TxnResult:
+        """Put the journal's saved originals back (verified) and mark them restored."""
+        async with self._lock:
+            txn = f"{int(time.time())}-{next(self._ids)}-restore"
+            originals = self.journal.originals() if self.journal is not None else {}
+            if names is not None:
+                originals = {n: v for n, v in originals.items() if n in set(names)}
+            if not originals:
+                return TxnResult(txn, True, "no saved originals to restore")
+            ok = await self._rollback(txn, originals, kind="restore")
+            done = [n for n in originals if n not in self.pending_rollback]
+            if self.journal is not None and done:
+                self.journal.mark_restored(done)
+                self.journal.event("restore", " ".join(f"{n}={originals[n]:g}" for n in done), t_s=self._t())
+            if ok:
+                self.pending_rollback.clear()
+            await self._say(f"restored {len(done)}/{len(originals)} original parameters",
+                            "info" if ok else "critical")
+            return TxnResult(txn, ok, "restored" if ok else "restore incomplete",
+                             applied={n: originals[n] for n in done})

@@ -1,0 +1,101 @@
+"""``flightsw replay LOG... --vehicle VEHICLE``: the live pipeline over flight logs.
+
+One log file: its outputs go into ``--out`` itself.  Several logs or a
+directory: one sub-folder per log plus ``fleet_summary.json`` / ``.md`` and
+``fleet.csv``, replayed by ``--jobs`` processes or on a Dask cluster
+(``--scheduler tcp://host:port``).  Exit status 1 only when nothing was
+readable (2 for bad arguments).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+HELP = "replay flight logs (.tlog, .bin, .ulg, truth/plain CSV) through the live pipeline"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log files or directories of logs")
+    p.add_argument("--vehicle", required=True, help="shipped vehicle name or vehicle TOML path")
+    p.add_argument("--out", default="replay-out", help="output directory (default: replay-out)")
+    p.add_argument("--jobs", type=int, default=1, help="parallel worker processes for many logs (default 1)")
+    p.add_argument("--scheduler", default=None, metavar="URL",
+                   help="Dask scheduler address (tcp://host:port): replay the logs on that cluster")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="service config TOML; its [estimator]/[monitor]/[policy] tables configure the pipeline")
+    p.add_argument("--format", dest="fmt", default=None, choices=["tlog", "dataflash", "ulog", "truth", "csv"],
+                   help="log format (default: detect from the file)")
+    p.add_argument("--autopilot", default="auto", choices=["auto", "px4", "ardupilot"],
+                   help="parameter naming for the policy (default: from the log)")
+    p.add_argument("--pv-battery-id", type=int, default=1, help="BATTERY_STATUS id of the PV/MPPT channel in tlogs")
+    p.add_argument("--stale-after", type=float, default=2.0, metavar="S",
+                   help="drop a carried value older than this many log seconds (default 2)")
+    p.add_argument("--no-plots", action="store_true", help="skip PNG plots and report.html")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from flightsw.replay import ReplayOptions, expand_logs, replay_many, replay_to_dir
+    from flightsw.vehicle import VehicleError, load_vehicle
+
+    if args.jobs < 1:
+        print("flightsw replay: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        load_vehicle(args.vehicle)  # fail early with the vehicle's own error message
+    except (VehicleError, OSError, ValueError) as exc:
+        print(f"flightsw replay: --vehicle {args.vehicle}: {exc}", file=sys.stderr)
+        return 2
+    if args.config is not None:
+        from flightsw.adapters.config import ConfigError, load_settings
+
+        try:
+            load_settings(args.config)
+        except ConfigError as exc:
+            print(f"flightsw replay: --config: {exc}", file=sys.stderr)
+            return 2
+    missing = [x for x in args.logs if not Path(x).exists()]
+    if missing:
+        print(f"flightsw replay: no such file or directory: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    logs = expand_logs(args.logs)
+    if not logs:
+        print(f"flightsw replay: no log files (.tlog .bin .ulg .csv) in {', '.join(args.logs)}", file=sys.stderr)
+        return 1
+    opts = ReplayOptions(fmt=args.fmt, autopilot=args.autopilot, pv_battery_id=args.pv_battery_id,
+                         stale_after_s=args.stale_after, plots=not args.no_plots)
+    single = len(logs) == 1 and Path(args.logs[0]).is_file() and len(args.logs) == 1 and not args.scheduler
+    if single:
+        s = replay_to_dir(str(logs[0]), args.vehicle, args.out, args.config, opts)
+        if "error" in s:
+            print(f"flightsw replay: {logs[0]}: {s['error']}", file=sys.stderr)
+            return 1
+        _print_one(s)
+        return 0 if s.get("readable") else 1
+    fleet = replay_many(logs, args.vehicle, args.out, jobs=args.jobs, scheduler=args.scheduler,
+                        config_path=args.config, options=opts, progress=not args.quiet)
+    print(f"replayed {fleet['readable_logs']} of {fleet['logs']} logs "
+          f"({fleet['duration_s'] or 0:.1f} log s in {fleet['wall_s']:.1f} s); fleet summary: "
+          f"{Path(args.out) / 'fleet_summary.md'}")
+    for r in fleet["per_log"]:
+        if not r["readable"]:
+            print(f"  unreadable: {r['log']}: {r['stop_reason']}", file=sys.stderr)
+    return 0 if fleet["readable_logs"] > 0 else 1
+
+
+def _print_one(s: dict) -> None:
+    def f(x):
+        return "n/a" if x is None else f"{x:.3f}"
+
+    print(f"{s['log']}: {s['format']}, {s['samples']} samples, {f(s['duration_s'])} s; "
+          f"{'complete' if s['complete'] else 'INCOMPLETE: ' + s['stop_reason']}")
+    print(f"  energy consumed {f(s['energy_consumed_wh'])} Wh, generated {f(s['energy_generated_wh'])} Wh; "
+          f"P_non > 1 for {f(s['time_pnon_above_1_s'])} s; U(A) p95 {f(s['ouq_upper_bound']['p95'])}")
+    print(f"  decisions: {json.dumps(s['decisions']['counts'])}")
+    if s["fields_missing"]:
+        print(f"  missing: {', '.join(s['fields_missing'])}")
+    for x in s["could_not_estimate"]:
+        print(f"  could not estimate: {x}")
+    print(f"  outputs in {s['out_dir']}")

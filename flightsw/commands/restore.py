@@ -1,0 +1,60 @@
+"""``flightsw restore``: put the saved original parameters back on the vehicle."""
+from __future__ import annotations
+
+import asyncio
+import sys
+
+HELP = "restore the original autopilot parameters saved in the journal"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--connect", metavar="URL", help="MAVSDK URL (default: the config's connection.url)")
+    p.add_argument("--config", metavar="FILE", help="service config")
+    p.add_argument("--journal", metavar="FILE", help="journal file (default: the config's journal.path)")
+
+
+async def restore(settings, url: str | None = None, out=sys.stdout) -> int:
+    from flightsw.adapters.journal import Journal
+    from flightsw.adapters.mavsdk_link import LinkError, MavsdkLink
+    from flightsw.adapters.param_writer import ParamWriter
+    from flightsw.service import effective_bounds
+    c = settings.connection
+    journal = Journal(settings.journal.path, synchronous=settings.journal.synchronous)
+    try:
+        originals = journal.originals()
+        if not originals:
+            print("no saved originals: nothing to restore", file=out)
+            return 0
+        link = MavsdkLink(url or c.url, autopilot=c.autopilot, system_wait_s=c.system_wait_s,
+                          param_timeout_s=c.param_timeout_s, command_timeout_s=c.command_timeout_s,
+                          max_concurrent_calls=c.max_concurrent_calls, executor_workers=c.executor_workers,
+                          heartbeat_timeout_s=c.heartbeat_timeout_s)
+        try:
+            await link.connect()
+        except LinkError as exc:
+            print(f"restore: {exc}", file=sys.stderr)
+            return 1
+        try:
+            w = ParamWriter(link, journal, effective_bounds(settings, link.autopilot), settings.write,
+                            say=lambda t, s: print(f"[{s}] {t}", file=out))
+            res = await w.restore()
+        finally:
+            await link.close()
+        for n, v in res.applied.items():
+            print(f"  {n} = {v:g}", file=out)
+        print(f"restore: {res.reason}", file=out)
+        return 0 if res.ok else 1
+    finally:
+        journal.close()
+
+
+def run(args) -> int:
+    from flightsw.adapters.config import ConfigError, load_settings
+    try:
+        s = load_settings(args.config, check_core=False)
+        if args.journal:
+            s = s.with_overrides(journal={"path": args.journal})
+    except ConfigError as exc:
+        print(f"config error: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(restore(s, args.connect))

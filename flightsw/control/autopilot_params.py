@@ -1,0 +1,300 @@
+"""The paper's force-PID gains <-> autopilot parameters, with hard bounds and step limits.
+
+The paper's loop (Figure 7) is a force PID on position error: F = k_P e +
+k_I int(e) + k_D de/dt.  PX4 and ArduPilot run a cascade: position P ->
+velocity setpoint, velocity PID -> acceleration setpoint, F = m a_sp.
+Expanding the cascade with v = de/dt (docs/API.md, "Force-PID <-> PX4"):
+
+    k_P,F = m (VP P - VI),   k_I,F = m VI P,   k_D,F = m VP     (VD = 0)
+
+and the inverse  VP = k_D/m,  P = (k_P + sqrt(k_P^2 + 4 k_D k_I)) / (2 k_D),
+VI = k_I / (m P).  ArduPilot's PSC_* position controller has the same
+structure (PSC_POSXY_P, PSC_VELXY_P/I/D; PSC_POSZ_P, PSC_VELZ_P/I), with gains
+in cm-based but ratio units, so the numbers are the same; its speed and
+acceleration limits are in cm/s and cm/s^2 (WPNAV_SPEED, WPNAV_ACCEL).
+
+Hard bounds default to the autopilots' published parameter ranges (PX4
+mc_pos_control_params.c @min/@max; ArduCopter parameter docs "Range"), except
+MPC_XY_VEL_D_ACC whose published @min 0.1 is a UI hint that would forbid the
+cascade's VD = 0 (PX4 does not enforce @min).  Configured bounds can only
+narrow the published ones (see :meth:`ParamMap.with_limits`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Mapping
+
+from flightsw.records import ParamWrite
+
+__all__ = [
+    "ParamSpec", "ParamMap", "ParamError", "param_map", "force_pid_to_px4", "px4_to_force_pid",
+    "force_pid_to_cascade", "cascade_to_force_pid",
+]
+
+
+class ParamError(ValueError):
+    """A parameter name, value or bound is unusable; the message names it."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One autopilot parameter.
+
+    name: the autopilot's own spelling; unit: the autopilot's unit;
+    lo, hi: hard bounds in that unit; max_step: largest change per write
+    (absolute, autopilot unit); si_scale: autopilot value = SI value * si_scale
+    (100 for cm/s); role: what it means to this layer (e.g. "xy.P", "speed.xy").
+    """
+
+    name: str
+    unit: str
+    lo: float
+    hi: float
+    max_step: float
+    si_scale: float = 1.0
+    role: str = ""
+    is_int: bool = False
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo <= self.hi):
+            raise ParamError(f"{self.name}: bounds [{self.lo}, {self.hi}] are not a finite interval")
+        if not (self.max_step > 0 and math.isfinite(self.max_step)):
+            raise ParamError(f"{self.name}: max_step must be finite and > 0, got {self.max_step!r}")
+
+
+def _s(name, unit, lo, hi, step, role, scale=1.0):
+    return ParamSpec(name, unit, float(lo), float(hi), float(step), float(scale), role)
+
+
+# Roles: "<axis>.P" position gain, "<axis>.VP"/"VI"/"VD" velocity PID,
+# "speed.xy" cruise limit, "speed.xy_max", "accel.xy", "speed.up", "speed.down".
+_PX4 = (
+    _s("MPC_XY_P", "1/s", 0.0, 2.0, 0.25, "xy.P"),
+    _s("MPC_XY_VEL_P_ACC", "1/s", 1.2, 5.0, 0.5, "xy.VP"),
+    _s("MPC_XY_VEL_I_ACC", "1/s^2", 0.0, 60.0, 0.5, "xy.VI"),
+    _s("MPC_XY_VEL_D_ACC", "1", 0.0, 2.0, 0.1, "xy.VD"),
+    _s("MPC_Z_P", "1/s", 0.0, 1.5, 0.2, "z.P"),
+    _s("MPC_Z_VEL_P_ACC", "1/s", 2.0, 15.0, 1.0, "z.VP"),
+    _s("MPC_Z_VEL_I_ACC", "1/s^2", 0.2, 3.0, 0.3, "z.VI"),
+    _s("MPC_Z_VEL_D_ACC", "1", 0.0, 2.0, 0.1, "z.VD"),
+    _s("MPC_XY_VEL_MAX", "m/s", 0.0, 20.0, 2.0, "speed.xy_max"),
+    _s("MPC_XY_CRUISE", "m/s", 3.0, 20.0, 2.0, "speed.xy"),
+    _s("MPC_ACC_HOR", "m/s^2", 2.0, 15.0, 1.0, "accel.xy"),
+    _s("MPC_ACC_HOR_MAX", "m/s^2", 2.0, 15.0, 1.0, "accel.xy_max"),
+    _s("MPC_Z_VEL_MAX_UP", "m/s", 0.5, 8.0, 0.5, "speed.up"),
+    _s("MPC_Z_VEL_MAX_DN", "m/s", 0.5, 4.0, 0.5, "speed.down"),
+    _s("MPC_ACC_UP_MAX", "m/s^2", 2.0, 15.0, 1.0, "accel.up"),
+    _s("MPC_ACC_DOWN_MAX", "m/s^2", 2.0, 15.0, 1.0, "accel.down"),
+)
+
+_ARDUPILOT = (
+    _s("PSC_POSXY_P", "1/s", 0.5, 2.0, 0.25, "xy.P"),
+    _s("PSC_VELXY_P", "1/s", 0.1, 6.0, 0.5, "xy.VP"),
+    _s("PSC_VELXY_I", "1/s^2", 0.0, 1.0, 0.1, "xy.VI"),
+    _s("PSC_VELXY_D", "1", 0.0, 1.0, 0.1, "xy.VD"),
+    _s("PSC_POSZ_P", "1/s", 1.0, 3.0, 0.25, "z.P"),
+    _s("PSC_VELZ_P", "1/s", 1.0, 8.0, 0.5, "z.VP"),
+    _s("PSC_VELZ_I", "1/s^2", 0.0, 1.0, 0.1, "z.VI"),
+    _s("PSC_VELZ_D", "1", 0.0, 1.0, 0.1, "z.VD"),
+    _s("PSC_ACCZ_P", "1", 0.2, 1.5, 0.1, "z.ACC_P"),
+    _s("PSC_ACCZ_I", "1", 0.0, 3.0, 0.2, "z.ACC_I"),
+    _s("WPNAV_SPEED", "cm/s", 20.0, 2000.0, 200.0, "speed.xy", 100.0),
+    _s("WPNAV_ACCEL", "cm/s^2", 50.0, 500.0, 100.0, "accel.xy", 100.0),
+    _s("WPNAV_SPEED_UP", "cm/s", 10.0, 1000.0, 50.0, "speed.up", 100.0),
+    _s("WPNAV_SPEED_DN", "cm/s", 10.0, 500.0, 50.0, "speed.down", 100.0),
+)
+
+
+def force_pid_to_cascade(kp_f: float, ki_f: float, kd_f: float, mass_kg: float) -> tuple[float, float, float]:
+    """(P, VP, VI) of the position/velocity cascade for force-PID gains (VD = 0).
+
+    kp_f [N/m], ki_f [N/(m s)], kd_f [N s/m] >= 0 with kd_f > 0; mass_kg > 0.
+    """
+    for name, val in (("kp_f", kp_f), ("ki_f", ki_f), ("kd_f", kd_f), ("mass_kg", mass_kg)):
+        if not (isinstance(val, (int, float)) and math.isfinite(val)):
+            raise ParamError(f"{name}: must be a finite number, got {val!r}")
+    if mass_kg <= 0:
+        raise ParamError(f"mass_kg: must be > 0, got {mass_kg!r}")
+    if kp_f < 0 or ki_f < 0:
+        raise ParamError(f"kp_f, ki_f: must be >= 0, got {kp_f!r}, {ki_f!r}")
+    if kd_f <= 0:
+        raise ParamError(f"kd_f: the cascade needs a velocity loop, k_D,F > 0 (got {kd_f!r})")
+    vp = kd_f / mass_kg
+    p = (kp_f + math.sqrt(kp_f * kp_f + 4.0 * kd_f * ki_f)) / (2.0 * kd_f)
+    vi = ki_f / (mass_kg * p) if p > 0 else 0.0
+    return p, vp, vi
+
+
+def cascade_to_force_pid(p: float, vp: float, vi: float, mass_kg: float) -> tuple[float, float, float]:
+    """(k_P,F, k_I,F, k_D,F) of a cascade (P, VP, VI) with VD = 0."""
+    for name, val in (("P", p), ("VP", vp), ("VI", vi), ("mass_kg", mass_kg)):
+        if not (isinstance(val, (int, float)) and math.isfinite(val)):
+            raise ParamError(f"{name}: must be a finite number, got {val!r}")
+    if mass_kg <= 0:
+        raise ParamError(f"mass_kg: must be > 0, got {mass_kg!r}")
+    return mass_kg * (vp * p - vi), mass_kg * vi * p, mass_kg * vp
+
+
+class ParamMap:
+    """Names, units, hard bounds and change limits of one autopilot's parameters.
+
+    ``ParamMap("px4")`` / ``ParamMap("ardupilot")`` (or :func:`param_map`).
+    Values are always in the autopilot's unit; ``si_*`` helpers convert.
+    """
+
+    AUTOPILOTS = ("px4", "ardupilot")
+
+    def __init__(self, autopilot: str = "px4", specs: tuple[ParamSpec, ...] | None = None):
+        ap = autopilot.lower()
+        if ap not in self.AUTOPILOTS:
+            raise ParamError(f"autopilot: must be one of {self.AUTOPILOTS}, got {autopilot!r}")
+        self.autopilot = ap
+        base = specs if specs is not None else (_PX4 if ap == "px4" else _ARDUPILOT)
+        self._specs: dict[str, ParamSpec] = {s.name: s for s in base}
+        self._by_role: dict[str, ParamSpec] = {s.role: s for s in base if s.role}
+
+    # --- lookup -----------------------------------------------------------
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._specs)
+
+    def spec(self, name: str) -> ParamSpec:
+        try:
+            return self._specs[name]
+        except KeyError:
+            raise ParamError(f"{name}: not a known {self.autopilot} parameter "
+                             f"(known: {', '.join(self._specs)})") from None
+
+    def name_for(self, role: str) -> str:
+        try:
+            return self._by_role[role].name
+        except KeyError:
+            raise ParamError(f"{self.autopilot} has no parameter for role {role!r}") from None
+
+    def has_role(self, role: str) -> bool:
+        return role in self._by_role
+
+    def bounds(self, name: str) -> tuple[float, float]:
+        s = self.spec(name)
+        return s.lo, s.hi
+
+    def with_limits(self, bounds: Mapping[str, tuple[float, float]] | None = None,
+                    max_step: Mapping[str, float] | None = None) -> "ParamMap":
+        """A copy with configured bounds (intersected with the hard ones) and step limits."""
+        specs = dict(self._specs)
+        for name, (lo, hi) in (bounds or {}).items():
+            s = self.spec(name)
+            nlo, nhi = max(s.lo, float(lo)), min(s.hi, float(hi))
+            if not nlo <= nhi:
+                raise ParamError(f"{name}: configured bounds [{lo}, {hi}] do not overlap the hard "
+                                 f"bounds [{s.lo}, {s.hi}]")
+            specs[name] = replace(s, lo=nlo, hi=nhi)
+        for name, step in (max_step or {}).items():
+            s = specs.get(name) or self.spec(name)
+            if not (step > 0 and math.isfinite(step)):
+                raise ParamError(f"{name}: max_step must be finite and > 0, got {step!r}")
+            specs[name] = replace(s, max_step=float(step))
+        return ParamMap(self.autopilot, tuple(specs.values()))
+
+    # --- units ------------------------------------------------------------
+
+    def to_autopilot_units(self, name: str, si_value: float) -> float:
+        return float(si_value) * self.spec(name).si_scale
+
+    def to_si(self, name: str, value: float) -> float:
+        return float(value) / self.spec(name).si_scale
+
+    # --- bounded writes ---------------------------------------------------
+
+    def clamp(self, name: str, value: float) -> float:
+        """``value`` clamped into the hard bounds of ``name`` (autopilot unit)."""
+        s = self.spec(name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            raise ParamError(f"{name}: value must be a finite number, got {value!r}")
+        return min(max(float(value), s.lo), s.hi)
+
+    def clamp_write(self, name: str, target: float, previous: float | None = None) -> ParamWrite:
+        """A :class:`ParamWrite` toward ``target`` that never leaves the bounds.
+
+        The change from ``previous`` (the autopilot's present value) is limited
+        to ``max_step``; the result is then clamped into [lo, hi], so a present
+        value outside the bounds is pulled back inside even if that takes a
+        larger step.  Raises :class:`ParamError` for an unknown name or a
+        non-finite target.
+        """
+        s = self.spec(name)
+        value = self.clamp(name, target)
+        prev_ok = previous is not None and isinstance(previous, (int, float)) and math.isfinite(previous)
+        if prev_ok:
+            value = min(max(value, previous - s.max_step), previous + s.max_step)
+            value = min(max(value, s.lo), s.hi)
+        return ParamWrite(name=name, value=float(value), previous=float(previous) if prev_ok else None,
+                          unit=s.unit, is_int=s.is_int)
+
+    def in_bounds(self, name: str, value: float) -> bool:
+        lo, hi = self.bounds(name)
+        return math.isfinite(value) and lo <= value <= hi
+
+    # --- gains ------------------------------------------------------------
+
+    def gain_names(self, axis: str = "xy") -> tuple[str, str, str, str]:
+        """(P, VP, VI, VD) parameter names for ``axis`` ("xy" or "z")."""
+        if axis not in ("xy", "z"):
+            raise ParamError(f"axis: must be 'xy' or 'z', got {axis!r}")
+        return tuple(self.name_for(f"{axis}.{k}") for k in ("P", "VP", "VI", "VD"))  # type: ignore[return-value]
+
+    def gains_to_params(self, kp_f: float, ki_f: float, kd_f: float, mass_kg: float,
+                        axis: str = "xy") -> dict[str, float]:
+        """Force-PID gains -> {autopilot name: value} (unbounded; use clamp_write to send)."""
+        p, vp, vi = force_pid_to_cascade(kp_f, ki_f, kd_f, mass_kg)
+        n_p, n_vp, n_vi, n_vd = self.gain_names(axis)
+        return {n_p: p, n_vp: vp, n_vi: vi, n_vd: 0.0}
+
+    def params_to_gains(self, params: Mapping[str, float], mass_kg: float,
+                        axis: str = "xy") -> tuple[float, float, float]:
+        """{autopilot name: value} -> (k_P,F, k_I,F, k_D,F); VD is ignored (the mapping assumes 0)."""
+        n_p, n_vp, n_vi, _ = self.gain_names(axis)
+        missing = [n for n in (n_p, n_vp, n_vi) if n not in params]
+        if missing:
+            raise ParamError(f"{', '.join(missing)}: needed to compute the force-PID gains")
+        return cascade_to_force_pid(float(params[n_p]), float(params[n_vp]), float(params[n_vi]), mass_kg)
+
+    # --- speed and acceleration limits -------------------------------------
+
+    def speed_names(self) -> tuple[str, ...]:
+        """Parameters that cap horizontal speed (PX4: cruise and max; ArduPilot: WPNAV_SPEED)."""
+        return tuple(self.name_for(r) for r in ("speed.xy", "speed.xy_max") if self.has_role(r))
+
+    def speed_params(self, speed_m_s: float) -> dict[str, float]:
+        """{name: value in autopilot unit} that cap horizontal speed at ``speed_m_s``."""
+        return {n: self.to_autopilot_units(n, speed_m_s) for n in self.speed_names()}
+
+    def accel_params(self, accel_m_s2: float) -> dict[str, float]:
+        """{name: value} for the horizontal acceleration limit (MPC_ACC_HOR / WPNAV_ACCEL)."""
+        n = self.name_for("accel.xy")
+        return {n: self.to_autopilot_units(n, accel_m_s2)}
+
+    def speed_limit_m_s(self, current: Mapping[str, float]) -> float | None:
+        """The effective horizontal speed cap [m/s] from present values, or None."""
+        vals = [self.to_si(n, current[n]) for n in self.speed_names()
+                if n in current and math.isfinite(current[n])]
+        return min(vals) if vals else None
+
+
+def param_map(autopilot: str = "px4") -> ParamMap:
+    """The :class:`ParamMap` for "px4" or "ardupilot"."""
+    return ParamMap(autopilot)
+
+
+def force_pid_to_px4(kp_f: float, ki_f: float, kd_f: float, mass_kg: float,
+                     axis: str = "xy") -> dict[str, float]:
+    """Force-PID gains -> PX4 {MPC_XY_P, MPC_XY_VEL_P_ACC, MPC_XY_VEL_I_ACC, MPC_XY_VEL_D_ACC=0}
+    (or the MPC_Z_* set for axis="z")."""
+    return ParamMap("px4").gains_to_params(kp_f, ki_f, kd_f, mass_kg, axis)
+
+
+def px4_to_force_pid(params: Mapping[str, float], mass_kg: float, axis: str = "xy") -> tuple[float, float, float]:
+    """PX4 cascade parameters -> (k_P,F, k_I,F, k_D,F)."""
+    return ParamMap("px4").params_to_gains(params, mass_kg, axis)

@@ -1,0 +1,336 @@
+"""Retune policy: from the OUQ margin over time and the battery, decide what to change.
+
+Actions (:class:`flightsw.records.Action`):
+
+* LIMIT_SPEED  lower the horizontal speed caps toward speed_margin x the
+  OUQ-certified speed (or, without one, scale by (1/P_non,sup)^(1/3): drag
+  power grows as v^3, Section VI);
+* RETUNE_GAINS scale the force-PID k_P,F (and k_I,F) down, keeping k_D,F
+  (Fig. 23: P_non falls with smaller k_P and larger k_D), or move toward
+  configured low-power gains, through the force-PID <-> cascade mapping;
+* RESTORE      step back toward the saved original values;
+* NONE         otherwise, with the reason (band, confirming, dwell, ...).
+
+Hysteresis: the vehicle is *failing* when U > epsilon_fail for fail_confirm_s,
+*recovered* when U < epsilon_recover continuously for recover_dwell_s; in
+between nothing accumulates.  Two actions are at least min_action_interval_s
+apart.  Low state of charge (SoC < low_soc_frac) makes the policy act sooner
+(lower epsilon_fail, no confirmation delay, shorter interval) and restore
+later.  Time is ``margin.t_s``; no clock is read.  Every write goes through
+:meth:`ParamMap.clamp_write`, so it is inside the configured bounds and the
+per-step change limit.  The policy is deterministic: the same input sequence
+gives the same decisions.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+from flightsw.control.autopilot_params import ParamError, ParamMap
+from flightsw.records import Action, Decision, Estimate, Margin, ParamWrite, Sample, is_finite
+
+__all__ = ["PolicyParams", "RetunePolicy"]
+
+
+@dataclass(frozen=True)
+class PolicyParams:
+    """Thresholds, timing, targets and limits of :class:`RetunePolicy` (SI, seconds)."""
+
+    epsilon_fail: float = 0.05
+    epsilon_recover: float = 0.01
+    fail_confirm_s: float = 2.0
+    recover_dwell_s: float = 30.0
+    min_action_interval_s: float = 10.0
+    low_soc_frac: float = 0.3
+    low_soc_epsilon_scale: float = 0.5
+    low_soc_interval_scale: float = 0.5
+    low_soc_recover_scale: float = 2.0
+    speed_margin: float = 0.9
+    min_speed_m_s: float = 1.0
+    retune_kp_scale: float = 0.7
+    low_power_gains: tuple[float, float, float] | None = None  # (k_P,F, k_I,F, k_D,F)
+    axis: str = "xy"
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    max_change: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        def nonneg(name):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"PolicyParams.{name} must be a finite number >= 0, got {v!r}")
+
+        for name in ("epsilon_fail", "epsilon_recover", "fail_confirm_s", "recover_dwell_s",
+                     "min_action_interval_s", "low_soc_frac", "min_speed_m_s"):
+            nonneg(name)
+        if not self.epsilon_recover < self.epsilon_fail <= 1:
+            raise ValueError(f"PolicyParams: need epsilon_recover < epsilon_fail <= 1 for hysteresis, got "
+                             f"{self.epsilon_recover} and {self.epsilon_fail}")
+        for name in ("low_soc_epsilon_scale", "low_soc_interval_scale", "speed_margin", "retune_kp_scale"):
+            v = getattr(self, name)
+            if not (0 < v <= 1):
+                raise ValueError(f"PolicyParams.{name} must be in (0, 1], got {v!r}")
+        if not self.low_soc_recover_scale >= 1:
+            raise ValueError(f"PolicyParams.low_soc_recover_scale must be >= 1, got {self.low_soc_recover_scale!r}")
+        if self.axis not in ("xy", "z"):
+            raise ValueError(f"PolicyParams.axis must be 'xy' or 'z', got {self.axis!r}")
+        if self.low_power_gains is not None:
+            g = self.low_power_gains
+            if len(g) != 3 or not all(math.isfinite(x) and x >= 0 for x in g) or g[2] <= 0:
+                raise ValueError(f"PolicyParams.low_power_gains must be (kp >= 0, ki >= 0, kd > 0), got {g!r}")
+
+
+class RetunePolicy:
+    """Decides NONE / RETUNE_GAINS / LIMIT_SPEED / RESTORE from margins over time.
+
+    ``originals``: the autopilot values to RESTORE to (by autopilot name); when
+    not given, the present values of the touched parameters are saved at the
+    first degrading action (and forgotten once fully restored).
+    """
+
+    def __init__(self, params: PolicyParams, param_map: ParamMap, mass_kg: float, *,
+                 originals: Mapping[str, float] | None = None):
+        if not (isinstance(mass_kg, (int, float)) and math.isfinite(mass_kg) and mass_kg > 0):
+            raise ValueError(f"mass_kg must be a finite number > 0, got {mass_kg!r}")
+        self.params = params
+        self.map = param_map.with_limits(params.bounds, params.max_change)
+        self.mass_kg = float(mass_kg)
+        self._given_originals = dict(originals) if originals else None
+        self.reset()
+
+    # --- state --------------------------------------------------------------
+
+    def reset(self) -> None:
+        self._originals: dict[str, float] | None = (dict(self._given_originals)
+                                                   if self._given_originals else None)
+        self._fail_since: float | None = None
+        self._recover_since: float | None = None
+        self._last_action_t: float | None = None
+        self._last_t: float | None = None
+        self.degraded = False
+
+    def set_originals(self, values: Mapping[str, float]) -> None:
+        """The values RESTORE returns to (autopilot names and units)."""
+        for name, v in values.items():
+            self.map.spec(name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ParamError(f"{name}: original value must be finite, got {v!r}")
+        self._given_originals = dict(values)
+        self._originals = dict(values)
+
+    @property
+    def originals(self) -> dict[str, float] | None:
+        return dict(self._originals) if self._originals else None
+
+    def touched_names(self) -> tuple[str, ...]:
+        names = list(self.map.speed_names()) + list(self.map.gain_names(self.params.axis))
+        return tuple(dict.fromkeys(names))
+
+    # --- decision -------------------------------------------------------------
+
+    def decide(self, margin: Margin, estimate: Estimate | None, sample: Sample | None,
+               current: Mapping[str, float]) -> Decision:
+        t = margin.t_s if margin is not None else math.nan
+        if not is_finite(t):
+            return Decision(t_s=float("nan") if t is None else t, action=Action.NONE,
+                            reason="margin has no finite time t_s; holding")
+        u = margin.upper_bound
+        if not is_finite(u):
+            return Decision(t, Action.NONE, f"margin upper bound U = {u!r} is not usable; holding")
+        if self._last_t is not None and t < self._last_t:
+            # a restarted source: timers from the old time base are meaningless
+            self._fail_since = self._recover_since = self._last_action_t = None
+        self._last_t = t
+        p = self.params
+        soc = sample.battery_remaining_frac if sample is not None else None
+        soc = soc if is_finite(soc) else None
+        low = soc is not None and soc < p.low_soc_frac
+        eps_fail = p.epsilon_fail * (p.low_soc_epsilon_scale if low else 1.0)
+        eps_rec = p.epsilon_recover * (p.low_soc_epsilon_scale if low else 1.0)
+        confirm = 0.0 if low else p.fail_confirm_s
+        dwell = p.recover_dwell_s * (p.low_soc_recover_scale if low else 1.0)
+        interval = p.min_action_interval_s * (p.low_soc_interval_scale if low else 1.0)
+
+        if u > eps_fail:
+            self._fail_since = t if self._fail_since is None else self._fail_since
+            self._recover_since = None
+        elif u < eps_rec:
+            self._recover_since = t if self._recover_since is None else self._recover_since
+            self._fail_since = None
+        else:
+            self._fail_since = self._recover_since = None
+
+        numbers = self._numbers(margin, estimate, sample, current, soc, low, eps_fail, eps_rec)
+        failing = self._fail_since is not None and t - self._fail_since >= confirm
+        recovered = self._recover_since is not None and t - self._recover_since >= dwell
+        next_ok = None if self._last_action_t is None else self._last_action_t + interval
+        can_act = next_ok is None or t >= next_ok
+
+        if failing and not can_act:
+            return Decision(t, Action.NONE, f"U = {u:.4f} > {eps_fail:.4f} but the last action was at "
+                            f"t = {self._last_action_t:.1f} s; next allowed at t = {next_ok:.1f} s", (), numbers)
+        if failing:
+            return self._degrade(t, margin, sample, current, numbers, u, eps_fail, low)
+        if recovered and self.degraded:
+            if not can_act:
+                return Decision(t, Action.NONE, f"recovered (U = {u:.4f} < {eps_rec:.4f}) but waiting for the "
+                                f"action interval until t = {next_ok:.1f} s", (), numbers)
+            return self._restore(t, current, numbers, u, eps_rec, dwell)
+        if self._fail_since is not None:
+            return Decision(t, Action.NONE, f"U = {u:.4f} > {eps_fail:.4f} for {t - self._fail_since:.1f} s; "
+                            f"confirming ({confirm:.1f} s needed)", (), numbers)
+        if self._recover_since is not None and self.degraded:
+            return Decision(t, Action.NONE, f"U = {u:.4f} < {eps_rec:.4f} for {t - self._recover_since:.1f} s "
+                            f"of {dwell:.1f} s before RESTORE", (), numbers)
+        if eps_rec <= u <= eps_fail:
+            return Decision(t, Action.NONE, f"U = {u:.4f} inside the hysteresis band [{eps_rec:.4f}, "
+                            f"{eps_fail:.4f}]; no change", (), numbers)
+        return Decision(t, Action.NONE, f"self-powered margin ok (U = {u:.4f} <= {eps_fail:.4f})", (), numbers)
+
+    # --- helpers --------------------------------------------------------------
+
+    def _numbers(self, margin, estimate, sample, current, soc, low, eps_fail, eps_rec) -> dict[str, float]:
+        n: dict[str, float] = {"U": float(margin.upper_bound), "L": float(margin.lower_bound),
+                               "epsilon": float(margin.epsilon), "epsilon_fail": eps_fail,
+                               "epsilon_recover": eps_rec, "low_soc": 1.0 if low else 0.0}
+        if is_finite(margin.pnon_sup):
+            n["pnon_sup"] = float(margin.pnon_sup)
+        if is_finite(margin.certified_speed_m_s):
+            n["certified_speed_m_s"] = float(margin.certified_speed_m_s)
+        if estimate is not None:
+            for key in ("pnon", "pnon_std", "pg_w", "pc_w"):
+                v = getattr(estimate, key, None)
+                if is_finite(v):
+                    n[key] = float(v)
+        if soc is not None:
+            n["soc_frac"] = float(soc)
+        gs = sample.ground_speed_m_s if sample is not None else None
+        if gs is not None:
+            n["ground_speed_m_s"] = float(gs)
+        lim = self._speed_limit(current)
+        if lim is not None:
+            n["speed_limit_m_s"] = lim
+        gains = self._current_gains(current)
+        if gains is not None:
+            n["kp_f"], n["ki_f"], n["kd_f"] = gains
+        return n
+
+    def _speed_limit(self, current) -> float | None:
+        vals = [self.map.to_si(nm, current[nm]) for nm in self.map.speed_names()
+                if nm in current and is_finite(current[nm])]
+        return min(vals) if vals else None
+
+    def _current_gains(self, current) -> tuple[float, float, float] | None:
+        try:
+            vals = {k: float(current[k]) for k in self.map.gain_names(self.params.axis)[:3]}
+            if not all(math.isfinite(v) for v in vals.values()):
+                return None
+            return self.map.params_to_gains(vals, self.mass_kg, self.params.axis)
+        except (KeyError, ParamError, TypeError, ValueError):
+            return None
+
+    def _writes(self, targets: Mapping[str, float], current: Mapping[str, float]) -> tuple[ParamWrite, ...]:
+        out = []
+        for name, target in targets.items():
+            prev = current.get(name)
+            prev = float(prev) if is_finite(prev) else None
+            w = self.map.clamp_write(name, target, prev)
+            if prev is None or abs(w.value - prev) > 1e-9 * max(1.0, abs(prev)):
+                out.append(w)
+        return tuple(out)
+
+    def _save_originals(self, current) -> None:
+        if self._originals is None:
+            self._originals = {n: float(current[n]) for n in self.touched_names()
+                               if n in current and is_finite(current[n])}
+
+    def _acted(self, t: float) -> None:
+        self._last_action_t = t
+
+    def _degrade(self, t, margin, sample, current, numbers, u, eps_fail, low) -> Decision:
+        p = self.params
+        why_fail = f"U = {u:.4f} > epsilon_fail {eps_fail:.4f}" + (" (low SoC: acting sooner)" if low else "")
+        # 1) speed: the cruise power 1/2 rho Cd A v^3 is what P_g must carry (Section VI)
+        v_lim = self._speed_limit(current)
+        v_t = None
+        basis = ""
+        if is_finite(margin.certified_speed_m_s):
+            v_t = p.speed_margin * float(margin.certified_speed_m_s)
+            basis = f"{p.speed_margin:g} x certified speed {margin.certified_speed_m_s:.2f} m/s"
+        elif is_finite(margin.pnon_sup) and margin.pnon_sup > 1:
+            gs = sample.ground_speed_m_s if sample is not None else None
+            v_ref = gs if gs is not None and gs > 0.5 else v_lim
+            if v_ref is not None:
+                v_t = p.speed_margin * v_ref * (1.0 / float(margin.pnon_sup)) ** (1.0 / 3.0)
+                basis = f"{v_ref:.2f} m/s x (1/P_non,sup = 1/{margin.pnon_sup:.2f})^(1/3) x {p.speed_margin:g}"
+        if v_t is not None:
+            v_t = max(v_t, p.min_speed_m_s)
+            numbers["target_speed_m_s"] = v_t
+        if v_t is not None and v_lim is not None and v_lim > v_t * 1.001:
+            targets = {nm: self.map.to_autopilot_units(nm, v_t) for nm in self.map.speed_names()
+                       if nm in current}
+            writes = self._writes(targets, current)
+            if writes:
+                self._save_originals(current)
+                self.degraded = True
+                self._acted(t)
+                return Decision(t, Action.LIMIT_SPEED,
+                                f"{why_fail}: speed cap {v_lim:.2f} -> {v_t:.2f} m/s ({basis}); "
+                                f"change-limited writes {', '.join(f'{w.name}={w.value:g}' for w in writes)}",
+                                writes, numbers)
+        # 2) gains: lower k_P,F (and k_I,F), keep k_D,F (Fig. 23)
+        gains = self._current_gains(current)
+        if gains is None:
+            return Decision(t, Action.NONE, f"{why_fail}, but the speed cap cannot go lower and the present "
+                            f"gains {self.map.gain_names(p.axis)[:3]} are not all known; holding", (), numbers)
+        kp, ki, kd = gains
+        if p.low_power_gains is not None:
+            kp_t, ki_t, kd_t = p.low_power_gains
+            how = f"toward the configured low-power gains {p.low_power_gains}"
+        else:
+            kp_t, ki_t, kd_t = kp * p.retune_kp_scale, ki * p.retune_kp_scale, kd
+            how = f"k_P,F and k_I,F x {p.retune_kp_scale:g}, k_D,F kept"
+        try:
+            targets = self.map.gains_to_params(kp_t, ki_t, max(kd_t, 1e-9), self.mass_kg, p.axis)
+        except ParamError as exc:
+            return Decision(t, Action.NONE, f"{why_fail}, but the retune target is unusable: {exc}", (), numbers)
+        writes = self._writes(targets, current)
+        numbers.update({"target_kp_f": kp_t, "target_ki_f": ki_t, "target_kd_f": kd_t})
+        if not writes:
+            return Decision(t, Action.NONE, f"{why_fail}, but speed and gains are already at their bounds; "
+                            f"nothing left to reduce", (), numbers)
+        after = dict(current)
+        after.update({w.name: w.value for w in writes})
+        got = self._current_gains(after)
+        if got is not None:
+            numbers.update({"new_kp_f": got[0], "new_ki_f": got[1], "new_kd_f": got[2]})
+        self._save_originals(current)
+        self.degraded = True
+        self._acted(t)
+        return Decision(t, Action.RETUNE_GAINS,
+                        f"{why_fail}: retune {how}; k_P,F {kp:.1f} -> {numbers.get('new_kp_f', kp_t):.1f} N/m "
+                        f"(change-limited, within bounds)", writes, numbers)
+
+    def _restore(self, t, current, numbers, u, eps_rec, dwell) -> Decision:
+        orig = self._originals or {}
+        if not orig:
+            self.degraded = False
+            return Decision(t, Action.NONE, "recovered, but no original values were saved; nothing to restore",
+                            (), numbers)
+        writes = self._writes(orig, current)
+        after = dict(current)
+        after.update({w.name: w.value for w in writes})
+        done = all(abs(after.get(n, math.inf) - self.map.clamp(n, v)) <= 1e-9 * max(1.0, abs(v))
+                   for n, v in orig.items())
+        numbers["restore_complete"] = 1.0 if done else 0.0
+        if done:
+            self.degraded = False
+            if not self._given_originals:
+                self._originals = None
+        if not writes:
+            return Decision(t, Action.NONE, "recovered and already at the original values", (), numbers)
+        self._acted(t)
+        return Decision(t, Action.RESTORE,
+                        f"recovered: U = {u:.4f} < epsilon_recover {eps_rec:.4f} for >= {dwell:.1f} s; "
+                        f"{'restored' if done else 'stepping back toward'} the saved original values "
+                        f"({', '.join(f'{w.name}={w.value:g}' for w in writes)})", writes, numbers)

@@ -1,0 +1,136 @@
+"""Motor-load pseudo-measurement: bus current drawn by the motors, Eq. (8)-(15).
+
+For motor i with duty d_i, rotor speed w_i and bus voltage V (armature
+voltage v_a = d_i V, the PWM form of Section IV):
+
+* torque route (Eq. 8-9, quasi-steady, prop load b_p w + c w^2):
+      T_i = b_p w_i + c w_i^2,   I_ai = T_i / K_t
+* electrical route (Eq. 12, inductance neglected):
+      I_ai = (d_i V - K_e w_i) / R_a
+* steady route when no rotor speed is reported (Eq. 8 + 12 at equilibrium):
+      c w^2 + (b_p + K_t K_e / R_a) w - K_t d_i V / R_a = 0
+* power drawn from the bus (Eq. 15 / PWM form, ESC efficiency eta_esc):
+      P_ci = (R_a I_ai + K_e w_i) I_ai = d_i V I_ai,   I_m = sum_i P_ci / (eta_esc V)
+
+The two routes are combined per motor by inverse variance; each variance
+comes from first-order propagation of the rotor-speed, duty and voltage noise
+(the electrical route is ill-conditioned in w: dI/dw = -K_e/R_a, so it only
+weighs in when the rotor speed is precise).  The quasi-steady torque route
+ignores J_m dw/dt (Eq. 8), so its variance grows with the observed rotor
+acceleration
+(``omega_rate``, differenced by the caller).
+
+The arithmetic is the closed form of ``flightsw.physics.motor`` (same
+equations; tests check the two agree) in plain floats, because this runs
+for every sample and numpy calls on 4-element arrays cost more than they do.
+"""
+from __future__ import annotations
+
+import math
+
+from flightsw.vehicle import Motor
+
+
+class MotorLoadModel:
+    """Bus current of all motors from duty, rotor speed and bus voltage.
+
+    ``current_a(duty, omega, voltage_v, ...) -> (I_m [A], var [A^2])`` or
+    ``None`` when the inputs do not determine the load.
+    """
+
+    __slots__ = ("kt", "ke", "r", "b", "c", "j", "eta", "n", "w_max")
+
+    def __init__(self, motor: Motor, count: int) -> None:
+        self.kt = motor.kt_nm_a
+        self.ke = motor.ke_v_s_rad
+        self.r = motor.resistance_ohm
+        self.b = motor.prop_damping_nm_s_rad
+        self.c = motor.prop_drag_nm_s2_rad2
+        self.j = motor.rotor_inertia_kg_m2
+        self.eta = motor.esc_efficiency
+        self.n = count
+        self.w_max = motor.max_speed_rad_s
+
+    def steady_speed_rad_s(self, armature_voltage_v: float) -> float:
+        """Equilibrium rotor speed for armature voltage d V (Eq. 8 + 12) [rad/s]."""
+        if armature_voltage_v <= 0.0:
+            return 0.0
+        a = self.c
+        bb = self.b + self.kt * self.ke / self.r
+        cc = -self.kt * armature_voltage_v / self.r
+        if a <= 0.0:
+            return -cc / bb
+        return (-bb + math.sqrt(bb * bb - 4.0 * a * cc)) / (2.0 * a)
+
+    def torque_route(self, w: float) -> tuple[float, float, float]:
+        """(P [W], dP/dw [W s/rad], I_a [A]) from the prop-load torque (Eq. 8-9, 15)."""
+        t = self.b * w + self.c * w * w
+        ia = t / self.kt
+        p = (self.r * ia + self.ke * w) * ia
+        dia = (self.b + 2.0 * self.c * w) / self.kt
+        dp = (2.0 * self.r * ia + self.ke * w) * dia + self.ke * ia
+        return p, dp, ia
+
+    def current_a(self, duty: tuple[float, ...] | None, omega: tuple[float, ...] | None,
+                  voltage_v: float, voltage_var_v2: float, *, duty_std: float,
+                  omega_std: float, rel_std: float,
+                  omega_rate: tuple[float, ...] | None = None) -> tuple[float, float] | None:
+        """Total motor bus current and its variance; None if not determined.
+
+        duty: per-motor duty in [0, 1] or None; omega: per-rotor |speed| [rad/s]
+        or None; voltage_v: bus voltage [V] with variance voltage_var_v2;
+        omega_rate: per-rotor dw/dt estimate [rad/s^2] (None = unknown).
+        """
+        if voltage_v <= 0.1:
+            return None
+        if omega is None and duty is None:
+            return None
+        sig_v2 = voltage_var_v2
+        p_tot = 0.0
+        var_tot = 0.0
+        w2 = omega_std * omega_std
+        d2 = duty_std * duty_std
+        for i in range(self.n):
+            if omega is not None:
+                w = omega[i]
+                p_m, dp_m, ia_m = self.torque_route(w)
+                var_m = dp_m * dp_m * w2
+                # Unmodelled J dw/dt of Eq. (8): torque error J |dw/dt| -> power error.
+                if omega_rate is not None:
+                    dpe = (2.0 * self.r * ia_m + self.ke * w) * self.j * abs(omega_rate[i]) / self.kt
+                    var_m += dpe * dpe
+                if duty is not None:
+                    d = duty[i]
+                    va = d * voltage_v
+                    ia_e = (va - self.ke * w) / self.r
+                    if ia_e > 0.0:
+                        p_e = va * ia_e
+                        dp_dd = voltage_v * ia_e + va * voltage_v / self.r
+                        dp_dw = -va * self.ke / self.r
+                        dp_dv = d * ia_e + va * d / self.r
+                        var_e = dp_dd * dp_dd * d2 + dp_dw * dp_dw * w2 + dp_dv * dp_dv * sig_v2
+                        wm = 1.0 / var_m if var_m > 0 else 1e12
+                        we = 1.0 / var_e if var_e > 0 else 1e12
+                        p_i = (p_m * wm + p_e * we) / (wm + we)
+                        var_i = 1.0 / (wm + we)
+                    else:
+                        p_i, var_i = p_m, var_m
+                else:
+                    p_i, var_i = p_m, var_m
+            else:
+                d = duty[i]  # type: ignore[index]
+                va = d * voltage_v
+                w = self.steady_speed_rad_s(va)
+                p_i, dp_m, _ = self.torque_route(w)
+                # dw/d(va) at equilibrium, from the implicit quadratic.
+                dw_dva = (self.kt / self.r) / (2.0 * self.c * w + self.b + self.kt * self.ke / self.r)
+                sva2 = voltage_v * voltage_v * d2 + d * d * sig_v2
+                var_i = (dp_m * dw_dva) ** 2 * sva2
+            p_tot += p_i
+            var_tot += var_i
+        scale = 1.0 / (self.eta * voltage_v)
+        i_m = p_tot * scale
+        var = var_tot * scale * scale + (rel_std * i_m) ** 2
+        # Voltage uncertainty in the P -> I conversion.
+        var += (i_m / voltage_v) ** 2 * sig_v2
+        return i_m, var

@@ -1,0 +1,121 @@
+"""Tuning of the power estimator: noise levels, gates, timeouts (SI units)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """Parameters of :class:`flightsw.estimation.PowerEstimator`.
+
+    Process noise (random-walk power spectral densities; the variance of a
+    state grows by ``q * dt`` while no data arrives):
+        q_ipv_a2_s: PV current I_PV [A^2/s]; sized for cloud edges.
+        q_load_a2_s: bus load current I_L [A^2/s]; sized for gusts / manoeuvres.
+        q_bias_a2_s: battery current sensor bias b [A^2/s] (slow drift).
+        q_scale_1_s: motor-model scale s [1/s] (slow drift, temperature).
+
+    Prior (the state at start and after :meth:`reset`):
+        prior_ipv_a: I_PV prior mean [A]; None = vehicle PV model
+            ``vehicle.solar_power_w / bus voltage``.
+        prior_ipv_std_frac_isc: I_PV prior one-sigma as a fraction of the
+            array short-circuit current (wide on purpose).
+        prior_load_a: load current prior mean [A]; None = avionics only.
+        prior_load_std_a: load current prior one-sigma [A].
+        prior_bias_std_a: battery current sensor bias prior one-sigma [A].
+        prior_scale_std: motor-model scale prior one-sigma [-] (mean 1).
+
+    Measurement noise (one-sigma):
+        battery_current_std_a [A], battery_voltage_std_v [V],
+        pv_current_std_a [A], esc_current_std_a [A] (per ESC),
+        rotor_speed_std_rad_s [rad/s] (per rotor), duty_std [-] (per motor),
+        avionics_power_std_w [W] (the avionics load the motors do not see),
+        motor_model_rel_std [-] (white per-sample error of the Eq. 12-15
+        load model, relative), irradiance_rel_std [-] (irradiance
+        pseudo-measurement).
+
+    Robustness:
+        gate_chi2: chi-square gate on each scalar normalized innovation
+            y^2/S (1 degree of freedom; 10.83 = p 0.001).
+        gate_reset_count: after this many consecutive rejections of one
+            input the estimator accepts it again with the state variance
+            inflated by the innovation (a real step, not an outlier).
+        stale_timeout_s: battery, motor and ESC inputs older than this [s]
+            count as dropped.
+        pv_stale_timeout_s: same for the PV / MPPT current sensor [s].
+        stuck_window_s, stuck_min_samples: an input repeating bit-identical
+            values for at least this long [s] and this many samples is stuck.
+        max_dt_s: longer gaps are predicted in one step but flagged [s].
+        bounds_k_sigma: OUQ bounds are mean +- k sigma intersected with the
+            physical limits.
+        pv_power_margin: the PV bus power never exceeds this multiple of the
+            vehicle's nominal P_g = eta G A_PV (sets the I_PV ceiling behind an
+            MPPT: max(I_SC, margin P_g / V_bus)).
+        pnon_max: P_non is capped here when P_g is ~0 (never inf or NaN).
+        voltage_drift_v2_s: bus voltage variance growth while the voltage
+            is not measured [V^2/s].
+        max_current_a, max_voltage_v: plausibility limits; larger magnitudes
+            are counted as bad data.
+    """
+
+    q_ipv_a2_s: float = 0.05
+    q_load_a2_s: float = 2.0
+    q_bias_a2_s: float = 1.0e-6
+    q_scale_1_s: float = 1.0e-6
+    prior_ipv_a: float | None = None
+    prior_ipv_std_frac_isc: float = 0.5
+    prior_load_a: float | None = None
+    prior_load_std_a: float = 10.0
+    prior_bias_std_a: float = 0.05
+    prior_scale_std: float = 0.05
+    battery_current_std_a: float = 0.1
+    battery_voltage_std_v: float = 0.05
+    pv_current_std_a: float = 0.05
+    esc_current_std_a: float = 0.2
+    rotor_speed_std_rad_s: float = 5.0
+    duty_std: float = 0.005
+    avionics_power_std_w: float = 0.5
+    motor_model_rel_std: float = 0.02
+    irradiance_rel_std: float = 0.15
+    gate_chi2: float = 10.83
+    gate_reset_count: int = 5
+    stale_timeout_s: float = 2.0
+    pv_stale_timeout_s: float = 5.0
+    stuck_window_s: float = 3.0
+    stuck_min_samples: int = 10
+    max_dt_s: float = 60.0
+    bounds_k_sigma: float = 3.0
+    pv_power_margin: float = 1.2
+    pnon_max: float = 1000.0
+    voltage_drift_v2_s: float = 0.01
+    max_current_a: float = 1000.0
+    max_voltage_v: float = 1000.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                if f.name in ("prior_ipv_a", "prior_load_a"):
+                    continue
+                raise ValueError(f"EstimatorParams.{f.name}: must not be None")
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"EstimatorParams.{f.name}: expected a number, got {v!r}")
+            if math.isnan(v):
+                raise ValueError(f"EstimatorParams.{f.name}: must not be NaN")
+            # Timeouts and windows may be inf (= never); everything else finite.
+            if math.isinf(v) and f.name not in ("stale_timeout_s", "pv_stale_timeout_s",
+                                                "stuck_window_s", "max_dt_s", "gate_chi2"):
+                raise ValueError(f"EstimatorParams.{f.name}: must be finite, got {v!r}")
+            if f.name in ("prior_ipv_a", "prior_load_a"):
+                if v < 0:
+                    raise ValueError(f"EstimatorParams.{f.name}: must be >= 0, got {v!r}")
+            elif f.name.startswith("q_"):
+                if v < 0:
+                    raise ValueError(f"EstimatorParams.{f.name}: must be >= 0, got {v!r}")
+            elif v <= 0:
+                raise ValueError(f"EstimatorParams.{f.name}: must be > 0, got {v!r}")
+        if int(self.gate_reset_count) != self.gate_reset_count:
+            raise ValueError("EstimatorParams.gate_reset_count: must be an integer")
+        if int(self.stuck_min_samples) != self.stuck_min_samples:
+            raise ValueError("EstimatorParams.stuck_min_samples: must be an integer")

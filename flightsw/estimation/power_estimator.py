@@ -1,0 +1,488 @@
+"""Power-balance estimator: I_PV, P_g, P_c and P_non from telemetry (Section IV).
+
+State (linear Kalman filter on filterpy's procedural ``predict``/``update``)::
+
+    x = [ I_PV   PV current into the bus                         [A]
+          I_L    bus load current (motors + avionics)            [A]
+          b      battery-current sensor bias                     [A]
+          s      motor-model scale error (Eq. 12-15 is s-times off) [-] ]
+
+Process model: every state is a random walk, x_k = x_{k-1} + w,
+``Q = diag(q) dt`` with the sample's own dt (irregular sampling is exact
+for a random walk).  The bias and scale random walks are switched on only
+while they are observable (below); otherwise they are held, so their prior
+uncertainty stays in the covariance instead of drifting.
+
+Measurements (each a row of H; all fused in one filterpy ``update``):
+
+* Bus balance, Eq. (16) with alpha = 1 (I_b = alpha I_a - I_PV, MAVLink
+  sign: positive = discharging), the battery current sensor reads
+  ``z_b = I_L - I_PV + b``.
+* Motor model, Eq. (8)-(15) (see :mod:`flightsw.estimation.motor_load`):
+  the motor bus current I_m computed from duty, rotor speed and bus voltage
+  is a pseudo-measurement of the load, ``I_av = I_L - s I_m`` with I_av the
+  avionics current (vehicle.avionics_power_w / V); H = [0, 1, 0, -I_m] is
+  linear in the state because I_m is an input.  Its variance propagates the
+  duty / rotor-speed / voltage noise through the model.
+* ESC current telemetry when reported: ``sum_i I_esc,i + I_av = I_L``.
+* PV / MPPT current sensor when reported: ``z_pv = I_PV``.
+* Pyranometer when reported: ``eta G A_PV / V = I_PV`` (the vehicle's PV
+  model of Section VI, P_g = eta G A_PV), with a wide relative variance.
+
+Prior on I_PV: the vehicle PV model, ``vehicle.solar_power_w / V``, with a
+one-sigma of ``prior_ipv_std_frac_isc * I_SC`` (wide).
+
+Observability.  I_L is observable from the motor model (and ESC current).
+Without a PV sensor I_PV is observable only through the bus balance, where
+it appears as ``b - I_PV``: the sensor bias b is then NOT observable and is
+held at its prior (its one-sigma stays in I_PV's variance: an honest
+floor).  The scale s is observable when an independent reference of I_L
+exists (ESC current, or PV sensor + battery current); then its random walk
+runs.  Without one it is weakly observable from load variation alone and is
+held, although the filter still learns it where the data really inform it.
+
+Outputs (Section V): P_g = V I_PV, P_c = V I_L (Eq. 7: the sum of the motor
+powers plus avionics), P_non = P_c / P_g = I_L / I_PV, with first-order
+(delta-method) standard deviations using the bus-voltage variance, and OUQ
+bounds = mean +- k sigma intersected with the physical limits
+0 <= I_PV <= I_PV,max, 0 <= P_g <= I_PV,max V, 0 <= P_c <= stall power.
+
+Robustness: non-finite / implausible inputs are dropped and counted; a
+sample with a duplicate or older timestamp is dropped and counted (the last
+estimate is returned); each scalar innovation is gated by chi-square on
+y^2 / S; an input repeating bit-identical values is declared stuck; an input
+silent beyond its timeout is stale.  While data is missing the random walks
+keep growing the covariance (capped at the physical range).  The estimate
+is never NaN: a non-finite filter result is rolled back and counted.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
+
+from flightsw.estimation.channels import ABSENT, BAD, OK, STUCK, Channel, finite_scalar, finite_tuple
+from flightsw.estimation.motor_load import MotorLoadModel
+from flightsw.estimation.params import EstimatorParams
+from flightsw.records import Estimate, Sample
+from flightsw.vehicle import Vehicle
+
+STATE_NAMES = ("ipv_a", "load_a", "ibat_bias_a", "motor_scale")
+IPV, LOAD, BIAS, SCALE = 0, 1, 2, 3
+_EYE4 = np.eye(4)
+_STATUS_WORD = {BAD: "bad", STUCK: "stuck"}
+#: consider-state indices by (bias estimated, scale estimated)
+_CONSIDER = {(False, False): slice(BIAS, SCALE + 1), (False, True): slice(BIAS, BIAS + 1),
+             (True, False): slice(SCALE, SCALE + 1)}
+
+
+class PowerEstimator:
+    """Kalman filter turning each :class:`Sample` into an :class:`Estimate`.
+
+    ``update(sample)`` never raises on bad data and never returns NaN.
+    Counters of dropped and rejected data are in :attr:`stats`; the last
+    normalized innovation squared and its degrees of freedom in
+    :attr:`last_nis` / :attr:`last_nis_dof` (for consistency scoring).
+    """
+
+    def __init__(self, vehicle: Vehicle, params: EstimatorParams | None = None) -> None:
+        if not isinstance(vehicle, Vehicle):
+            raise TypeError(f"PowerEstimator: vehicle must be a flightsw.vehicle.Vehicle, got {type(vehicle).__name__}")
+        if params is not None and not isinstance(params, EstimatorParams):
+            raise TypeError(f"PowerEstimator: params must be EstimatorParams, got {type(params).__name__}")
+        self.vehicle = vehicle
+        self.params = p = params if params is not None else EstimatorParams()
+        self._n = vehicle.rotors.count
+        self._motor = MotorLoadModel(vehicle.motor, self._n)
+        self._isc = vehicle.pv_isc_array_a
+        bat = vehicle.battery
+        self._v_nom = vehicle.battery_nominal_v
+        self._v_span = bat.cells_series * (bat.cell_voltage_full_v - bat.cell_voltage_empty_v)
+        self._v_hi = bat.cells_series * bat.cell_voltage_full_v * 1.05
+        # Physical ceiling of the PV current into the bus: the array's I_SC for a
+        # direct connection; behind an MPPT stepping down to V_bus < V_mp the bus
+        # current can exceed I_SC, up to (max PV bus power) / V_bus.
+        self._pv_pmax_w = p.pv_power_margin * vehicle.solar_power_w
+        self._ipv_max = max(self._isc, self._pv_pmax_w / max(self._v_nom - 0.5 * self._v_span, 1.0))
+        m = vehicle.motor
+        self._load_max = self._n * self._v_hi / m.resistance_ohm + vehicle.avionics_power_w / max(
+            self._v_nom - self._v_span, 1.0)
+        self._w_lim = 2.0 * m.max_speed_rad_s
+        self._q = np.array([p.q_ipv_a2_s, p.q_load_a2_s, p.q_bias_a2_s, p.q_scale_1_s])
+        self._q_held = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, 0.0])
+        self._q_scale_only = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, p.q_scale_1_s])
+        self._var_cap = np.array([self._ipv_max**2, self._load_max**2, 1.0e4, 1.0])
+        st, sw, sm = p.stale_timeout_s, p.stuck_window_s, int(p.stuck_min_samples)
+        self._ch = {
+            "battery_current_a": Channel("battery_current_a", st, sw, sm),
+            "battery_voltage_v": Channel("battery_voltage_v", st, sw, sm),
+            "pv_current_a": Channel("pv_current_a", p.pv_stale_timeout_s, sw, sm),
+            "motor_duty": Channel("motor_duty", st, sw, sm),
+            "rotor_speed_rad_s": Channel("rotor_speed_rad_s", st, sw, sm),
+            "esc_current_a": Channel("esc_current_a", st, sw, sm),
+            "irradiance_w_m2": Channel("irradiance_w_m2", p.pv_stale_timeout_s, sw, sm),
+        }
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget everything: back to the prior, counters zeroed."""
+        self._x: np.ndarray | None = None
+        self._P: np.ndarray | None = None
+        self._t: float | None = None
+        self._v = self._v_nom
+        self._v_var = (0.5 * self._v_span) ** 2
+        self._v_t = -math.inf
+        self._omega_prev: tuple[float, ...] | None = None
+        self._omega_prev_t = -math.inf
+        self._last: Estimate | None = None
+        self.last_nis = 0.0
+        self.last_nis_dof = 0
+        self._counts = {"samples": 0, "duplicate": 0, "out_of_order": 0, "bad_time": 0,
+                        "numeric_reset": 0, "gap": 0}
+        for ch in self._ch.values():
+            ch.reset()
+
+    def _init_state(self, v_bus: float) -> None:
+        p = self.params
+        ipv0 = p.prior_ipv_a if p.prior_ipv_a is not None else self.vehicle.solar_power_w / v_bus
+        ipv0 = min(max(ipv0, 0.0), self._ipv_max)
+        load0 = p.prior_load_a if p.prior_load_a is not None else self.vehicle.avionics_power_w / v_bus
+        self._x = np.array([ipv0, load0, 0.0, 1.0])
+        self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
+                           p.prior_bias_std_a**2, p.prior_scale_std**2])
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters: samples, duplicate, out_of_order, bad_time, numeric_reset, gap,
+        and per input ``<name>.bad`` / ``.stuck`` / ``.rejected``."""
+        out = dict(self._counts)
+        for name, ch in self._ch.items():
+            out[f"{name}.bad"] = ch.n_bad
+            out[f"{name}.stuck"] = ch.n_stuck
+            out[f"{name}.rejected"] = ch.n_rejected
+        return out
+
+    # ----------------------------------------------------------------- update
+    def update(self, sample: Sample) -> Estimate:
+        """Fuse one sample; return the estimate at ``sample.t_s``."""
+        t = getattr(sample, "t_s", None)
+        if finite_scalar(t, 1.0e12) is None:
+            self._counts["bad_time"] += 1
+            return self._stale_estimate("invalid timestamp dropped")
+        t = float(t)  # type: ignore[arg-type]
+        if self._t is not None:
+            if t == self._t:
+                self._counts["duplicate"] += 1
+                return self._stale_estimate("duplicate timestamp dropped")
+            if t < self._t:
+                self._counts["out_of_order"] += 1
+                return self._stale_estimate("out-of-order timestamp dropped")
+            dt = t - self._t
+        else:
+            dt = 0.0
+        self._t = t
+        self._counts["samples"] += 1
+        p = self.params
+        ch = self._ch
+        reasons: list[str] = []
+        used: list[str] = []
+
+        # --- bus voltage (an input to every model, not a state)
+        v_raw = finite_scalar(getattr(sample, "battery_voltage_v", None), p.max_voltage_v)
+        if v_raw is not None and v_raw <= 0.5:
+            v_raw = None
+            ch["battery_voltage_v"].bad()
+        st = ch["battery_voltage_v"].observe(v_raw, t) if v_raw is not None else self._absent_or_bad(
+            "battery_voltage_v", getattr(sample, "battery_voltage_v", None))
+        if st == OK:
+            self._v = v_raw  # type: ignore[assignment]
+            self._v_var = p.battery_voltage_std_v**2
+            self._v_t = t
+            used.append("battery_voltage_v")
+        else:
+            self._v_var = min(self._v_var + p.voltage_drift_v2_s * dt, (0.5 * self._v_span) ** 2 + p.battery_voltage_std_v**2)
+            if st != ABSENT:
+                reasons.append(f"battery_voltage_v {_STATUS_WORD[st]}")
+            elif ch["battery_voltage_v"].stale(t) or not ch["battery_voltage_v"].seen:
+                reasons.append("battery_voltage_v stale" if ch["battery_voltage_v"].seen else "no battery_voltage_v")
+        v = self._v
+
+        if self._x is None:
+            self._init_state(v)
+        x = self._x
+        P = self._P
+        assert x is not None and P is not None
+
+        # --- predict (random walk, exact for any dt).  filterpy's predict with
+        # F = I is x' = x, P' = P + Q dt; done in place on the diagonal (3x cheaper).
+        pv_fresh = ch["pv_current_a"].seen and not ch["pv_current_a"].stale(t) and not ch["pv_current_a"].stuck
+        esc_fresh = ch["esc_current_a"].seen and not ch["esc_current_a"].stale(t)
+        # Bias / scale are estimated only while observable (module docstring);
+        # otherwise they are Schmidt "consider" states: held, variance kept.
+        est_bias = pv_fresh
+        est_scale = pv_fresh or esc_fresh
+        if dt > 0.0:
+            if dt > p.max_dt_s:
+                self._counts["gap"] += 1
+                reasons.append(f"time gap {dt:.1f} s")
+            q = self._q if est_bias else (self._q_scale_only if est_scale else self._q_held)
+            P = P.copy()
+            P.flat[::5] += q * dt
+            if (P.diagonal() > self._var_cap).any():
+                P = _cap_variance(P, self._var_cap)
+
+        # --- build measurement rows: (name, z, h, r)
+        rows: list[tuple[str, float, tuple[float, float, float, float], float]] = []
+        i_av = self.vehicle.avionics_power_w / v
+        var_av = (p.avionics_power_std_w / v) ** 2 + (i_av / v) ** 2 * self._v_var
+
+        ib = self._scalar("battery_current_a", sample, p.max_current_a, t, reasons)
+        if ib is not None:
+            rows.append(("battery_current_a", ib, (-1.0, 1.0, 1.0, 0.0), p.battery_current_std_a**2))
+
+        duty = self._tuple("motor_duty", sample, -1e-6, 1.0 + 1e-6, t, reasons)
+        omega = self._tuple("rotor_speed_rad_s", sample, -self._w_lim, self._w_lim, t, reasons)
+        if omega is not None:
+            omega = tuple(abs(w) for w in omega)
+            rate = None
+            if self._omega_prev is not None and 0.0 < t - self._omega_prev_t <= p.stale_timeout_s:
+                h = 1.0 / (t - self._omega_prev_t)
+                rate = tuple((a - b) * h for a, b in zip(omega, self._omega_prev))
+            self._omega_prev = omega
+            self._omega_prev_t = t
+        else:
+            rate = None
+        if duty is not None:
+            duty = tuple(min(max(d_, 0.0), 1.0) for d_ in duty)
+        v_ok = st == OK or not ch["battery_voltage_v"].stale(t) and ch["battery_voltage_v"].seen
+        mres = None
+        if omega is not None or (duty is not None and v_ok):
+            mres = self._motor.current_a(duty if v_ok else None, omega, v, self._v_var,
+                                         duty_std=p.duty_std, omega_std=p.rotor_speed_std_rad_s,
+                                         rel_std=p.motor_model_rel_std, omega_rate=rate)
+        if mres is not None:
+            i_m, var_m = mres
+            s_ = x[SCALE]
+            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m), s_ * s_ * var_m + var_av))
+        elif self._n > 0 and self._counts["samples"] > 1:
+            reasons.append("no motor load input")
+
+        esc = self._tuple("esc_current_a", sample, -p.max_current_a, p.max_current_a, t, reasons)
+        if esc is not None:
+            rows.append(("esc_current_a", sum(esc) + i_av, (0.0, 1.0, 0.0, 0.0),
+                         self._n * p.esc_current_std_a**2 + var_av))
+
+        ipv_m = self._scalar("pv_current_a", sample, p.max_current_a, t, reasons)
+        if ipv_m is not None:
+            rows.append(("pv_current_a", ipv_m, (1.0, 0.0, 0.0, 0.0), p.pv_current_std_a**2))
+
+        g = self._scalar("irradiance_w_m2", sample, 5000.0, t, reasons)
+        if g is not None and g >= 0.0:
+            i_g = self.vehicle.pv.efficiency * g * self.vehicle.pv.area_m2 / v
+            rows.append(("irradiance_w_m2", i_g, (1.0, 0.0, 0.0, 0.0),
+                         (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2))
+
+        # --- gate each scalar innovation (plain floats: numpy is slower at 4x4),
+        # then one filterpy update with the accepted rows.
+        self.last_nis, self.last_nis_dof = 0.0, 0
+        if rows:
+            Pl = P.tolist()
+            xl = x.tolist()
+            keep: list[int] = []
+            for k, (name, zk, h, rk) in enumerate(rows):
+                nzi = [i for i in range(4) if h[i] != 0.0]
+                hph = 0.0
+                for i in nzi:
+                    Pi = Pl[i]
+                    hi = h[i]
+                    for j in nzi:
+                        hph += hi * h[j] * Pi[j]
+                yk = zk - sum(h[i] * xl[i] for i in nzi)
+                c = ch["motor_duty"] if name == "motor_model" else ch[name]
+                if yk * yk <= p.gate_chi2 * (hph + rk):
+                    c.reject_run = 0
+                    keep.append(k)
+                    continue
+                c.reject_run += 1
+                if c.reject_run >= p.gate_reset_count and hph > 0.0:
+                    # Persistent "outlier" = a real step: open the covariance along
+                    # this measurement's direction so that S matches y^2, accept it.
+                    alpha = max(0.0, (yk * yk - rk) / hph - 1.0)
+                    ph = P @ np.asarray(h)
+                    P = P + (alpha / hph) * np.outer(ph, ph)
+                    Pl = P.tolist()
+                    c.reject_run = 0
+                    keep.append(k)
+                    reasons.append(f"step accepted on {name}")
+                else:
+                    c.n_rejected += 1
+                    reasons.append(f"outlier rejected: {name}")
+            if keep:
+                acc = [rows[k] for k in keep]
+                H = np.array([r[2] for r in acc])
+                z = np.array([r[1] for r in acc])
+                R = np.array([r[3] for r in acc])
+                x_new, P_new = kf_update(x, P, z, np.diag(R), H)
+                # NIS = y' S^-1 y without a second solve: the optimal update's
+                # posterior residual is z - H x+ = R S^-1 y (R diagonal).
+                self.last_nis = float((z - H @ x) @ ((z - H @ x_new) / R))
+                self.last_nis_dof = len(acc)
+                if not (est_bias and est_scale):
+                    # Schmidt consider update: the optimal update with the
+                    # consider states' mean and variance block put back
+                    # (cross-covariances keep the optimal update's values).
+                    blk = _CONSIDER[(est_bias, est_scale)]
+                    x_new[blk] = x[blk]
+                    P_new[blk, blk] = P[blk, blk]
+                if math.isfinite(float(x_new.sum()) + float(P_new.sum())):
+                    x, P = x_new, P_new
+                    for r in acc:
+                        nm = r[0]
+                        if nm == "motor_model":
+                            if omega is not None:
+                                used.append("rotor_speed_rad_s")
+                            if duty is not None and v_ok:
+                                used.append("motor_duty")
+                        else:
+                            used.append(nm)
+                else:
+                    self._counts["numeric_reset"] += 1
+                    self.last_nis, self.last_nis_dof = 0.0, 0
+                    reasons.append("numerical failure: update skipped")
+
+        # --- keep the state physical (projection of the mean onto the limits).
+        # filterpy's Joseph-form update keeps P symmetric to rounding.
+        xl = x.tolist()
+        Pl = P.tolist()
+        if not math.isfinite(sum(xl) + sum(map(sum, Pl))):
+            self._counts["numeric_reset"] += 1
+            reasons.append("numerical failure: reset to prior")
+            self._init_state(v)
+            x, P = self._x, self._P
+            xl, Pl = x.tolist(), P.tolist()
+        c0 = min(max(xl[IPV], 0.0), self._ipv_max)
+        c1 = min(max(xl[LOAD], 0.0), self._load_max)
+        c3 = min(max(xl[SCALE], 0.5), 1.5)
+        if c0 != xl[IPV] or c1 != xl[LOAD] or c3 != xl[SCALE]:
+            xl[IPV], xl[LOAD], xl[SCALE] = c0, c1, c3
+            x = np.array(xl)
+        self._x, self._P = x, P
+        if not (ch["battery_current_a"].seen or ch["pv_current_a"].seen or ch["irradiance_w_m2"].seen):
+            reasons.append("no I_PV information yet (prior only)")
+        est = self._make_estimate(t, tuple(used), reasons, xl, Pl)
+        self._last = est
+        return est
+
+    # -------------------------------------------------------------- helpers
+    def _absent_or_bad(self, name: str, raw: object) -> int:
+        if raw is None:
+            return ABSENT
+        return self._ch[name].bad()
+
+    def _scalar(self, name: str, sample: Sample, limit: float, t: float, reasons: list[str]) -> float | None:
+        raw = getattr(sample, name, None)
+        val = finite_scalar(raw, limit)
+        c = self._ch[name]
+        if val is None:
+            if raw is not None:
+                c.bad()
+                reasons.append(f"{name} bad")
+            elif c.stale(t):
+                reasons.append(f"{name} stale")
+            return None
+        st = c.observe(val, t)
+        if st == STUCK:
+            reasons.append(f"{name} stuck")
+            return None
+        return val
+
+    def _tuple(self, name: str, sample: Sample, lo: float, hi: float, t: float,
+               reasons: list[str]) -> tuple[float, ...] | None:
+        raw = getattr(sample, name, None)
+        if raw is None or self._n == 0:
+            c = self._ch[name]
+            if c.stale(t):
+                reasons.append(f"{name} stale")
+            return None
+        val = finite_tuple(raw, self._n, lo, hi)
+        c = self._ch[name]
+        if val is None:
+            c.bad()
+            reasons.append(f"{name} bad")
+            return None
+        if c.observe(val, t) == STUCK:
+            reasons.append(f"{name} stuck")
+            return None
+        return val
+
+    def _stale_estimate(self, why: str) -> Estimate:
+        if self._last is not None:
+            last = self._last
+            reason = f"{last.degraded_reason}; {why}" if last.degraded_reason else why
+            return _replace_estimate(last, degraded=True, degraded_reason=reason, inputs_used=())
+        if self._x is None:
+            self._init_state(self._v)
+        return self._make_estimate(0.0 if self._t is None else self._t, (), [why])
+
+    def _make_estimate(self, t: float, used: tuple[str, ...], reasons: list[str],
+                       xl: list[float] | None = None, Pl: list[list[float]] | None = None) -> Estimate:
+        p = self.params
+        if xl is None or Pl is None:
+            assert self._x is not None and self._P is not None
+            xl, Pl = self._x.tolist(), self._P.tolist()
+        ipv = xl[IPV]
+        load = xl[LOAD]
+        var_i = max(Pl[IPV][IPV], 0.0)
+        var_l = max(Pl[LOAD][LOAD], 0.0)
+        cov_il = Pl[IPV][LOAD]
+        v = self._v
+        vv = self._v_var
+        sd_i = math.sqrt(var_i)
+        pg = v * ipv
+        sd_pg = math.sqrt(v * v * var_i + ipv * ipv * vv)
+        pc = v * load
+        sd_pc = math.sqrt(v * v * var_l + load * load * vv)
+        ip = max(ipv, 1.0e-6 * self._isc, 1.0e-9)
+        pnon = load / ip
+        var_pn = var_l / (ip * ip) + (load * load / ip**4) * var_i - 2.0 * load / ip**3 * cov_il
+        sd_pn = math.sqrt(max(var_pn, 0.0))
+        if not pnon <= p.pnon_max:
+            pnon = p.pnon_max
+        if not sd_pn <= p.pnon_max:
+            sd_pn = p.pnon_max
+        k = p.bounds_k_sigma
+        ipv_max = max(self._isc, self._pv_pmax_w / v)
+        ipv_b = (max(0.0, ipv - k * sd_i), min(ipv_max, ipv + k * sd_i))
+        if ipv_b[0] > ipv_b[1]:
+            ipv_b = (ipv_max, ipv_max)
+        pg_max = ipv_max * v
+        pg_b = (max(0.0, pg - k * sd_pg), min(pg_max, pg + k * sd_pg))
+        pc_max = self._load_max * v
+        pc_b = (max(0.0, pc - k * sd_pc), min(pc_max, pc + k * sd_pc))
+        if pg_b[0] > pg_b[1]:
+            pg_b = (pg_max, pg_max)
+        if sd_i > 0.1 * self._isc:
+            reasons.append(f"I_PV uncertain (1-sigma {sd_i:.2f} A)")
+        reason = "; ".join(dict.fromkeys(reasons))
+        return Estimate(
+            t_s=t, ipv_a=ipv, ipv_std_a=sd_i, pg_w=pg, pg_std_w=sd_pg, pc_w=pc, pc_std_w=sd_pc,
+            pnon=pnon, pnon_std=sd_pn, bus_voltage_v=v, ipv_bounds_a=ipv_b, pg_bounds_w=pg_b,
+            pc_bounds_w=pc_b, inputs_used=used, degraded=bool(reason), degraded_reason=reason,
+            covariance=tuple(map(tuple, Pl)), state_names=STATE_NAMES,
+        )
+
+
+def _cap_variance(P: np.ndarray, cap: np.ndarray) -> np.ndarray:
+    """Scale rows/columns so no variance exceeds its physical cap (keeps P PSD)."""
+    d = P.diagonal()
+    f = np.where(d > cap, np.sqrt(cap / np.where(d > 0, d, 1.0)), 1.0)
+    return P * np.outer(f, f)
+
+
+def _replace_estimate(e: Estimate, **changes: object) -> Estimate:
+    import dataclasses
+
+    return dataclasses.replace(e, **changes)

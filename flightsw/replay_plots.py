@@ -1,0 +1,162 @@
+"""PNG plots of a replay timeline (matplotlib, Agg backend; no display needed).
+
+One figure each: P_c; P_g and I_PV with their uncertainty bands; P_non with
+the OUQ bound; battery state; the decisions on the time axis.  Every figure
+marks the acting decisions with vertical lines so they line up across plots.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+_ACTION_COLORS = {"RETUNE_GAINS": "tab:orange", "LIMIT_SPEED": "tab:red", "RESTORE": "tab:green"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _arr(c: Mapping[str, list], key: str):
+    import numpy as np
+
+    return np.asarray(c[key], dtype=float)
+
+
+def _mark_decisions(ax, decisions: Sequence[Mapping[str, Any]], t0: float, legend: bool = False) -> None:
+    seen = set()
+    for d in decisions:
+        a = d["action"]
+        label = a if (legend and a not in seen) else None
+        seen.add(a)
+        ax.axvline(d["t_s"] - t0, color=_ACTION_COLORS.get(a, "tab:purple"), lw=0.8, alpha=0.6, ls="--", label=label)
+
+
+def _band(ax, t, y, s, color, label):
+    import numpy as np
+
+    ax.plot(t, y, color=color, lw=1.0, label=label)
+    ok = np.isfinite(y) & np.isfinite(s)
+    if ok.any():
+        ax.fill_between(t, y - s, y + s, where=ok, color=color, alpha=0.25, lw=0, label=f"{label} +- 1 sigma")
+
+
+def write_plots(res, out: Path) -> dict[str, Path]:
+    """Write the PNGs for ReplayResult ``res`` into ``out``; returns name -> path."""
+    import numpy as np
+
+    plt = _plt()
+    c = res.columns
+    t_abs = _arr(c, "t_s")
+    t0 = float(t_abs[0])
+    t = t_abs - t0
+    xlabel = f"log time - {t0:.1f} s [s]"
+    dec = res.decisions
+    title = Path(res.path).name
+    files: dict[str, Path] = {}
+
+    def save(fig, name):
+        p = out / name
+        fig.tight_layout()
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        files[name] = p
+
+    # P_c
+    fig, ax = plt.subplots(figsize=(10, 3.2))
+    _band(ax, t, _arr(c, "pc_w"), _arr(c, "pc_std_w"), "tab:blue", "P_c estimate")
+    bp = _arr(c, "battery_power_w")
+    if np.isfinite(bp).any():
+        ax.plot(t, bp, color="0.4", lw=0.6, alpha=0.7, label="battery V I (measured)")
+    _mark_decisions(ax, dec, t0, legend=True)
+    ax.set_ylabel("power [W]")
+    ax.set_xlabel(xlabel)
+    ax.set_title(f"{title}: consumed power P_c")
+    ax.legend(loc="upper right", fontsize=7)
+    save(fig, "pc.png")
+
+    # P_g and I_PV
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    _band(a1, t, _arr(c, "pg_w"), _arr(c, "pg_std_w"), "tab:orange", "P_g estimate")
+    lo, hi = _arr(c, "pg_lo_w"), _arr(c, "pg_hi_w")
+    if np.isfinite(lo).any():
+        a1.plot(t, lo, color="tab:orange", lw=0.5, ls=":", label="P_g bounds (OUQ support)")
+        a1.plot(t, hi, color="tab:orange", lw=0.5, ls=":")
+    a1.set_ylabel("P_g [W]")
+    a1.legend(loc="upper right", fontsize=7)
+    _band(a2, t, _arr(c, "ipv_a"), _arr(c, "ipv_std_a"), "tab:olive", "I_PV estimate")
+    meas = _arr(c, "pv_current_a")
+    if np.isfinite(meas).any():
+        a2.plot(t, meas, ".", ms=1.5, color="k", label="PV current (measured)")
+    else:
+        a2.text(0.01, 0.9, "no PV channel in this log: I_PV is the model's", transform=a2.transAxes, fontsize=8)
+    a2.set_ylabel("I_PV [A]")
+    a2.set_xlabel(xlabel)
+    a2.legend(loc="upper right", fontsize=7)
+    for a in (a1, a2):
+        _mark_decisions(a, dec, t0)
+    a1.set_title(f"{title}: generated power and PV current")
+    save(fig, "pg_ipv.png")
+
+    # P_non and the OUQ bound
+    fig, a1 = plt.subplots(figsize=(10, 3.6))
+    _band(a1, t, _arr(c, "pnon"), _arr(c, "pnon_std"), "tab:blue", "P_non = P_c / P_g")
+    a1.axhline(1.0, color="k", lw=0.8)
+    a1.set_ylabel("P_non")
+    pn = _arr(c, "pnon")
+    fin = pn[np.isfinite(pn)]
+    if fin.size:
+        top = float(np.nanpercentile(fin, 99)) * 1.3
+        a1.set_ylim(0, max(2.0, min(top, 50.0)))
+    a2 = a1.twinx()
+    a2.plot(t, _arr(c, "upper_bound"), color="tab:red", lw=1.0, label="OUQ upper bound U(A)")
+    a2.plot(t, _arr(c, "lower_bound"), color="tab:green", lw=0.7, label="OUQ lower bound L(A)")
+    eps = _arr(c, "epsilon")
+    if np.isfinite(eps).any():
+        a2.plot(t, eps, color="tab:red", lw=0.6, ls=":", label="epsilon")
+    a2.set_ylim(-0.02, 1.02)
+    a2.set_ylabel("P[P_non > 1] bounds")
+    _mark_decisions(a1, dec, t0)
+    h1, l1 = a1.get_legend_handles_labels()
+    h2, l2 = a2.get_legend_handles_labels()
+    a1.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=7)
+    a1.set_xlabel(xlabel)
+    a1.set_title(f"{title}: nondimensional power and its OUQ bound")
+    save(fig, "pnon_ouq.png")
+
+    # battery
+    fig, axs = plt.subplots(3, 1, figsize=(10, 5.5), sharex=True)
+    for ax, key, lab in zip(axs, ("battery_voltage_v", "battery_current_a", "battery_remaining_frac"),
+                            ("voltage [V]", "current [A]", "remaining [-]")):
+        y = _arr(c, key)
+        if np.isfinite(y).any():
+            ax.plot(t, y, lw=0.9)
+        else:
+            ax.text(0.01, 0.5, f"{key}: not in this log", transform=ax.transAxes, fontsize=8)
+        ax.set_ylabel(lab)
+        _mark_decisions(ax, dec, t0)
+    axs[-1].set_xlabel(xlabel)
+    axs[0].set_title(f"{title}: battery")
+    save(fig, "battery.png")
+
+    # decisions
+    fig, ax = plt.subplots(figsize=(10, 2.2))
+    levels = {"NONE": 0, "RETUNE_GAINS": 1, "LIMIT_SPEED": 2, "RESTORE": 3}
+    acts = c["action"]
+    y = np.asarray([levels.get(a, 4) for a in acts], dtype=float)
+    ax.step(t, y, where="post", color="0.5", lw=0.8)
+    for d in dec:
+        ax.plot(d["t_s"] - t0, levels.get(d["action"], 4), "v", color=_ACTION_COLORS.get(d["action"], "tab:purple"),
+                ms=6)
+    ax.set_yticks(list(levels.values()), list(levels.keys()))
+    ax.set_ylim(-0.5, 3.5)
+    ax.set_xlim(t[0], t[-1] if len(t) > 1 and t[-1] > t[0] else t[0] + 1.0)
+    ax.set_xlabel(xlabel)
+    ax.set_title(f"{title}: policy decisions ({len(dec)} acting)")
+    save(fig, "decisions.png")
+    return files

@@ -1,0 +1,495 @@
+"""The companion-computer service: all asyncio wiring in one place.
+
+    MAVSDK link (telemetry samples) --+
+                                      +--> Pipeline.step(sample) --> Step
+    CAN reader (MPPT, BatteryInfo) ---+        |
+                                               +--> journal (every step, batched)
+                                               +--> ground: NAMED_VALUE_FLOAT, STATUSTEXT
+                                               +--> mode: monitor (report) | advise (report the
+                                                    action) | active (ParamWriter transaction)
+
+The pipeline is the pure core shared with log replay; this module only moves
+records between it and the world.  Every task the service starts is
+cancelled and awaited at the end; SIGINT / SIGTERM end it cleanly (with the
+saved originals restored when ``service.restore_on_exit``); under systemd it
+sends READY / WATCHDOG / STOPPING through ``$NOTIFY_SOCKET`` (sd_notify
+protocol, plain datagram socket, no extra dependency).
+"""
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, TextIO
+
+from flightsw.adapters.config import Bound, Settings, core_params
+from flightsw.adapters.journal import Journal
+from flightsw.adapters.param_writer import ParamWriter, TxnResult
+from flightsw.records import Action, Sample, Step, is_finite
+
+log = logging.getLogger("flightsw.service")
+
+
+# ---------------------------------------------------------------------------
+# systemd notify
+
+
+class SdNotify:
+    """sd_notify(3) over the ``NOTIFY_SOCKET`` datagram socket; a no-op outside systemd."""
+
+    def __init__(self, env: dict[str, str] | None = None):
+        env = os.environ if env is None else env
+        addr = env.get("NOTIFY_SOCKET", "")
+        self.addr: str | None = None
+        self.sock: socket.socket | None = None
+        if addr:
+            self.addr = "\0" + addr[1:] if addr.startswith("@") else addr  # abstract namespace
+            self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        usec = env.get("WATCHDOG_USEC", "")
+        pid = env.get("WATCHDOG_PID", "")
+        ok_pid = not pid or pid == str(os.getpid())
+        self.watchdog_s = int(usec) / 1e6 if usec.isdigit() and ok_pid else None
+
+    @property
+    def enabled(self) -> bool:
+        return self.sock is not None
+
+    def notify(self, msg: str) -> bool:
+        if self.sock is None:
+            return False
+        try:
+            self.sock.sendto(msg.encode(), self.addr)
+            return True
+        except OSError:
+            return False
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+
+# ---------------------------------------------------------------------------
+# pieces built from the settings
+
+
+def effective_bounds(settings: Settings, autopilot: str) -> dict[str, Bound]:
+    """The configured bounds narrowed by the autopilot's hard bounds (ParamMap), when available."""
+    out = dict(settings.bounds)
+    try:
+        from flightsw.control.autopilot_params import ParamMap
+        pm = ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4")
+    except Exception:
+        return out
+    for name, b in list(out.items()):
+        if name not in pm.names:
+            continue
+        s = pm.spec(name)
+        lo, hi = max(b.min, s.lo), min(b.max, s.hi)
+        if lo > hi:
+            raise ValueError(f"bounds.{name}: [{b.min}, {b.max}] does not overlap {autopilot}'s [{s.lo}, {s.hi}]")
+        out[name] = dataclasses.replace(b, min=lo, max=hi, max_step=min(b.max_step, s.max_step))
+    return out
+
+
+def relevant_params(settings: Settings, autopilot: str) -> list[str]:
+    """Parameter names the policy reads (the autopilot's map, else the configured bounds)."""
+    try:
+        from flightsw.control.autopilot_params import ParamMap
+        names = list(ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4").names)
+    except Exception:
+        px4 = autopilot != "ardupilot"
+        names = [n for n in settings.bounds if n.startswith("MPC_") == px4]
+    return names
+
+
+def build_pipeline(vehicle: Any, settings: Settings, autopilot: str) -> Any:
+    from flightsw.pipeline import Pipeline, PipelineConfig
+    cfg = PipelineConfig(estimator=core_params(settings, "estimator"), monitor=core_params(settings, "monitor"),
+                         policy=core_params(settings, "policy"),
+                         autopilot=autopilot if autopilot in ("px4", "ardupilot") else "px4")
+    return Pipeline(vehicle, cfg)
+
+
+def merge_can(sample: Sample, reader: Any, use_battery_info: bool = False) -> Sample:
+    """The sample with the CAN MPPT values (preferred over MAVLink's for PV) when fresh."""
+    if reader is None:
+        return sample
+    pv = reader.fresh_pv()
+    upd: dict[str, Any] = {}
+    if pv is not None and math.isfinite(pv.pv_current_a):
+        upd["pv_current_a"] = pv.pv_current_a
+        if math.isfinite(pv.array_voltage_v):
+            upd["pv_voltage_v"] = pv.array_voltage_v
+    if use_battery_info and sample.battery_voltage_v is None:
+        b = reader.fresh_battery()
+        if b is not None:
+            upd.update(battery_voltage_v=b.voltage_v, battery_current_a=b.current_a,
+                       battery_remaining_frac=b.remaining_frac)
+    return dataclasses.replace(sample, **upd) if upd else sample
+
+
+# ---------------------------------------------------------------------------
+# the service
+
+
+@dataclass
+class ServiceSummary:
+    steps: int = 0
+    decisions_acting: int = 0
+    transactions: int = 0
+    transactions_ok: int = 0
+    rollbacks: int = 0
+    restored: bool | None = None
+    max_upper_bound: float = 0.0
+    max_pnon: float = 0.0
+    first_t_s: float | None = None
+    last_t_s: float | None = None
+    latencies_ms: list[float] = field(default_factory=list)
+    steps_log: list[tuple[float, float, float, str, bool]] = field(default_factory=list)  # t, U, pnon, action, exec
+    events: list[str] = field(default_factory=list)
+    link_losses: int = 0
+    reboots: int = 0
+    writes: list[dict[str, float]] = field(default_factory=list)
+    error: str = ""
+
+
+def format_status(step: Step, mode: str, link_ok: bool, note: str = "") -> str:
+    s, e, m, d = step.sample, step.estimate, step.margin, step.decision
+    v = f"{s.battery_voltage_v:5.2f}V" if is_finite(s.battery_voltage_v) else "  -- V"
+    i = f"{s.battery_current_a:+6.2f}A" if is_finite(s.battery_current_a) else "  -- A"
+    spd = s.ground_speed_m_s
+    spd_s = f"{spd:4.1f}m/s" if spd is not None else " -- m/s"
+    ok = "ok" if m.ok else "!!"
+    return (f"t={s.t_s:7.1f}s {v} {i} {spd_s} Ipv={e.ipv_a:5.2f}±{e.ipv_std_a:4.2f}A Pnon={e.pnon:5.2f} "
+            f"U={m.upper_bound:5.3f}/eps={m.epsilon:g} {ok} act={d.action.value} mode={mode}"
+            f"{'' if link_ok else ' LINK-LOST'}{(' ' + note) if note else ''}")
+
+
+class Service:
+    """One run of the service; ``await Service(settings, vehicle).run()``."""
+
+    def __init__(self, settings: Settings, vehicle: Any, *, out: TextIO | None = None,
+                 pipeline_factory: Callable[[Any, Settings, str], Any] = build_pipeline,
+                 install_signal_handlers: bool = True, notify: SdNotify | None = None,
+                 on_step: Callable[[Step, int], None] | None = None):
+        self.settings = settings
+        self.vehicle = vehicle
+        self.mode = settings.service.mode
+        self.out = out if out is not None else sys.stdout
+        self.pipeline_factory = pipeline_factory
+        self.install_signal_handlers = install_signal_handlers
+        self.notify = notify if notify is not None else SdNotify()
+        self.on_step = on_step
+        self.summary = ServiceSummary()
+        self.stop_event = asyncio.Event()
+        self.link: Any = None
+        self.can: Any = None
+        self.journal: Journal | None = None
+        self.writer: ParamWriter | None = None
+        self.pipeline: Any = None
+        self._tasks: set[asyncio.Task] = set()
+        self._txn: asyncio.Task | None = None
+        self._last_txn_wall = -math.inf
+        self._last_action = Action.NONE
+        self._confirmed: dict[str, float] = {}
+        self._tty = hasattr(self.out, "isatty") and self.out.isatty()
+
+    # ------------------------------------------------------------------ helpers
+    def _spawn(self, coro, name: str) -> asyncio.Task:
+        t = asyncio.create_task(coro, name=name)
+        self._tasks.add(t)
+        t.add_done_callback(self._tasks.discard)
+        return t
+
+    def _print(self, line: str, *, status: bool = False) -> None:
+        try:
+            if status and self._tty:
+                self.out.write("\r\x1b[K" + line)
+            else:
+                if self._tty:
+                    self.out.write("\r\x1b[K")
+                self.out.write(line + "\n")
+            self.out.flush()
+        except (OSError, ValueError):
+            pass
+
+    async def say(self, text: str, severity: str = "info") -> None:
+        """STATUSTEXT to the ground + a terminal line + a journal event."""
+        self._print(f"[{severity}] {text}")
+        self.summary.events.append(text)
+        if self.journal is not None:
+            self.journal.event("say", text)
+        if self.link is not None and self.settings.service.ground_reports and self.link.connected:
+            try:
+                await self.link.send_statustext(f"flightsw: {text}", severity)
+            except Exception as exc:
+                log.debug("statustext: %s", exc)
+
+    def request_stop(self) -> None:
+        self.stop_event.set()
+
+    # ------------------------------------------------------------------ link events
+    def _on_link_event(self, kind: str, text: str) -> None:
+        if self.journal is not None:
+            self.journal.event(kind, text)
+        self.summary.events.append(f"{kind}: {text}")
+        self._print(f"[link] {kind}: {text}")
+        if kind in ("link_back", "reboot"):
+            self._spawn(self._after_link_event(kind), f"after-{kind}")
+
+    async def _after_link_event(self, kind: str) -> None:
+        await asyncio.sleep(0.2)
+        if self.writer is not None and self.writer.pending_rollback:
+            ok = await self.writer.recover()
+            self._print(f"[link] pending rollback {'completed' if ok else 'still pending'}")
+        await self._refresh_params()
+        if kind == "reboot" and self.writer is not None and self.writer.known_good:
+            # PX4 keeps parameters over a reboot; verify the known-good values are what it runs
+            diff = {n: v for n, v in self.writer.known_good.items()
+                    if n in self._confirmed and abs(self._confirmed[n] - v) > 1e-4 * max(1.0, abs(v))}
+            if diff:
+                await self.say(f"after reboot {len(diff)} parameter(s) differ from known-good: rewriting", "warning")
+                await self.writer.apply(diff)
+                await self._refresh_params()
+
+    async def _refresh_params(self) -> None:
+        if self.link is None or not self.link.connected:
+            return
+        names = relevant_params(self.settings, self.link.autopilot)
+        vals: dict[str, float] = {}
+        for n in names:
+            try:
+                vals[n] = await self.link.get_param(n)
+            except Exception as exc:
+                log.debug("param %s: %s", n, exc)
+        if vals:
+            self._confirmed.update(vals)
+            if self.pipeline is not None:
+                self.pipeline.note_params(dict(self._confirmed))
+
+    # ------------------------------------------------------------------ decisions
+    async def _execute(self, step: Step) -> None:
+        d = step.decision
+        assert self.writer is not None
+        res: TxnResult = await self.writer.apply(d.writes)
+        self.summary.transactions += 1
+        if res.ok:
+            self.summary.transactions_ok += 1
+            self._confirmed.update(res.applied)
+            self.summary.writes.append(dict(res.applied))
+            if self.pipeline is not None:
+                self.pipeline.note_params(dict(self._confirmed))
+            await self.say(f"{d.action.value}: {res.summary}")
+        else:
+            if res.rolled_back:
+                self.summary.rollbacks += 1
+            await self.say(f"{d.action.value} not applied: {res.summary}", "warning")
+            await self._refresh_params()
+
+    async def _handle_decision(self, step: Step) -> bool:
+        """Mode handling; returns True when a transaction was started."""
+        d = step.decision
+        changed = d.action != self._last_action
+        self._last_action = d.action
+        if not d.acts:
+            return False
+        self.summary.decisions_acting += 1
+        writes = " ".join(f"{w.name}={w.value:g}" for w in d.writes)
+        if self.mode == "monitor":
+            if changed:
+                await self.say(f"{d.action.value} would help: {d.reason}", "notice")
+            return False
+        if self.mode == "advise":
+            if changed:
+                await self.say(f"ADVISE {d.action.value} {writes}: {d.reason}", "notice")
+            return False
+        # active
+        if not d.writes:
+            return False
+        if self._txn is not None and not self._txn.done():
+            return False
+        if time.monotonic() - self._last_txn_wall < self.settings.service.min_write_interval_s:
+            return False
+        self._last_txn_wall = time.monotonic()
+        self._txn = self._spawn(self._execute(step), "retune")
+        return True
+
+    # ------------------------------------------------------------------ loops
+    async def _report_loop(self) -> None:
+        period = self.settings.service.ground_report_interval_s
+        while True:
+            await asyncio.sleep(period)
+            st = self._last_step
+            if st is None or self.link is None or not self.link.connected or not self.settings.service.ground_reports:
+                continue
+            try:
+                await self.link.send_named_value_float("P_non", st.estimate.pnon)
+                await self.link.send_named_value_float("U_bound", st.margin.upper_bound)
+                await self.link.send_named_value_float("I_PV", st.estimate.ipv_a)
+            except Exception as exc:
+                log.debug("named value: %s", exc)
+
+    async def _housekeeping_loop(self) -> None:
+        flush = self.settings.journal.flush_interval_s
+        status = self.settings.service.status_interval_s
+        wd = self.notify.watchdog_s
+        next_flush = next_status = next_wd = time.monotonic()
+        while True:
+            now = time.monotonic()
+            if now >= next_flush and self.journal is not None:
+                try:
+                    self.journal.flush()
+                except Exception as exc:  # a full disk must not stop the flight software
+                    log.error("journal flush failed: %s", exc)
+                next_flush = now + flush
+            if now >= next_status:
+                st = self._last_step
+                if st is not None and self.settings.service.status_line:
+                    line = format_status(st, self.mode, bool(self.link and self.link.connected))
+                    self._print(line, status=True)
+                    self.notify.notify(f"STATUS={line[:200]}")
+                next_status = now + status
+            if wd and now >= next_wd:
+                # ping only while samples flow: a stuck pipeline should be restarted by systemd
+                if self._last_step_wall and now - self._last_step_wall < max(wd, 5.0):
+                    self.notify.notify("WATCHDOG=1")
+                next_wd = now + wd / 2
+            await asyncio.sleep(0.05)
+
+    async def _sample_loop(self) -> None:
+        assert self.link is not None
+        while True:
+            item = await self.link.next_sample(1.0)
+            if item is None:
+                continue
+            sample, arrival_ns = item
+            try:
+                sample = merge_can(sample, self.can, self.settings.can.use_battery_info)
+                step = self.pipeline.step(sample)
+            except Exception as exc:  # bad data must never kill the loop
+                log.exception("pipeline step failed")
+                self.summary.error = repr(exc)
+                continue
+            executed = await self._handle_decision(step)
+            latency_ms = (time.perf_counter_ns() - arrival_ns) / 1e6
+            self._last_step = step
+            self._last_step_wall = time.monotonic()
+            sm = self.summary
+            sm.steps += 1
+            sm.latencies_ms.append(latency_ms)
+            sm.first_t_s = step.sample.t_s if sm.first_t_s is None else sm.first_t_s
+            sm.last_t_s = step.sample.t_s
+            u = step.margin.upper_bound
+            sm.max_upper_bound = max(sm.max_upper_bound, u) if math.isfinite(u) else sm.max_upper_bound
+            if math.isfinite(step.estimate.pnon):
+                sm.max_pnon = max(sm.max_pnon, step.estimate.pnon)
+            sm.steps_log.append((step.sample.t_s, u, step.estimate.pnon, step.decision.action.value, executed))
+            if self.journal is not None:
+                self.journal.record_step(step, mode=self.mode, executed=executed)
+            if self.on_step is not None:
+                self.on_step(step, arrival_ns)
+
+    # ------------------------------------------------------------------ run
+    async def run(self, *, duration_s: float | None = None) -> ServiceSummary:
+        from flightsw.adapters.mavsdk_link import MavsdkLink
+        s = self.settings
+        c = s.connection
+        self._last_step: Step | None = None
+        self._last_step_wall = 0.0
+        loop = asyncio.get_running_loop()
+        if self.install_signal_handlers:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.add_signal_handler(sig, self.request_stop)
+                except (NotImplementedError, RuntimeError):
+                    pass
+        self.journal = Journal(s.journal.path, synchronous=s.journal.synchronous)
+        self.journal.event("start", f"mode={self.mode} url={c.url} config={s.source}")
+        n_motors = c.n_motors or int(getattr(getattr(self.vehicle, "rotors", None), "count", 4) or 4)
+        self.link = MavsdkLink(c.url, autopilot=c.autopilot, system_wait_s=c.system_wait_s,
+                               telemetry_rate_hz=c.telemetry_rate_hz, param_timeout_s=c.param_timeout_s,
+                               command_timeout_s=c.command_timeout_s, max_concurrent_calls=c.max_concurrent_calls,
+                               executor_workers=c.executor_workers, heartbeat_timeout_s=c.heartbeat_timeout_s,
+                               main_battery_id=c.main_battery_id, pv_battery_id=c.pv_battery_id,
+                               pv_current_sign=c.pv_current_sign, n_motors=n_motors)
+        self.link.on_event(self._on_link_event)
+        try:
+            try:
+                await self.link.connect()
+            except Exception as exc:
+                self.summary.error = str(exc)
+                self._print(f"[error] {exc}")
+                self.link = None
+                return self.summary
+            self._print(f"[link] connected to {self.link.autopilot} on {c.url}"
+                        f"{' (streams not acknowledged: ' + '; '.join(self.link.stream_errors) + ')' if self.link.stream_errors else ''}")
+            if s.can.channel:
+                from flightsw.adapters.can_bus import CanPowerReader
+                self.can = CanPowerReader(s.can.channel, node_id=s.can.node_id, stale_s=s.can.stale_s)
+                await self.can.start()
+                self._print(f"[can] reading DroneCAN power frames on {s.can.channel}")
+            self.pipeline = self.pipeline_factory(self.vehicle, s, self.link.autopilot)
+            bounds = effective_bounds(s, self.link.autopilot)
+            self.writer = ParamWriter(self.link, self.journal, bounds, s.write, say=self.say,
+                                      rollback_wait_s=max(5.0, 2 * c.heartbeat_timeout_s + c.param_timeout_s))
+            await self._refresh_params()
+            self.notify.notify("READY=1")
+            await self.say(f"started in {self.mode} mode")
+            self._spawn(self._sample_loop(), "samples")
+            self._spawn(self._housekeeping_loop(), "housekeeping")
+            self._spawn(self._report_loop(), "ground-reports")
+            waiter = asyncio.ensure_future(self.stop_event.wait())
+            try:
+                await asyncio.wait([waiter], timeout=duration_s)
+            finally:
+                waiter.cancel()
+        finally:
+            await self._shutdown()
+        return self.summary
+
+    async def _shutdown(self) -> None:
+        self.notify.notify("STOPPING=1")
+        # 1: let a retune transaction in flight finish (it rolls back itself on failure)
+        if self._txn is not None and not self._txn.done():
+            try:
+                await asyncio.wait_for(asyncio.shield(self._txn), self.settings.connection.param_timeout_s * 4 + 5)
+            except (asyncio.TimeoutError, Exception):
+                pass
+        # 2: stop our loops
+        for t in list(self._tasks):
+            t.cancel()
+        await asyncio.gather(*list(self._tasks), return_exceptions=True)
+        self._tasks.clear()
+        # 3: originals back on the vehicle if configured
+        if (self.writer is not None and self.link is not None and self.settings.service.restore_on_exit
+                and self.journal is not None and self.journal.originals()):
+            try:
+                res = await asyncio.wait_for(self.writer.restore(), 30.0)
+                self.summary.restored = res.ok
+                self._print(f"[exit] restore: {res.reason} ({len(res.applied)} parameters)")
+            except Exception as exc:
+                self.summary.restored = False
+                self._print(f"[exit] restore failed: {exc}; run `flightsw restore` when the link is back")
+        if self.writer is not None:
+            self.summary.rollbacks = max(self.summary.rollbacks, self.writer.rollbacks)
+        if self.link is not None:
+            self.summary.link_losses = self.link.link_losses
+            self.summary.reboots = self.link.reboots
+        if self.can is not None:
+            await self.can.stop()
+        if self.link is not None:
+            await self.link.close()
+        if self.journal is not None:
+            self.journal.event("stop", f"steps={self.summary.steps}")
+            self.journal.close()
+        self.notify.close()
+        if self._tty:
+            self.out.write("\n")

@@ -1,0 +1,323 @@
+"""Tests of flightsw.estimation on seeded synthetic telemetry built from flightsw.physics.motor."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flightsw.estimation import EstimatorParams, PowerEstimator, STATE_NAMES
+from flightsw.estimation.motor_load import MotorLoadModel
+from flightsw.physics import motor as pm
+from flightsw.records import Estimate, Sample
+from flightsw.vehicle import load_vehicle
+
+VEH = load_vehicle("brunel-quadrotor")
+ISC = VEH.pv_isc_array_a
+
+
+def truth_at(t: float, *, cloud: bool = True) -> tuple[float, np.ndarray, float]:
+    """(I_PV [A], duty per motor, V_bus [V]) of a synthetic flight."""
+    ipv = 5.0 + 0.4 * math.sin(t / 10.0) - (2.0 if cloud and 40.0 < t < 60.0 else 0.0)
+    duty = np.clip(0.45 + 0.1 * np.sin(t / 3.0 + np.arange(VEH.rotors.count)), 0.0, 1.0)
+    return ipv, duty, 15.5 - 0.002 * t
+
+
+def stream(n: int = 2000, *, seed: int = 0, pv_sensor: bool = False, cloud: bool = True,
+           dt_s: float = 0.05, jitter_s: float = 0.02, esc: bool = False):
+    """Yield (Sample, true I_PV, true load current) with Eq. 8-16 at steady state."""
+    rng = np.random.default_rng(seed)
+    m = VEH.motor
+    t = 0.0
+    for _ in range(n):
+        t += dt_s + jitter_s * rng.random()
+        ipv, d, vb = truth_at(t, cloud=cloud)
+        w = pm.steady_rotor_speed_rad_s(m, d * vb)
+        ia = pm.armature_current_a(m, d * vb, w)
+        p_esc = pm.duty_power_w(d, vb, ia) / m.esc_efficiency
+        load = float(np.sum(p_esc)) / vb + VEH.avionics_power_w / vb
+        ib = float(pm.battery_current_a(load, ipv))
+        s = Sample(
+            t_s=t,
+            battery_voltage_v=vb + rng.normal(0, 0.05),
+            battery_current_a=ib + rng.normal(0, 0.1),
+            motor_duty=tuple(np.clip(d + rng.normal(0, 0.005, d.size), 0, 1)),
+            rotor_speed_rad_s=tuple(w + rng.normal(0, 5.0, d.size)),
+            pv_current_a=(ipv + rng.normal(0, 0.05)) if pv_sensor else None,
+            esc_current_a=tuple(p_esc / vb + rng.normal(0, 0.2, d.size)) if esc else None,
+        )
+        yield s, ipv, load
+
+
+def run(est: PowerEstimator, samples) -> list[tuple[Sample, Estimate, float, float]]:
+    return [(s, est.update(s), ipv, load) for s, ipv, load in samples]
+
+
+def assert_finite(e: Estimate) -> None:
+    for f in dataclasses.fields(e):
+        v = getattr(e, f.name)
+        if isinstance(v, float):
+            assert math.isfinite(v), (f.name, v)
+        if f.name.endswith("_bounds_a") or f.name.endswith("_bounds_w"):
+            assert all(math.isfinite(b) for b in v) and v[0] <= v[1], (f.name, v)
+    assert all(math.isfinite(c) for row in e.covariance for c in row)
+
+
+def rmse(a, b) -> float:
+    return float(np.sqrt(np.mean(np.square(np.asarray(a) - np.asarray(b)))))
+
+
+def test_converges_without_pv_sensor():
+    out = run(PowerEstimator(VEH), stream(2400, seed=1))
+    late = [o for o in out if o[0].t_s > 10.0]
+    e_ipv = rmse([o[1].ipv_a for o in late], [o[2] for o in late])
+    pc_true = [o[3] * o[1].bus_voltage_v for o in late]
+    e_pc = rmse([o[1].pc_w for o in late], pc_true)
+    assert e_ipv <= 0.05 * ISC, e_ipv
+    assert e_pc <= 0.05 * float(np.mean(pc_true)), e_pc
+    # P_non consistent with P_c / P_g
+    e = out[-1][1]
+    assert e.pnon == pytest.approx(e.pc_w / e.pg_w, rel=1e-9)
+
+
+def test_converges_from_wrong_prior():
+    # wrong and over-confident prior: 0 A with one-sigma 0.1 I_SC, truth ~5 A
+    est = PowerEstimator(VEH, EstimatorParams(prior_ipv_a=0.0, prior_ipv_std_frac_isc=0.1))
+    out = run(est, stream(400, seed=2, cloud=False))
+    assert abs(out[0][1].ipv_a - out[0][2]) > 1.0  # the prior really was wrong
+    after = [abs(o[1].ipv_a - o[2]) for o in out if o[0].t_s > 3.0]
+    assert max(after) < 0.1 * ISC
+
+
+def test_consistency_nees_nis_in_band():
+    from scipy.stats import chi2
+
+    est = PowerEstimator(VEH)
+    nees, nis = [], []
+    for s, ipv, load in stream(2000, seed=3, cloud=False):
+        e = est.update(s)
+        if s.t_s < 5.0:
+            continue
+        P = np.array(e.covariance)[:2, :2]
+        err = np.array([e.ipv_a - ipv, e.pc_w / e.bus_voltage_v - load])
+        nees.append(float(err @ np.linalg.solve(P, err)))
+        nis.append(chi2.cdf(est.last_nis, est.last_nis_dof))
+    nees = np.array(nees)
+    lo, hi = chi2.ppf([0.025, 0.975], 2)
+    assert np.mean((nees >= lo) & (nees <= hi)) > 0.8
+    nis = np.array(nis)
+    assert np.mean((nis >= 0.025) & (nis <= 0.975)) > 0.8
+
+
+def test_pv_sensor_fusion_lowers_variance():
+    no_pv = run(PowerEstimator(VEH), stream(600, seed=4, cloud=False))[-1][1]
+    with_pv = run(PowerEstimator(VEH), stream(600, seed=4, cloud=False, pv_sensor=True))
+    e = with_pv[-1][1]
+    assert e.ipv_std_a < 0.5 * no_pv.ipv_std_a
+    assert "pv_current_a" in e.inputs_used and "pv_current_a" not in no_pv.inputs_used
+    late = [o for o in with_pv if o[0].t_s > 10]
+    assert rmse([o[1].ipv_a for o in late], [o[2] for o in late]) < 0.1  # ~ the sensor's 0.05 A noise
+
+
+def test_bias_is_held_without_pv_sensor_and_learned_with_it():
+    """Observability: the battery-current bias is a consider state unless I_PV is measured."""
+    p0 = EstimatorParams().prior_bias_std_a ** 2
+    i_b = STATE_NAMES.index("ibat_bias_a")
+    e = run(PowerEstimator(VEH), stream(400, seed=5, cloud=False))[-1][1]
+    assert e.covariance[i_b][i_b] == pytest.approx(p0, rel=1e-6)
+    e = run(PowerEstimator(VEH), stream(400, seed=5, cloud=False, pv_sensor=True, esc=True))[-1][1]
+    assert e.covariance[i_b][i_b] < 0.5 * p0
+
+
+def test_nan_inf_inputs_are_dropped_and_counted():
+    est = PowerEstimator(VEH)
+    out = run(est, stream(100, seed=6))
+    last = out[-1][0]
+    bad = dataclasses.replace(last, t_s=last.t_s + 0.05, battery_current_a=float("nan"),
+                              battery_voltage_v=float("inf"),
+                              rotor_speed_rad_s=(float("nan"),) * VEH.rotors.count)
+    e = est.update(bad)
+    assert_finite(e)
+    assert "battery_current_a" not in e.inputs_used and "battery_voltage_v" not in e.inputs_used
+    assert "rotor_speed_rad_s" not in e.inputs_used and "motor_duty" in e.inputs_used
+    assert e.degraded and "battery_current_a bad" in e.degraded_reason
+    st_ = est.stats
+    assert st_["battery_current_a.bad"] == 1 and st_["rotor_speed_rad_s.bad"] == 1
+    assert st_["battery_voltage_v.bad"] == 1
+
+
+def test_duplicate_and_out_of_order_dropped():
+    est = PowerEstimator(VEH)
+    out = run(est, stream(50, seed=7))
+    s_last, e_last = out[-1][0], out[-1][1]
+    dup = est.update(dataclasses.replace(s_last, battery_current_a=50.0))
+    old = est.update(dataclasses.replace(out[10][0], battery_current_a=50.0))
+    nan_t = est.update(dataclasses.replace(s_last, t_s=float("nan")))
+    for e in (dup, old, nan_t):
+        assert e.t_s == e_last.t_s and e.ipv_a == e_last.ipv_a and e.degraded
+    assert "duplicate" in dup.degraded_reason and "out-of-order" in old.degraded_reason
+    s = est.stats
+    assert (s["duplicate"], s["out_of_order"], s["bad_time"]) == (1, 1, 1)
+    # the filter still works afterwards
+    e = est.update(dataclasses.replace(s_last, t_s=s_last.t_s + 0.05))
+    assert e.t_s == pytest.approx(s_last.t_s + 0.05)
+
+
+def test_covariance_grows_while_data_is_missing():
+    est = PowerEstimator(VEH)
+    out = run(est, stream(200, seed=8, cloud=False))
+    t0 = out[-1][0].t_s
+    stds = [out[-1][1].ipv_std_a]
+    for k in range(1, 30):
+        e = est.update(Sample(t_s=t0 + 0.5 * k))  # nothing reported
+        stds.append(e.ipv_std_a)
+        assert_finite(e)
+    assert all(b > a for a, b in zip(stds, stds[1:]))
+    expected = math.sqrt(stds[0] ** 2 + EstimatorParams().q_ipv_a2_s * 14.5)
+    assert stds[-1] == pytest.approx(expected, rel=0.05)  # grows as the random walk says
+    assert e.degraded and "battery_current_a stale" in e.degraded_reason
+    assert e.inputs_used == ()
+
+
+def test_gate_rejects_an_outlier():
+    est = PowerEstimator(VEH)
+    out = run(est, stream(200, seed=9, cloud=False))
+    s = out[-1][0]
+    before = out[-1][1]
+    e = est.update(dataclasses.replace(s, t_s=s.t_s + 0.05, battery_current_a=s.battery_current_a + 20.0))
+    assert abs(e.ipv_a - before.ipv_a) < 0.1
+    assert "battery_current_a" not in e.inputs_used
+    assert "outlier rejected: battery_current_a" in e.degraded_reason
+    assert est.stats["battery_current_a.rejected"] == 1
+
+
+def test_persistent_step_is_accepted_not_rejected_forever():
+    est = PowerEstimator(VEH)
+    out = run(est, stream(1300, seed=10))  # cloud step at t = 40 s and back at 60 s
+    errs = [abs(o[1].ipv_a - o[2]) for o in out if 42.0 < o[0].t_s < 58.0]
+    assert max(errs) < 0.1 * ISC
+    assert any("step accepted" in o[1].degraded_reason for o in out)
+
+
+def test_stuck_pv_sensor_detected_and_ignored():
+    p = EstimatorParams()
+    est = PowerEstimator(VEH, p)
+    res = []
+    for s, ipv, load in stream(600, seed=11, pv_sensor=True, cloud=False):
+        if s.t_s > 10.0:
+            s = dataclasses.replace(s, pv_current_a=3.0)  # frozen reading, truth ~5 A
+        res.append((s, est.update(s), ipv))
+    late = [r for r in res if r[0].t_s > 10.0 + p.stuck_window_s + 1.0]
+    assert all("pv_current_a stuck" in r[1].degraded_reason for r in late)
+    assert all("pv_current_a" not in r[1].inputs_used for r in late)
+    assert abs(late[-1][1].ipv_a - late[-1][2]) < 0.05 * ISC
+    assert est.stats["pv_current_a.stuck"] > 0
+
+
+def test_inputs_used_and_not_degraded_in_normal_flight():
+    e = run(PowerEstimator(VEH), stream(200, seed=12, cloud=False, esc=True))[-1][1]
+    assert not e.degraded and e.degraded_reason == ""
+    assert set(e.inputs_used) == {"battery_voltage_v", "battery_current_a", "rotor_speed_rad_s",
+                                  "motor_duty", "esc_current_a"}
+    assert e.state_names == STATE_NAMES and len(e.covariance) == 4
+
+
+def test_motor_input_lost_is_degraded():
+    est = PowerEstimator(VEH)
+    out = run(est, stream(100, seed=13))
+    s = out[-1][0]
+    e = None
+    for k in range(1, 60):
+        e = est.update(dataclasses.replace(s, t_s=s.t_s + 0.05 * k, motor_duty=None, rotor_speed_rad_s=None))
+    assert e is not None and e.degraded and "no motor load input" in e.degraded_reason
+    assert e.pc_std_w > out[-1][1].pc_std_w
+
+
+def test_bounds_are_physical_and_contain_mean():
+    est = PowerEstimator(VEH, EstimatorParams(prior_ipv_a=0.0))
+    for s, _, _ in stream(300, seed=14):
+        e = est.update(s)
+        lo, hi = e.ipv_bounds_a
+        assert 0.0 <= lo <= e.ipv_a <= hi <= max(ISC, 1.2 * VEH.solar_power_w / e.bus_voltage_v) + 1e-9
+        assert 0.0 <= e.pg_bounds_w[0] <= e.pg_w <= e.pg_bounds_w[1]
+        assert 0.0 <= e.pc_bounds_w[0] <= e.pc_w <= e.pc_bounds_w[1]
+        k = EstimatorParams().bounds_k_sigma
+        assert hi - lo <= 2 * k * e.ipv_std_a + 1e-9
+
+
+def test_reset_returns_to_prior():
+    est = PowerEstimator(VEH)
+    first = [est.update(s) for s, _, _ in stream(5, seed=15)]
+    run(est, stream(100, seed=16))
+    est.reset()
+    again = [est.update(s) for s, _, _ in stream(5, seed=15)]
+    assert again == first
+    assert est.stats["samples"] == 5
+
+
+def test_pnon_never_nan_at_night():
+    est = PowerEstimator(VEH, EstimatorParams(prior_ipv_a=0.0))
+    rng = np.random.default_rng(17)
+    i_m, _ = MotorLoadModel(VEH.motor, 4).current_a((0.45,) * 4, None, 15.0, 0.0, duty_std=0.0,
+                                                     omega_std=0.0, rel_std=0.0)
+    load = i_m + VEH.avionics_power_w / 15.0  # all of it from the battery: I_PV = 0
+    for k in range(200):
+        e = est.update(Sample(t_s=0.05 * k, battery_voltage_v=15.0, battery_current_a=load + rng.normal(0, 0.1),
+                              motor_duty=(0.45,) * 4))
+        assert_finite(e)
+    assert e.ipv_a < 0.3 and e.pnon <= EstimatorParams().pnon_max
+
+
+def test_motor_model_matches_physics():
+    m = VEH.motor
+    mm = MotorLoadModel(m, 1)
+    for d in (0.2, 0.5, 0.9):
+        va = d * 15.0
+        w = pm.steady_rotor_speed_rad_s(m, va)
+        assert mm.steady_speed_rad_s(va) == pytest.approx(w, rel=1e-9)
+        p_t, _, ia_t = mm.torque_route(w)
+        assert ia_t == pytest.approx(pm.prop_torque_nm(m, w) / m.kt_nm_a, rel=1e-9)
+        assert p_t == pytest.approx(pm.consumed_power_w(m, pm.prop_torque_nm(m, w), w), rel=1e-9)
+        p_pwm = pm.duty_power_w(d, 15.0, pm.armature_current_a(m, va, w))
+        i_m, var = mm.current_a((d,), (w,), 15.0, 0.0025, duty_std=0.005, omega_std=5.0, rel_std=0.0)
+        assert i_m == pytest.approx(p_pwm / (m.esc_efficiency * 15.0), rel=1e-6)
+        i_s, _ = mm.current_a((d,), None, 15.0, 0.0025, duty_std=0.005, omega_std=5.0, rel_std=0.0)
+        assert i_s == pytest.approx(i_m, rel=1e-6)
+        assert var > 0
+
+
+@pytest.mark.parametrize("field,value", [("q_ipv_a2_s", -1.0), ("gate_chi2", 0.0),
+                                         ("battery_current_std_a", float("nan")), ("prior_ipv_a", -2.0)])
+def test_params_reject_bad_values_by_name(field, value):
+    with pytest.raises(ValueError, match=field):
+        EstimatorParams(**{field: value})
+
+
+def test_constructor_rejects_wrong_types():
+    with pytest.raises(TypeError, match="vehicle"):
+        PowerEstimator("brunel-quadrotor")  # type: ignore[arg-type]
+
+
+_junk_float = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True),
+                        st.integers(-10**6, 10**6), st.just("12"), st.booleans())
+_junk_tuple = st.one_of(st.none(), st.lists(_junk_float, max_size=6).map(tuple), _junk_float)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.fixed_dictionaries({
+    "t_s": _junk_float, "battery_voltage_v": _junk_float, "battery_current_a": _junk_float,
+    "pv_current_a": _junk_float, "irradiance_w_m2": _junk_float, "motor_duty": _junk_tuple,
+    "rotor_speed_rad_s": _junk_tuple, "esc_current_a": _junk_tuple}), min_size=1, max_size=25))
+def test_garbage_never_gives_nan(rows):
+    est = PowerEstimator(VEH)
+    good = list(stream(20, seed=18))
+    for s, _, _ in good[:10]:
+        assert_finite(est.update(s))
+    for r in rows:
+        e = est.update(Sample(**r))  # type: ignore[arg-type]
+        assert_finite(e)
+    for s, _, _ in good[10:]:
+        assert_finite(est.update(s))
