@@ -41,7 +41,10 @@ NEES_BAND = tuple(chi2.ppf([0.025, 0.975], 2))
 
 def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: int):
     """Yield (vehicle, scenario) then (measured Sample, truth Sample) pairs from sim_hil."""
-    from sim_hil.samples import state_to_sample
+    try:
+        from sim_hil.samples import state_to_sample
+    except ImportError:  # S's converter not there yet: same-named fields
+        state_to_sample = _state_to_sample_fallback
     from sim_hil.scenario import load_scenario
     from sim_hil.simulation import Simulation
 
@@ -58,6 +61,11 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
         for _ in range(n):
             sim.step()
         yield state_to_sample(sim.measure(), source="sim"), state_to_sample(sim.truth(), source="truth")
+
+
+def _state_to_sample_fallback(state, source: str = "sim") -> Sample:
+    names = [f for f in Sample.__slots__ if f not in ("source",)]
+    return Sample(**{f: getattr(state, f, None) for f in names}, source=source)
 
 
 def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int = 0,
@@ -176,8 +184,12 @@ def main(argv: list[str] | None = None) -> int:
     if have_sim:
         for name in a.scenario or SCENARIOS:
             keep = kept if not kept else None
-            result["scenarios"][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
-                                              seed=a.seed, keep_samples=keep)
+            try:
+                result["scenarios"][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
+                                                  seed=a.seed, keep_samples=keep)
+            except Exception as exc:  # a missing scenario must not hide the others
+                result["scenarios"][name] = {"error": f"{type(exc).__name__}: {exc}"}
+                continue
             if vehicle is None:
                 vehicle = load_vehicle(result["scenarios"][name]["vehicle"])
     if not kept:
@@ -192,6 +204,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result, indent=2, default=float))
     else:
         for name, r in result["scenarios"].items():
+            if "error" in r:
+                print(f"{name:18s} ERROR {r['error']}")
+                continue
             print(f"{name:18s} I_PV RMSE {r['ipv_rmse_pct_isc']:5.2f} % Isc  P_c RMSE {r['pc_rmse_pct']:5.2f} %"
                   f"  NEES in band {r['nees_in_band_frac']:.2f}  NIS in band {r['nis_in_band_frac']:.2f}"
                   f"  converge {r['converge_s']:.2f} s  (pv sensor: {r['pv_sensor']})")

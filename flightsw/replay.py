@@ -19,6 +19,7 @@ import html
 import json
 import math
 import os
+import re
 import sys
 import time
 import traceback
@@ -243,6 +244,8 @@ def replay_log(path: str | os.PathLike, vehicle, config=None, *, options: Replay
 # ---------------------------------------------------------------------------
 # summary
 
+_NUMBERS = re.compile(r"[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+
 
 def _percentiles(values: Sequence[float], ps=(5, 25, 50, 75, 95, 99)) -> dict[str, float | None]:
     vals = sorted(v for v in values if v is not None and math.isfinite(v))
@@ -337,7 +340,10 @@ def summarize(res: ReplayResult, opts: ReplayOptions) -> dict[str, Any]:
     degraded_reasons: dict[str, int] = {}
     for deg, why in zip(c["degraded"], c["degraded_reason"]):
         if deg:
-            degraded_reasons[why or "unspecified"] = degraded_reasons.get(why or "unspecified", 0) + 1
+            # "a; b (1-sigma 3.01 A)" -> count "a" and "b (...)": the numbers differ every step
+            for part in (why or "unspecified").split(";"):
+                key = _NUMBERS.sub("#", part.strip()) or "unspecified"
+                degraded_reasons[key] = degraded_reasons.get(key, 0) + 1
     wall = res.wall_s
     duration = (t[-1] - t[0]) if n >= 2 else 0.0
     solve = [x for x in c["solve_ms"] if math.isfinite(x)]

@@ -326,7 +326,7 @@ class Autopilot:
     def update(self, t_s: float, dt: float, pos, vel, rpy, rates, on_ground: bool) -> list[float]:
         """One control step; returns rotor thrust commands [N]."""
         p = self.params.values
-        nrot = len(self._mix[0])
+        nrot = len(self._mix)
         # landed detection: on the ground and not climbing away
         if on_ground:
             self._ground_time += dt

@@ -10,7 +10,8 @@ Mapping from the state (see the conventions in ``flightsw.adapters.can_bus``):
 ``pv_current_a`` is the PV current into the bus and becomes the MPPT's
 ``output_current`` at ``battery_voltage_v`` (the bus); ``pv_voltage_v`` and
 ``pv_power_w`` are the array side (``input_voltage``, ``input_power``, and
-``input_current = pv_power_w / pv_voltage_v``).
+``input_current`` = ``pv_array_current_a`` when the state has it, else
+``pv_power_w / pv_voltage_v``).
 """
 from __future__ import annotations
 
@@ -62,7 +63,9 @@ class CanFeed:
         ppv = _get(state, "pv_power_w")
         if not math.isfinite(ppv) and math.isfinite(ipv) and math.isfinite(vbus):
             ppv = ipv * vbus
-        iarr = ppv / vpv if math.isfinite(ppv) and math.isfinite(vpv) and vpv > 0.1 else 0.0
+        iarr = _get(state, "pv_array_current_a")
+        if not math.isfinite(iarr):
+            iarr = ppv / vpv if math.isfinite(ppv) and math.isfinite(vpv) and vpv > 0.1 else 0.0
         out = self.encoder.mppt_stream(
             array_voltage_v=vpv, array_current_a=iarr, array_power_w=ppv, bus_voltage_v=vbus,
             pv_current_a=ipv, output_power_w=ipv * vbus if math.isfinite(ipv * vbus) else math.nan,

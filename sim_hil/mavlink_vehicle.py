@@ -83,14 +83,12 @@ PX4_AUTO_LAND = 6
 
 #: simulator mode name -> PX4 (main, sub) custom mode
 SIM_MODE_TO_PX4: dict[str, tuple[int, int]] = {
-    "takeoff": (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF),
-    "hold": (PX4_MAIN_AUTO, PX4_AUTO_LOITER),
-    "mission": (PX4_MAIN_AUTO, PX4_AUTO_MISSION),
-    "land": (PX4_MAIN_AUTO, PX4_AUTO_LAND),
-    "rtl": (PX4_MAIN_AUTO, PX4_AUTO_RTL),
-    "offboard": (PX4_MAIN_OFFBOARD, 0),
-    "posctl": (PX4_MAIN_POSCTL, 0),
-    "manual": (PX4_MAIN_MANUAL, 0),
+    "TAKEOFF": (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF),
+    "HOLD": (PX4_MAIN_AUTO, PX4_AUTO_LOITER),
+    "MISSION": (PX4_MAIN_AUTO, PX4_AUTO_MISSION),
+    "LAND": (PX4_MAIN_AUTO, PX4_AUTO_LAND),
+    "RTL": (PX4_MAIN_AUTO, PX4_AUTO_RTL),
+    "OFFBOARD": (PX4_MAIN_OFFBOARD, 0),
 }
 PX4_TO_SIM_MODE: dict[tuple[int, int], str] = {v: k for k, v in SIM_MODE_TO_PX4.items()}
 
@@ -169,8 +167,6 @@ SENSORS = (
     | m2.MAV_SYS_STATUS_AHRS | m2.MAV_SYS_STATUS_SENSOR_BATTERY | m2.MAV_SYS_STATUS_PREARM_CHECK
 )
 
-#: Default home (Brunel University London, Uxbridge), AMSL altitude [m].
-DEFAULT_HOME = (51.5327, -0.4729, 35.0)
 EARTH_RADIUS_M = 6378137.0
 
 UINT16_MAX = 65535
@@ -514,7 +510,7 @@ class MavlinkVehicle:
         tlog_path: write every sent and received message to this .tlog file.
         tlog_epoch_s: Unix time of sim t = 0 in the tlog (default: wall clock at start).
         rates_hz: overrides of :data:`DEFAULT_RATES_HZ` (0 disables a stream).
-        home: (lat_deg, lon_deg, alt_amsl_m) of the local NED origin.
+        home: (lat_deg, lon_deg, alt_amsl_m) of the local NED origin (default: the sim's ``home``).
         can_feed: optional :class:`sim_hil.can_feed.CanFeed`; ``send(state)`` at ``can_rate_hz``.
         can_rate_hz: PV/battery CAN frame rate [Hz of sim time] (DroneCAN MPPT practice: 1-10).
         step_hook: optional callable(vehicle) after every sim step (truth logging).
@@ -523,7 +519,7 @@ class MavlinkVehicle:
     def __init__(self, sim, address: str, *, speed: float = 1.0, lockstep: bool = False,
                  tlog_path=None, tlog_epoch_s: float | None = None,
                  rates_hz: dict[str, float] | None = None,
-                 home: tuple[float, float, float] = DEFAULT_HOME,
+                 home: tuple[float, float, float] | None = None,
                  can_feed=None, can_rate_hz: float = 5.0, step_hook: Callable[["MavlinkVehicle"], None] | None = None) -> None:
         if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
             raise ValueError(f"speed: must be a positive number, got {speed!r}")
@@ -538,7 +534,7 @@ class MavlinkVehicle:
         self.address = address
         self.speed = float(speed)
         self.lockstep = bool(lockstep)
-        self.home_lat_deg, self.home_lon_deg, self.home_alt_m = (float(h) for h in home)
+        self.home_lat_deg, self.home_lon_deg, self.home_alt_m = (float(h) for h in (home or sim.home))
         self.can_feed = can_feed
         if not (isinstance(can_rate_hz, (int, float)) and can_rate_hz > 0):
             raise ValueError(f"can_rate_hz: must be > 0, got {can_rate_hz!r}")
@@ -565,7 +561,6 @@ class MavlinkVehicle:
         self._cmd_cache: dict[tuple, tuple] = {}
         self._upload: _Upload | None = None
         self.missions: dict[int, list[RawMissionItem]] = {0: [], 1: [], 2: []}
-        self._mission_sim_seq: list[int] = []  # sim mission index -> MAVLink seq
         self.mission_current_seq = 0
         self._last_reported_current = -1
         self._reached_sent: set[int] = set()
@@ -612,18 +607,27 @@ class MavlinkVehicle:
             self._state_t = t
         return self._state
 
+    def _invalidate(self) -> None:
+        """Input changed the sim (arm, mode, param): rebuild the state on next use.
+
+        Safe for determinism: the sim draws its sensor noise once per step."""
+        self._state = None
+
     def _armed(self) -> bool:
-        return bool(self.sim.armed)
+        return bool(self.state().armed)
 
     def _mode(self) -> str:
-        return str(self.sim.mode)
+        return str(self.state().mode)
 
     def _landed_state(self) -> int:
-        st = str(getattr(self.sim, "landed_state", "") or "")
-        return {
-            "on_ground": m2.MAV_LANDED_STATE_ON_GROUND, "in_air": m2.MAV_LANDED_STATE_IN_AIR,
-            "takeoff": m2.MAV_LANDED_STATE_TAKEOFF, "landing": m2.MAV_LANDED_STATE_LANDING,
-        }.get(st, m2.MAV_LANDED_STATE_UNDEFINED)
+        s = self.state()
+        if s.landed:
+            return m2.MAV_LANDED_STATE_ON_GROUND
+        if s.mode == "TAKEOFF":
+            return m2.MAV_LANDED_STATE_TAKEOFF
+        if s.mode == "LAND":
+            return m2.MAV_LANDED_STATE_LANDING
+        return m2.MAV_LANDED_STATE_IN_AIR
 
     def _ned_to_global(self, n: float, e: float, d: float) -> tuple[int, int, float]:
         lat = self.home_lat_deg + math.degrees(n / EARTH_RADIUS_M)
@@ -661,39 +665,41 @@ class MavlinkVehicle:
 
     def _battery_main(self, s):
         v = _finite(s.battery_voltage_v)
-        i = _finite(s.battery_current_a)
-        rem = _finite(getattr(s, "battery_remaining_frac", None), -0.01)
-        consumed_ah = getattr(s, "battery_consumed_ah", None)
+        i = s.battery_current_a
+        rem = s.battery_remaining_frac
         charge = m2.MAV_BATTERY_CHARGE_STATE_OK
-        if i < 0:
+        if i is not None and i < 0:
             charge = m2.MAV_BATTERY_CHARGE_STATE_CHARGING
-        elif 0 <= rem < 0.07:
+        elif rem is not None and rem < 0.07:
             charge = m2.MAV_BATTERY_CHARGE_STATE_CRITICAL
-        elif 0 <= rem < 0.15:
+        elif rem is not None and rem < 0.15:
             charge = m2.MAV_BATTERY_CHARGE_STATE_LOW
+        consumed = s.battery_consumed_ah
         return m2.MAVLink_battery_status_message(
             0, m2.MAV_BATTERY_FUNCTION_ALL, m2.MAV_BATTERY_TYPE_LION, INT16_MAX, _cells_mv(v),
-            _clamp_int(i * 100.0, -32768, 32767, -1),
-            _clamp_int(consumed_ah * 1000.0, -1, 2**31 - 1, -1) if consumed_ah is not None else -1,
-            -1, _clamp_int(rem * 100.0, -1, 100, -1), 0, charge, [0, 0, 0, 0], 0, 0)
+            _clamp_int(i * 100.0, -32768, 32767, -1) if i is not None else -1,
+            _clamp_int(consumed * 1000.0, 0, 2**31 - 1, -1) if consumed is not None else -1,
+            -1, _clamp_int(rem * 100.0, 0, 100, -1) if rem is not None else -1, 0, charge, [0, 0, 0, 0], 0, 0)
 
     def _battery_pv(self, s):
-        v = _finite(getattr(s, "pv_voltage_v", None))
-        i = _finite(getattr(s, "pv_current_a", None))
+        """PV/MPPT as BATTERY_STATUS id 1: voltages[0] = array voltage, current = -I_PV (into the bus)."""
+        v = _finite(s.pv_voltage_v)
+        i = _finite(s.pv_current_a)
+        tc = getattr(s, "cell_temp_c", None)
+        temp = _clamp_int(tc * 100.0, -32767, 32766, INT16_MAX) if tc is not None else INT16_MAX
         charge = m2.MAV_BATTERY_CHARGE_STATE_CHARGING if i > 0 else m2.MAV_BATTERY_CHARGE_STATE_OK
-        # negative current = power INTO the bus (documented convention)
         return m2.MAVLink_battery_status_message(
-            1, m2.MAV_BATTERY_FUNCTION_UNKNOWN, m2.MAV_BATTERY_TYPE_UNKNOWN, INT16_MAX, _cells_mv(v),
+            1, m2.MAV_BATTERY_FUNCTION_UNKNOWN, m2.MAV_BATTERY_TYPE_UNKNOWN, temp, _cells_mv(v),
             _clamp_int(-i * 100.0, -32768, 32767, -1), -1, -1, -1, 0, charge, [0, 0, 0, 0], 0, 0)
 
     def _sys_status(self, s):
-        v = _finite(s.battery_voltage_v)
-        i = _finite(s.battery_current_a)
-        rem = _finite(getattr(s, "battery_remaining_frac", None), -0.01)
+        v, i, rem = s.battery_voltage_v, s.battery_current_a, s.battery_remaining_frac
         rx_err = self.stats["rx_bad_data"]
         return m2.MAVLink_sys_status_message(
-            SENSORS, SENSORS, SENSORS, 200, _clamp_int(v * 1000.0, 0, UINT16_MAX - 1, UINT16_MAX),
-            _clamp_int(i * 100.0, -32768, 32767, -1), _clamp_int(rem * 100.0, -1, 100, -1),
+            SENSORS, SENSORS, SENSORS, 200,
+            _clamp_int(v * 1000.0, 0, UINT16_MAX - 1, UINT16_MAX) if v is not None else UINT16_MAX,
+            _clamp_int(i * 100.0, -32768, 32767, -1) if i is not None else -1,
+            _clamp_int(rem * 100.0, 0, 100, -1) if rem is not None else -1,
             0, min(rx_err, UINT16_MAX), 0, 0, 0, 0)
 
     def _attitude(self, s):
@@ -773,7 +779,7 @@ class MavlinkVehicle:
         n = self._rotor_count()
         w = [_finite(x) for x in (getattr(s, "rotor_speed_rad_s", None) or ())]
         cur = [_finite(x) for x in (getattr(s, "esc_current_a", None) or ())]
-        v = _finite(s.battery_voltage_v)
+        v = _finite(getattr(s, "esc_voltage_v", None), _finite(s.battery_voltage_v))
         out = []
         for idx in self._esc_groups(n):
             rpm = [_clamp_int(x * 60.0 / (2 * math.pi), -2**31, 2**31 - 1, 0) for x in w[idx:idx + 4]]
@@ -789,12 +795,12 @@ class MavlinkVehicle:
             state = m2.MISSION_STATE_NO_MISSION
         elif self._mission_finished():
             state = m2.MISSION_STATE_COMPLETE
-        elif self._mode() == "mission":
+        elif self._mode() == "MISSION":
             state = m2.MISSION_STATE_ACTIVE
         else:
             state = m2.MISSION_STATE_NOT_STARTED if self.mission_current_seq == 0 else m2.MISSION_STATE_PAUSED
         return m2.MAVLink_mission_current_message(self.mission_current_seq, total, state,
-                                                  1 if self._mode() == "mission" else 0)
+                                                  1 if self._mode() == "MISSION" else 0)
 
     def _timesync_request(self):
         return m2.MAVLink_timesync_message(0, int(self.t_s * 1e9))
@@ -804,15 +810,41 @@ class MavlinkVehicle:
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011,
             0x53494D48494C0001)
 
+    #: streams -> VehicleState fields they need (a sensor dropout, None, silences the stream)
+    _NEEDS = {
+        "SYS_STATUS": (), "BATTERY_STATUS": ("battery_voltage_v",),
+        "ATTITUDE": ("attitude_rpy_rad",), "ATTITUDE_QUATERNION": ("attitude_rpy_rad",),
+        "LOCAL_POSITION_NED": ("position_ned_m", "velocity_ned_m_s"),
+        "GLOBAL_POSITION_INT": ("position_ned_m", "velocity_ned_m_s", "attitude_rpy_rad"),
+        "GPS_RAW_INT": ("position_ned_m", "velocity_ned_m_s"),
+        "SERVO_OUTPUT_RAW": ("motor_duty",), "ACTUATOR_OUTPUT_STATUS": ("motor_duty",),
+        "ESC_INFO": (), "ESC_STATUS": ("rotor_speed_rad_s",),
+    }
+
     def _build(self, name: str) -> list:
-        s = self.state() if name not in ("HEARTBEAT", "HOME_POSITION", "EXTENDED_SYS_STATE",
-                                         "MISSION_CURRENT", "TIMESYNC", "AUTOPILOT_VERSION") else None
         if name == "HEARTBEAT":
             return [self._heartbeat()]
+        if name == "HOME_POSITION":
+            return [self._home_position()]
+        if name == "EXTENDED_SYS_STATE":
+            return [self._extended_sys_state()]
+        if name == "MISSION_CURRENT":
+            return [self._mission_current()]
+        if name == "TIMESYNC":
+            return [self._timesync_request()]
+        if name == "AUTOPILOT_VERSION":
+            return [self._autopilot_version()]
+        s = self.state()
+        if any(getattr(s, f, None) is None for f in self._NEEDS[name]):
+            self.stats["tx_skipped_no_sensor"] += 1
+            return []
         if name == "SYS_STATUS":
             return [self._sys_status(s)]
         if name == "BATTERY_STATUS":
-            return [self._battery_main(s), self._battery_pv(s)]
+            out = [self._battery_main(s)]
+            if s.pv_current_a is not None:  # no PV monitor in the scenario: no id 1
+                out.append(self._battery_pv(s))
+            return out
         if name == "ATTITUDE":
             return [self._attitude(s)]
         if name == "ATTITUDE_QUATERNION":
@@ -823,10 +855,6 @@ class MavlinkVehicle:
             return [self._global_position(s)]
         if name == "GPS_RAW_INT":
             return [self._gps_raw(s)]
-        if name == "HOME_POSITION":
-            return [self._home_position()]
-        if name == "EXTENDED_SYS_STATE":
-            return [self._extended_sys_state()]
         if name == "SERVO_OUTPUT_RAW":
             return [self._servo_output_raw(s)]
         if name == "ACTUATOR_OUTPUT_STATUS":
@@ -835,12 +863,6 @@ class MavlinkVehicle:
             return self._esc_info(s)
         if name == "ESC_STATUS":
             return self._esc_status(s)
-        if name == "MISSION_CURRENT":
-            return [self._mission_current()]
-        if name == "TIMESYNC":
-            return [self._timesync_request()]
-        if name == "AUTOPILOT_VERSION":
-            return [self._autopilot_version()]
         raise KeyError(name)
 
     def emit(self, name: str) -> None:
@@ -1010,6 +1032,7 @@ class MavlinkVehicle:
             ok = bool(self.sim.set_param(name, value))
         except (ValueError, TypeError) as exc:  # out of range or wrong type: echo the old value
             log.info("PARAM_SET %s=%r refused: %s", name, value, exc)
+        self._invalidate()
         if not ok:
             self.stats["param_set_refused"] += 1
         self._send_param(name)  # echo: MAVSDK accepts only when value and type match
@@ -1044,6 +1067,7 @@ class MavlinkVehicle:
         except (ValueError, TypeError) as exc:
             log.info("command %d refused: %s", command, exc)
             result = m2.MAV_RESULT_DENIED
+        self._invalidate()
         self._cmd_cache[key] = (pkey, result, now)
         self.stats["cmd_" + _result_name(result)] += 1
         self._ack(command, result, src)
@@ -1056,15 +1080,9 @@ class MavlinkVehicle:
         if command == m2.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] >= 0.5:
                 return A if (self._armed() or sim.arm()) else D
-            forced = abs(p[1] - 21196.0) < 0.5
             if not self._armed():
                 return A
-            if sim.disarm():
-                return A
-            if forced and hasattr(sim, "kill"):
-                sim.kill()
-                return A
-            return D
+            return A if sim.disarm() else D  # in the air: refused, as PX4 does
         if command == m2.MAV_CMD_NAV_TAKEOFF:
             alt = None
             if math.isfinite(p[6]):  # param7: AMSL altitude (MAVSDK sends home + MIS_TAKEOFF_ALT)
@@ -1072,15 +1090,15 @@ class MavlinkVehicle:
                 alt = float(p[6]) if rel else float(p[6]) - self.home_alt_m
                 if alt <= 0.0:
                     alt = None  # below home: use MIS_TAKEOFF_ALT, as PX4 does
-            if self._mode() == "takeoff" and self._armed():
+            if self._mode() == "TAKEOFF" and self._armed():
                 return A
             return A if sim.takeoff(alt) else D
         if command == m2.MAV_CMD_NAV_LAND:
-            if self._mode() == "land":
+            if self._mode() == "LAND":
                 return A
             return A if sim.land() else D
         if command == m2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return A if sim.set_mode("rtl") else D
+            return A if (self._mode() == "RTL" or sim.return_to_launch()) else D
         if command == m2.MAV_CMD_DO_SET_MODE:
             return self._set_mode_px4(int(p[0]), int(_finite(p[1])), int(_finite(p[2])))
         if command == m2.MAV_CMD_MISSION_START:
@@ -1122,28 +1140,31 @@ class MavlinkVehicle:
         return U
 
     def _set_mode_px4(self, base: int, main: int, sub: int) -> int:
+        """DO_SET_MODE with a PX4 custom mode -> the sim's mode (idempotent)."""
+        A, D = m2.MAV_RESULT_ACCEPTED, m2.MAV_RESULT_DENIED
         if not base & m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return m2.MAV_RESULT_UNSUPPORTED
         if main == PX4_MAIN_AUTO and sub == 0:
             sub = PX4_AUTO_LOITER
         mode = PX4_TO_SIM_MODE.get((main, sub if main == PX4_MAIN_AUTO else 0))
         if mode is None:
-            return m2.MAV_RESULT_UNSUPPORTED
+            return m2.MAV_RESULT_UNSUPPORTED  # manual, acro, ... : the emulation has none
         if mode == self._mode():
-            return m2.MAV_RESULT_ACCEPTED
-        if mode == "offboard" and self.last_setpoint_t_s is None:
-            return m2.MAV_RESULT_DENIED  # PX4 needs a setpoint stream before OFFBOARD
-        if mode == "mission":
-            if not self.missions[0]:
-                return m2.MAV_RESULT_DENIED
-            return m2.MAV_RESULT_ACCEPTED if self.sim.start_mission() else m2.MAV_RESULT_DENIED
-        if mode == "takeoff":
-            return m2.MAV_RESULT_ACCEPTED if self.sim.takeoff(None) else m2.MAV_RESULT_DENIED
-        if mode == "land":
-            return m2.MAV_RESULT_ACCEPTED if self.sim.land() else m2.MAV_RESULT_DENIED
-        if mode == "hold":
-            return m2.MAV_RESULT_ACCEPTED if self.sim.hold() else m2.MAV_RESULT_DENIED
-        return m2.MAV_RESULT_ACCEPTED if self.sim.set_mode(mode) else m2.MAV_RESULT_DENIED
+            return A
+        sim = self.sim
+        if mode == "OFFBOARD" and self.last_setpoint_t_s is None:
+            return D  # PX4 needs a setpoint stream before OFFBOARD
+        if mode == "MISSION":
+            return A if (self.missions[0] and sim.start_mission()) else D
+        if mode == "TAKEOFF":
+            return A if sim.takeoff(None) else D
+        if mode == "LAND":
+            return A if sim.land() else D
+        if mode == "HOLD":
+            return A if sim.hold() else D
+        if mode == "RTL":
+            return A if sim.return_to_launch() else D
+        return A if sim.set_mode(mode) else D
 
     # ----- offboard
     def _on_set_position_target_local_ned(self, msg, src) -> None:
@@ -1165,7 +1186,12 @@ class MavlinkVehicle:
         if pos is None and vel is None:
             self.stats["setpoint_unsupported"] += 1  # acceleration / thrust-only setpoints
             return
-        self.sim.set_offboard_setpoint(position_ned_m=pos, velocity_ned_m_s=vel, yaw_rad=yaw)
+        try:
+            self.sim.set_offboard_setpoint(position_ned_m=pos, velocity_ned_m_s=vel, yaw_rad=yaw)
+        except ValueError as exc:
+            self.stats["setpoint_refused"] += 1
+            log.debug("setpoint refused: %s", exc)
+            return
         self.last_setpoint_t_s = self.t_s
 
     # ----- timesync
@@ -1175,7 +1201,7 @@ class MavlinkVehicle:
 
     # ----- mission protocol
     def _mission_finished(self) -> bool:
-        return bool(getattr(self.sim, "mission_finished", False))
+        return bool(self.missions[0]) and bool(self.state().mission_finished)
 
     def _on_mission_count(self, msg, src) -> None:
         mtype = getattr(msg, "mission_type", 0)
@@ -1284,36 +1310,45 @@ class MavlinkVehicle:
         if mission_type != 0:
             self.missions[mission_type] = list(items)
             return
-        sim_items, seqs = self._to_sim_items(items)
-        self.sim.set_mission(sim_items)
+        if items:
+            self.sim.set_mission(self._to_sim_items(items))
+        else:
+            self.sim.clear_mission()
         self.missions[0] = list(items)
-        self._mission_sim_seq = seqs
         self.mission_current_seq = 0
         self._last_reported_current = -1
         self._reached_sent = set()
+        self._invalidate()
         self.send(self._mission_current())
 
     def _to_sim_items(self, items: list[RawMissionItem]):
-        from sim_hil.simulation import MissionItem  # S's type; imported late (module cycle-free)
+        """MAVLink items -> the sim's MissionItem (lat/lon, altitude above home), one to one."""
+        from sim_hil.simulation import MissionItem
 
-        out, seqs = [], []
-        speed = None
+        out = []
         for it in items:
-            if it.command == m2.MAV_CMD_DO_CHANGE_SPEED:
-                if math.isfinite(it.param2) and it.param2 > 0:
-                    speed = float(it.param2)
-                continue
-            kind = {m2.MAV_CMD_NAV_TAKEOFF: "takeoff", m2.MAV_CMD_NAV_LAND: "land",
-                    m2.MAV_CMD_NAV_RETURN_TO_LAUNCH: "rtl", m2.MAV_CMD_NAV_LOITER_TIME: "loiter",
-                    m2.MAV_CMD_NAV_LOITER_UNLIM: "loiter"}.get(it.command, "waypoint")
-            pos = (0.0, 0.0, 0.0) if kind == "rtl" else self._item_local(it)
-            hold_s = float(it.param1) if it.command in (m2.MAV_CMD_NAV_WAYPOINT, m2.MAV_CMD_NAV_LOITER_TIME) else 0.0
+            lat = lon = rel = 0.0
+            if it.command in MISSION_NAV_COMMANDS and it.command != m2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                if it.frame == m2.MAV_FRAME_LOCAL_NED:  # x, y in 1e-4 m, z down
+                    lat_e7, lon_e7, _ = self._ned_to_global(it.x * 1e-4, it.y * 1e-4, 0.0)
+                    lat, lon, rel = lat_e7 * 1e-7, lon_e7 * 1e-7, -float(it.z)
+                else:
+                    lat, lon = it.x * 1e-7, it.y * 1e-7
+                    amsl = it.frame in (m2.MAV_FRAME_GLOBAL, m2.MAV_FRAME_GLOBAL_INT)
+                    rel = float(it.z) - self.home_alt_m if amsl else float(it.z)
+            speed = None
+            if it.command == m2.MAV_CMD_DO_CHANGE_SPEED and math.isfinite(it.param2) and it.param2 > 0:
+                speed = float(it.param2)
+            hold = float(it.param1) if it.command in (m2.MAV_CMD_NAV_WAYPOINT, m2.MAV_CMD_NAV_LOITER_TIME) else 0.0
             if it.command == m2.MAV_CMD_NAV_LOITER_UNLIM:
-                hold_s = math.inf
-            out.append(MissionItem(position_ned_m=pos, kind=kind, speed_m_s=speed,
-                                   hold_s=hold_s if math.isfinite(hold_s) or hold_s == math.inf else 0.0))
-            seqs.append(it.seq)
-        return out, seqs
+                hold = 1e9  # loiter until told otherwise
+            acc = float(it.param2) if it.command == m2.MAV_CMD_NAV_WAYPOINT and it.param2 > 0 else None
+            command = m2.MAV_CMD_NAV_WAYPOINT if it.command in (m2.MAV_CMD_NAV_LOITER_TIME,
+                                                                m2.MAV_CMD_NAV_LOITER_UNLIM) else it.command
+            out.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=rel, command=command,
+                                   speed_m_s=speed, acceptance_radius_m=acc,
+                                   hold_s=hold if math.isfinite(hold) and hold > 0 else 0.0, seq=it.seq))
+        return out
 
     def _mission_ack(self, src, result: int, mission_type: int) -> None:
         self.send(m2.MAVLink_mission_ack_message(src[0], src[1], result, mission_type))
@@ -1348,7 +1383,7 @@ class MavlinkVehicle:
         if any(t not in self.missions for t in types):
             self._mission_ack(src, m2.MAV_MISSION_UNSUPPORTED, mtype)
             return
-        if 0 in types and self._mode() == "mission":
+        if 0 in types and self._mode() == "MISSION":
             self.sim.hold()
         for t in types:
             self._commit_mission(t, [])
@@ -1358,33 +1393,27 @@ class MavlinkVehicle:
         self._set_mission_current(msg.seq)
 
     def _set_mission_current(self, seq: int) -> bool:
-        if not 0 <= seq < len(self.missions[0]):
+        if not 0 <= seq < len(self.missions[0]) or not self.sim.set_current_mission_item(seq):
             return False
-        if seq in self._mission_sim_seq and hasattr(self.sim, "set_mission_index"):
-            self.sim.set_mission_index(self._mission_sim_seq.index(seq))
         self.mission_current_seq = seq
         self._reached_sent = {s for s in self._reached_sent if s < seq}
+        self._last_reported_current = seq
+        self._invalidate()
         self.send(self._mission_current())
         return True
 
     def _track_mission(self) -> None:
-        """Follow the sim's mission progress: MISSION_CURRENT on change, MISSION_ITEM_REACHED."""
-        if not self._mission_sim_seq:
+        """Follow the sim's mission progress: MISSION_CURRENT on change, MISSION_ITEM_REACHED once per item."""
+        if not self.missions[0]:
             return
-        idx = int(getattr(self.sim, "mission_index", 0))
-        finished = self._mission_finished()
-        idx = max(0, min(idx, len(self._mission_sim_seq) - 1))
-        seq = self._mission_sim_seq[idx]
-        reached_upto = len(self._mission_sim_seq) if finished else idx
-        for k in range(reached_upto):
-            s = self._mission_sim_seq[k]
-            if s not in self._reached_sent:
-                self._reached_sent.add(s)
-                self.send(m2.MAVLink_mission_item_reached_message(s))
-        if finished:
-            seq = self.missions[0][-1].seq
-        if seq != self.mission_current_seq:
-            self.mission_current_seq = seq
+        s = self.state()
+        reached = int(s.mission_reached_seq)
+        for seq in range(reached + 1):
+            if seq not in self._reached_sent:
+                self._reached_sent.add(seq)
+                self.send(m2.MAVLink_mission_item_reached_message(seq))
+        # PX4 reports the last item as current once the mission is complete
+        self.mission_current_seq = len(self.missions[0]) - 1 if s.mission_finished else int(s.mission_current_seq)
         if self.mission_current_seq != self._last_reported_current:
             self._last_reported_current = self.mission_current_seq
             self.send(self._mission_current())

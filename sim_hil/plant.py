@@ -25,11 +25,11 @@ fast form against them:
 - Eq. (16): I_b = alpha I_a - I_PV on the bus: battery current = (motor ESC
   power + avionics - PV power into the bus) / V_bus, V_bus = OCV(SoC) - R I_b.
 - Eq. (18)-(20): the PV array is :func:`flightsw.physics.pv.array_model`
-  operated at its maximum power point by an MPPT (efficiency ``pv.mppt_efficiency``),
-  at plane-of-array irradiance (beam x cos(incidence) + diffuse) and cell
-  temperature; a derate makes the bus power at the vehicle's nominal
-  irradiance and 25 C equal the paper's P_g = eta G A_PV (eta is the overall
-  system efficiency, Section IV).  PV string loss scales the array current.
+  operated at its maximum power point by an MPPT, at plane-of-array
+  irradiance (beam x cos(incidence) + diffuse) and cell temperature; the
+  model's derate makes the power at 1000 W/m^2 and 25 C equal the paper's
+  P_g = eta G A_PV (eta is the overall system efficiency incl. the MPPT,
+  Section IV).  PV string loss scales the array current.
 - Eq. (6): mechanical power P_c = F_thrust . v + M_thrust . w (the paper's
   Section VIII P_c), reported with the electrical powers.
 
@@ -55,10 +55,7 @@ from flightsw.vehicle import GRAVITY_M_S2, Vehicle
 
 from sim_hil.battery import BatteryModel
 
-try:  # P's physics; the plant's own forms are checked against these in tests
-    from flightsw.physics import rigid_body as _rb
-except ImportError:  # pragma: no cover - during concurrent development
-    _rb = None
+from flightsw.physics import rigid_body as _rb
 
 
 @dataclass(frozen=True)
@@ -73,7 +70,7 @@ class PlantConfig:
     rotor_torque_sign: tuple[float, ...] = ()
     pv_incidence: str = "auto"  # "auto" (sphere: projected area, else flat top), "flat", "sphere", "none"
     pv_derate: float | None = None  # None: match eta G A_PV at nominal irradiance
-    initial_soc: float = 1.0
+    initial_soc: float = 0.6  # headroom so PV can charge (a full pack makes the MPPT curtail)
     ground_alt_m: float = 0.0  # ground below home [m], >= 0 (NED down of the ground)
     pv_update_s: float = 0.1  # MPPT update period
 
@@ -111,31 +108,29 @@ def rotor_layout(vehicle: Vehicle, cfg: PlantConfig) -> Layout:
             axes.append(a)
             pos.append((-l * a[0], -l * a[1], -l * a[2]))  # behind / below the CG on its own axis
         return Layout(pos, axes, [0.0] * n)
-    if _rb is not None:
-        p = _rb.rigid_body_params(vehicle)
-        return Layout(
-            [tuple(float(c) for c in r) for r in p.rotor_positions_m],
-            [tuple(float(c) for c in r) for r in p.rotor_axes],
-            [float(s) for s in p.rotor_torque_sign],
-        )
-    pos, axes, sign = [], [], []  # pragma: no cover - same rule as rigid_body_params
-    for i in range(n):
-        az = 2 * math.pi * i / n
-        t = math.radians(tilt[i])
-        pos.append((vehicle.rotors.arm_length_m * math.cos(az), vehicle.rotors.arm_length_m * math.sin(az), 0.0))
-        axes.append((math.sin(t), 0.0, -math.cos(t)))
-        sign.append(1.0 if i % 2 == 0 else -1.0)
-    return Layout(pos, axes, sign)
+    p = _rb.rigid_body_params(vehicle)
+    return Layout(
+        [tuple(float(c) for c in r) for r in p.rotor_positions_m],
+        [tuple(float(c) for c in r) for r in p.rotor_axes],
+        [float(s) for s in p.rotor_torque_sign],
+    )
 
 
 # --- PV --------------------------------------------------------------------------
 
 class PVSystem:
-    """PV array + MPPT: bus power from plane-of-array irradiance and cell temperature."""
+    """PV array + MPPT: bus power from plane-of-array irradiance and cell temperature.
+
+    :func:`flightsw.physics.pv.array_model` already folds the paper's overall
+    eta (MPPT included) into a current derate, so the MPP power is the power
+    into the bus.  MPP solutions are cached on (irradiance to 0.5 W/m^2, cell
+    temperature to 0.05 C): the solve costs milliseconds, the cache hit nothing.
+    """
 
     def __init__(self, vehicle: Vehicle, cfg: PlantConfig) -> None:
+        from flightsw.physics import pv as _pv
+
         self.vehicle = vehicle
-        self.mppt_eff = vehicle.pv.mppt_efficiency
         self.strings = vehicle.pv.strings_parallel
         self.strings_lost = 0
         mode = cfg.pv_incidence
@@ -144,54 +139,51 @@ class PVSystem:
         if mode not in ("flat", "sphere", "none"):
             raise ValueError(f"plant.pv_incidence: must be auto, flat, sphere or none, got {cfg.pv_incidence!r}")
         self.incidence_mode = mode
-        try:
-            from flightsw.physics import pv as _pv
-        except ImportError:  # pragma: no cover - P's module not there yet
-            _pv = None
         self._pv = _pv
-        self.model = _pv.array_model(vehicle) if _pv is not None else None
-        pg_nominal = vehicle.pv.efficiency * vehicle.irradiance_w_m2 * vehicle.pv.area_m2
-        if cfg.pv_derate is not None:
-            self.derate = float(cfg.pv_derate)
-        elif self.model is not None:
-            _, _, pmp = _pv.max_power_point(self.model, irradiance_w_m2=vehicle.irradiance_w_m2, cell_temp_c=25.0)
-            self.derate = min(1.0, pg_nominal / max(1e-9, float(pmp) * self.mppt_eff))
-        else:
-            self.derate = 1.0
-        self.pg_nominal_w = pg_nominal
+        self.model = _pv.array_model(vehicle)
+        self.extra_derate = 1.0 if cfg.pv_derate is None else float(cfg.pv_derate)
+        self.pg_nominal_w = vehicle.pv.efficiency * vehicle.irradiance_w_m2 * vehicle.pv.area_m2
+        self._cache: dict[tuple[int, int], tuple[float, float]] = {}
 
     def incidence(self, sun_el: float, sun_az: float, roll: float, pitch: float, yaw: float) -> tuple[float, float]:
-        """(beam factor, diffuse factor) for the panel attitude."""
+        """(beam factor, diffuse factor) for the panel attitude.
+
+        sphere: PV over the hull, seen by the sun as the projected disc pi r^2
+        whatever the attitude (Section VII: PV area = pi 1.25^2), so beam factor 1.
+        flat: a panel on the body's top face, cos(angle of incidence); diffuse
+        with the isotropic sky view factor (1 + cos tilt) / 2.
+        """
         if self.incidence_mode in ("sphere", "none"):
             return (1.0 if sun_el > 0 else 0.0), 1.0
-        if self._pv is not None and hasattr(self._pv, "incidence_factor"):
-            beam = float(self._pv.incidence_factor(sun_el, sun_az, roll, pitch, yaw))
-        else:  # panel normal = body -z in NED, sun unit vector from elevation/azimuth
-            nz = _body_up_ned(roll, pitch, yaw)
-            s = (math.cos(sun_el) * math.cos(sun_az), math.cos(sun_el) * math.sin(sun_az), -math.sin(sun_el))
-            beam = max(0.0, nz[0] * s[0] + nz[1] * s[1] + nz[2] * s[2])
+        nz = _body_up_ned(roll, pitch, yaw)
+        ce = math.cos(sun_el)
+        s = (ce * math.cos(sun_az), ce * math.sin(sun_az), -math.sin(sun_el))
+        beam = nz[0] * s[0] + nz[1] * s[1] + nz[2] * s[2]
+        beam = 0.0 if sun_el <= 0 else min(1.0, max(0.0, beam))
         tilt_cos = math.cos(roll) * math.cos(pitch)
         return beam, 0.5 * (1.0 + tilt_cos)
 
     def operate(self, poa_w_m2: float, cell_temp_c: float) -> tuple[float, float, float]:
         """(array voltage V, array current A, bus power W) at the MPP."""
         frac = (self.strings - self.strings_lost) / self.strings
-        g = max(0.0, poa_w_m2) * self.derate
+        g = max(0.0, poa_w_m2) * self.extra_derate
         if g <= 0.0 or frac <= 0.0:
             return 0.0, 0.0, 0.0
-        if self.model is None:  # pragma: no cover - linear stand-in until P's pv.py exists
-            p = self.vehicle.pv.efficiency * self.vehicle.pv.area_m2 * poa_w_m2 * frac / self.mppt_eff
-            v = self.vehicle.pv.cell_vmp_v * self.vehicle.pv.cells_series
-            return v, p / v, p * self.mppt_eff
-        vmp, imp, _ = self._pv.max_power_point(self.model, irradiance_w_m2=g, cell_temp_c=cell_temp_c)
-        imp = float(imp) * frac
-        vmp = float(vmp)
-        return vmp, imp, vmp * imp * self.mppt_eff
+        key = (int(round(g * 2.0)), int(round(cell_temp_c * 20.0)))
+        hit = self._cache.get(key)
+        if hit is None:
+            vmp, imp, _ = self._pv.max_power_point(self.model, irradiance_w_m2=key[0] / 2.0, cell_temp_c=key[1] / 20.0)
+            hit = (float(vmp), float(imp))
+            if len(self._cache) > 4096:
+                self._cache.clear()
+            self._cache[key] = hit
+        vmp, imp = hit
+        imp *= frac
+        return vmp, imp, vmp * imp
 
     def cell_temp_c(self, ambient_c: float, poa_w_m2: float, wind_m_s: float) -> float:
-        if self._pv is not None and hasattr(self._pv, "cell_temperature_c"):
-            return float(self._pv.cell_temperature_c(ambient_c, poa_w_m2, wind_m_s))
-        return ambient_c + poa_w_m2 / (25.0 + 6.84 * wind_m_s)  # pragma: no cover (Faiman-like)
+        """Faiman model of :func:`flightsw.physics.pv.cell_temperature_c` (inlined: floats)."""
+        return ambient_c + max(0.0, poa_w_m2) / (25.0 + 6.84 * max(0.0, wind_m_s))
 
 
 def _body_up_ned(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:

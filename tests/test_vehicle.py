@@ -64,7 +64,7 @@ BASE = shipped_vehicle_path("section7-sphere").read_text()
     ("strings_parallel = 8", "strings_parallel = 10", "pv.area_m2"),  # more cells than area
     ("cells_series = 36", "cells_series = 36.5", "pv.cells_series"),
     ("tilt_deg = [0.0, 90.0]", "tilt_deg = [0.0]", "rotors.tilt_deg"),
-    ("buoyancy_fraction = 1.0 ", "buoyancy_fraction = 0.0 ", "buoyancy_fraction"),  # rotors cannot lift
+    ("buoyancy_fraction = 1.0 ", "buoyancy_fraction = -0.1 ", "buoyancy_fraction"),
     ("inertia_kg_m2 = [2.76, 2.76, 2.76]", "inertia_kg_m2 = [2.76, 0.0, 2.76]", "inertia_kg_m2"),
     ("[battery]", "[battery]\nvoltage = 3", "battery.voltage: unknown key"),
     ("[battery]", "colour = 3\n[battery]", "colour: unknown key"),
@@ -75,6 +75,14 @@ def test_bad_files_name_the_key(tmp_path, old, new, key):
     with pytest.raises(VehicleError, match=key.replace("[", r"\[").replace(".", r"\.")) as exc:
         load_vehicle(p)
     assert str(p) in str(exc.value)
+
+
+def test_rotors_must_lift_what_buoyancy_does_not(tmp_path):
+    text = BASE.replace("buoyancy_fraction = 1.0 ", "buoyancy_fraction = 0.0 ", 1)
+    text = text.replace("thrust_constant_n_s2_rad2 = 6.0e-5", "thrust_constant_n_s2_rad2 = 1.0e-5", 1)
+    with pytest.raises(VehicleError, match="buoyancy_fraction: rotors give"):
+        load_vehicle(_write(tmp_path, text))
+    load_vehicle(_write(tmp_path, text.replace("buoyancy_fraction = 0.0 ", "buoyancy_fraction = 0.9 ")))
 
 
 def test_not_toml_and_missing_file(tmp_path):

@@ -55,6 +55,27 @@ SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4,
             "debug": 7}
 
 
+_mavsdk_log = logging.getLogger("mavsdk")
+_log_hooked = False
+
+
+def route_mavsdk_logs() -> None:
+    """Send MAVSDK's own log lines (coloured, on stdout by default) to the ``mavsdk`` logger."""
+    global _log_hooked
+    if _log_hooked:
+        return
+    import mavsdk
+
+    def cb(level, message, file, line) -> bool:
+        lv = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}.get(int(level), logging.INFO)
+        # MAVSDK's INFO chatter is DEBUG here; its warnings stay warnings (param retries...)
+        _mavsdk_log.log(logging.DEBUG if lv <= logging.INFO else lv, "%s", message)
+        return True
+
+    mavsdk.log_subscribe(cb)
+    _log_hooked = True
+
+
 class LinkError(RuntimeError):
     """The link cannot do what was asked (no autopilot, closed, call failed)."""
 
@@ -239,9 +260,12 @@ class MavsdkLink:
                 raise CallTimeout(f"{getattr(fn, '__name__', fn)}: no free call slot within {timeout_s:.1f} s") from None
         try:
             fut = self._pool.submit(fn, *args)
+            afut = asyncio.wrap_future(fut)
             try:
-                return await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(fut)), timeout_s)
+                return await asyncio.wait_for(asyncio.shield(afut), timeout_s)
             except asyncio.TimeoutError:
+                # the call goes on in its thread; fetch its late outcome so asyncio does not complain
+                afut.add_done_callback(lambda f: f.cancelled() or f.exception())
                 raise CallTimeout(f"{getattr(fn, '__name__', fn)} did not return within {timeout_s:.1f} s") from None
         finally:
             if bounded:
@@ -254,6 +278,7 @@ class MavsdkLink:
         from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+        route_mavsdk_logs()
         self._pool = _DaemonPool(self._workers)
         self._sem = asyncio.Semaphore(self._max_calls)
         self._queue = asyncio.Queue(maxsize=self._qsize)

@@ -47,7 +47,7 @@ import numpy as np
 
 from flightsw.ouq.problems import Input, InverseSpec, OUQProblem
 
-_REL_F_TOL = 1e-9     # relative tolerance on the threshold (closure for U, open set for L)
+_REL_F_TOL = 1e-11    # relative tolerance on the threshold (closure for U, open set for L)
 _IMPROVE_TOL = 1e-13  # coordinate ascent: smallest accepted improvement
 _NUDGE = 1e-12        # relative nudge of a closed-form root toward the failing side
 
@@ -475,18 +475,21 @@ def _optimize(problem: OUQProblem, sense: int, *, warm_start: Scenario | Mapping
     starts: list[Any] = []
     if warm_start is not None:
         starts.append(("warm", warm_start))
+    free = [j for j, v in enumerate(solver.vars) if v.free and v.inp.mean is not None]
     # {a, b} for every input first: it charges the worst corner, which coordinate moves from the
     # means cannot reach when the failure set is a small corner of the box
-    starts += [("extremes", None), ("means", None)]
-    free = [j for j, v in enumerate(solver.vars) if v.free and v.inp.mean is not None]
+    basic: list[Any] = [("extremes", None), ("means", None)]
     structured: list[Any] = []
     if len(free) <= 6:
         structured += [("subset", s) for r in range(1, len(free)) for s in itertools.combinations(free, r)]
     structured += [("radial", u) for u in (1e-9, 0.03, 0.1, 0.3)]
     if thorough:
-        starts += structured + [("random", i) for i in range(n_random)]
-    elif structured and rotate is not None:
-        starts.append(structured[rotate % len(structured)])   # anytime: one more start per call
+        starts += basic + structured + [("random", i) for i in range(n_random)]
+    elif warm_start is not None and rotate is not None:
+        cycle = basic + structured            # anytime: the warm start plus one start per call
+        starts.append(cycle[rotate % len(cycle)])
+    else:
+        starts += basic
     rng = np.random.default_rng(seed)
     tried = 0
     for kind, arg in starts:

@@ -52,6 +52,8 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 from scipy.special import lambertw
 
+from flightsw.physics.rigid_body import rotation_inertial_to_body
+
 __all__ = [
     "Q_E_C",
     "K_B_J_K",
@@ -466,8 +468,6 @@ def incidence_factor(sun_elevation_rad: Any, sun_azimuth_rad: Any, roll_rad: Any
     from north toward east.  0 when the sun is below the horizon or behind
     the panel.  Multiplies the irradiance seen by the cells.
     """
-    from flightsw.physics.rigid_body import rotation_inertial_to_body
-
     h = rotation_inertial_to_body(roll_rad, pitch_rad, yaw_rad)
     normal = -h[..., 2, :]  # H_B^I (0, 0, -1) = -(row 2 of H_I^B)
     el = np.asarray(sun_elevation_rad, dtype=float)

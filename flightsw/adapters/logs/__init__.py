@@ -54,6 +54,8 @@ def detect_format(path: str | os.PathLike) -> str:
     except UnicodeDecodeError:
         text = ""
     if text:
+        if text.lstrip().startswith("# truth-log"):
+            return "truth"  # sim_hil/truth_log.py's first line
         first = next((ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")), "")
         cols = [c.strip().lower() for c in first.split(",")]
         if "t_s" in cols or "time_s" in cols:

@@ -227,8 +227,12 @@ class TruthLogReader(CsvReader):
 
     format = "truth"
     prefix = "meas_"
+    #: the truth log has a row per simulation step; the service samples at 10 Hz
+    default_min_interval_s = 0.1
 
     def __init__(self, path, **kw) -> None:
+        if not kw.get("min_interval_s"):
+            kw["min_interval_s"] = self.default_min_interval_s
         super().__init__(path, **kw)
         self.report.clock = "simulation time (t_s column)"
         self.report.notes.append("truth log: values are the simulator's, not a flight's")

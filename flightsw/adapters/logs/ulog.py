@@ -179,9 +179,32 @@ class UlogReader(LogReader):
         s = merger.flush()
         if s is not None:
             yield s
-        rep.bytes_read = rep.file_size_bytes
-        if getattr(ulog, "file_corruption", False):
+        end, why = _message_walk_end(self.path)
+        rep.bytes_read = end
+        if why:
+            rep.stop_reason = why
+        elif getattr(ulog, "file_corruption", False):
             rep.stop_reason = "pyulog reported corruption; read up to the last intact message"
         else:
             rep.complete = True
         rep.stopped_at = f"timestamp {int(all_ts.max())} us"
+
+
+def _message_walk_end(path: str) -> tuple[int, str]:
+    """Walk the ULog message headers: (end of the last whole message, why it is not the file end or "")."""
+    import struct
+
+    with open(path, "rb") as fh:
+        data = fh.read()
+    size = len(data)
+    ofs = 16  # file header
+    unpack = struct.Struct("<HB").unpack_from
+    while ofs + 3 <= size:
+        msg_size, _ = unpack(data, ofs)
+        nxt = ofs + 3 + msg_size
+        if nxt > size:
+            return ofs, f"truncated message at byte {ofs} of {size} (file ends mid-message)"
+        ofs = nxt
+    if ofs < size:
+        return ofs, f"truncated message header at byte {ofs} of {size}"
+    return size, ""

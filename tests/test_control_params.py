@@ -1,0 +1,92 @@
+"""Force-PID <-> autopilot mapping and bounded writes (flightsw.control.autopilot_params)."""
+import math
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from flightsw.control.autopilot_params import (
+    ParamError, ParamMap, force_pid_to_px4, px4_to_force_pid,
+)
+
+# 0 or a physically meaningful gain (subnormal floats underflow in any cascade formula)
+gain = st.one_of(st.just(0.0), st.floats(min_value=1e-6, max_value=2000.0))
+kd_gain = st.floats(min_value=0.01, max_value=2000.0)
+mass = st.floats(min_value=0.2, max_value=100.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(gain, gain, kd_gain, mass, st.sampled_from(["px4", "ardupilot"]), st.sampled_from(["xy", "z"]))
+def test_round_trip(kp, ki, kd, m, autopilot, axis):
+    pm = ParamMap(autopilot)
+    params = pm.gains_to_params(kp, ki, kd, m, axis)
+    assert set(params) == set(pm.gain_names(axis))
+    kp2, ki2, kd2 = pm.params_to_gains(params, m, axis)
+    scale = max(kp, ki, kd, 1.0)
+    assert kp2 == pytest.approx(kp, rel=1e-9, abs=1e-9 * scale)
+    assert ki2 == pytest.approx(ki, rel=1e-9, abs=1e-9 * scale)
+    assert kd2 == pytest.approx(kd, rel=1e-12)
+
+
+def test_px4_mapping_matches_api_formulas():
+    m = 11.3
+    p = force_pid_to_px4(122.8, 10.8, 150.8, m)
+    vp, P, vi = p["MPC_XY_VEL_P_ACC"], p["MPC_XY_P"], p["MPC_XY_VEL_I_ACC"]
+    assert vp == pytest.approx(150.8 / m)
+    # forward relations of API.md: kP = m (VP P - VI), kI = m VI P, kD = m VP
+    assert m * (vp * P - vi) == pytest.approx(122.8)
+    assert m * vi * P == pytest.approx(10.8)
+    assert p["MPC_XY_VEL_D_ACC"] == 0.0
+    z = force_pid_to_px4(100, 0, 100, m, axis="z")
+    assert set(z) == {"MPC_Z_P", "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC", "MPC_Z_VEL_D_ACC"}
+    assert px4_to_force_pid(z, m, axis="z") == pytest.approx((100, 0, 100))
+
+
+def test_ardupilot_names_and_units():
+    ap = ParamMap("ardupilot")
+    assert ap.speed_params(5.0) == {"WPNAV_SPEED": 500.0}
+    assert ap.accel_params(1.5) == {"WPNAV_ACCEL": 150.0}
+    assert ap.speed_limit_m_s({"WPNAV_SPEED": 320.0}) == pytest.approx(3.2)
+    assert set(ap.gains_to_params(10, 1, 20, 5.0)) == {"PSC_POSXY_P", "PSC_VELXY_P", "PSC_VELXY_I", "PSC_VELXY_D"}
+    px4 = ParamMap("px4")
+    assert px4.speed_params(4.0) == {"MPC_XY_CRUISE": 4.0, "MPC_XY_VEL_MAX": 4.0}
+
+
+def test_bad_inputs_named():
+    pm = ParamMap("px4")
+    with pytest.raises(ParamError, match="MPC_XY_P"):
+        pm.clamp_write("MPC_XY_P", math.nan, 0.5)
+    with pytest.raises(ParamError, match="NOT_A_PARAM"):
+        pm.clamp_write("NOT_A_PARAM", 1.0)
+    with pytest.raises(ParamError, match="kd_f"):
+        force_pid_to_px4(1.0, 0.0, 0.0, 11.3)
+    with pytest.raises(ParamError, match="autopilot"):
+        ParamMap("inav")
+    with pytest.raises(ParamError, match="MPC_XY_CRUISE"):
+        pm.with_limits(bounds={"MPC_XY_CRUISE": (50.0, 60.0)})
+
+
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
+
+
+@st.composite
+def map_and_name(draw):
+    pm = ParamMap(draw(st.sampled_from(["px4", "ardupilot"])))
+    if draw(st.booleans()):
+        name = draw(st.sampled_from(pm.names))
+        lo, hi = pm.bounds(name)
+        a = draw(st.floats(min_value=lo, max_value=hi))
+        b = draw(st.floats(min_value=a, max_value=hi))
+        pm = pm.with_limits(bounds={name: (a, b)}, max_step={name: draw(st.floats(0.001, 100.0))})
+    return pm, draw(st.sampled_from(pm.names))
+
+
+@settings(max_examples=300, deadline=None)
+@given(map_and_name(), finite, st.one_of(st.none(), finite))
+def test_clamp_write_never_leaves_bounds(mn, target, previous):
+    pm, name = mn
+    lo, hi = pm.bounds(name)
+    w = pm.clamp_write(name, target, previous)
+    assert w.name == name
+    assert lo <= w.value <= hi
+    if previous is not None and lo <= previous <= hi:
+        assert abs(w.value - previous) <= pm.spec(name).max_step * (1 + 1e-12) + 1e-12
