@@ -41,6 +41,10 @@ class PipelineConfig:
         sample); between evaluations the last margin is carried forward, so the
         policy still sees one margin per sample.
     autopilot: parameter naming, "px4" or "ardupilot".
+    assume_writes_applied: treat each decision's writes as confirmed at once
+        (replay and advise mode, where nothing reads the values back); the live
+        active service leaves it False and calls :meth:`Pipeline.note_params`
+        with read-back values only.
     """
 
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
@@ -48,6 +52,7 @@ class PipelineConfig:
     policy: PolicyParams = field(default_factory=PolicyParams)
     autopilot: str = "px4"
     margin_period_s: float = 0.0
+    assume_writes_applied: bool = False
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOTS:
@@ -115,6 +120,8 @@ class Pipeline:
         estimate = self.estimator.update(sample)
         margin = self._margin_for(estimate, sample)
         decision = self.policy.decide(margin, estimate, sample, self._params)
+        if self.config.assume_writes_applied and decision.writes:
+            self.note_params({w.name: w.value for w in decision.writes})
         self.steps += 1
         return Step(sample=sample, estimate=estimate, margin=margin, decision=decision)
 

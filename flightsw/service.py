@@ -201,6 +201,7 @@ class Service:
         self._last_action = Action.NONE
         self._confirmed: dict[str, float] = {}
         self._tty = hasattr(self.out, "isatty") and self.out.isatty()
+        self.until_t_s: float | None = None
 
     # ------------------------------------------------------------------ helpers
     def _spawn(self, coro, name: str) -> asyncio.Task:
@@ -396,9 +397,14 @@ class Service:
                 self.journal.record_step(step, mode=self.mode, executed=executed)
             if self.on_step is not None:
                 self.on_step(step, arrival_ns)
+            if self.until_t_s is not None and step.sample.t_s >= self.until_t_s:
+                self.request_stop()
 
     # ------------------------------------------------------------------ run
-    async def run(self, *, duration_s: float | None = None) -> ServiceSummary:
+    async def run(self, *, duration_s: float | None = None, until_t_s: float | None = None) -> ServiceSummary:
+        """Run until SIGINT/SIGTERM, ``request_stop()``, ``duration_s`` of wall time or a
+        sample with vehicle time ``t_s >= until_t_s``."""
+        self.until_t_s = until_t_s
         from flightsw.adapters.mavsdk_link import MavsdkLink
         s = self.settings
         c = s.connection

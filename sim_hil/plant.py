@@ -19,7 +19,8 @@ fast form against them:
 - Eq. (8), (9), (12): J dw/dt = K_t I_a - b_p w - c w|w|, I_a = (v_a - K_e w)/R_a
   (inductance neglected as Eq. 12 allows: L_a/R_a is below a millisecond).
 - ESC: v_a = duty * V_bus; duty from the commanded rotor speed (steady-state
-  feed-forward of Eq. 13 plus a speed loop of bandwidth ``esc_bandwidth_rad_s``).
+  feed-forward of Eq. 13 plus a speed loop of bandwidth ``esc_bandwidth_rad_s``),
+  current-limited to ``esc_current_limit_a`` (|v_a - K_e w| <= I_max R_a).
   Bus current of an ESC = v_a I_a / (eta_esc V_bus) when driving, times eta_esc
   when regenerating (alpha = -1 of Eq. 16).
 - Eq. (16): I_b = alpha I_a - I_PV on the bus: battery current = (motor ESC
@@ -65,6 +66,7 @@ class PlantConfig:
     reversible_rotors: bool | None = None  # None: reversible (3D ESC) when buoyancy_fraction >= 0.9
     cg_below_cb_m: float = 0.0
     esc_bandwidth_rad_s: float = 25.0
+    esc_current_limit_a: float = 120.0  # ESC current limiting per motor [A]
     rotor_positions_m: tuple[tuple[float, float, float], ...] = ()
     rotor_axes: tuple[tuple[float, float, float], ...] = ()
     rotor_torque_sign: tuple[float, ...] = ()
@@ -259,6 +261,7 @@ class Plant:
         self.fmin = -self.fmax if self.reversible else 0.0
         # ESC speed loop gain [V per rad/s] for the closed-loop bandwidth
         self.k_esc = cfg.esc_bandwidth_rad_s * self.ra * self.jm / self.kt
+        self.v_ilim = cfg.esc_current_limit_a * self.ra
         self.battery = BatteryModel(v.battery, initial_soc=cfg.initial_soc)
         self.pv = PVSystem(v, cfg)
         self.avionics_w = v.avionics_power_w
@@ -291,6 +294,11 @@ class Plant:
             w = x[12 + i]
             q = self.bp * wc + self.cq * wc * abs(wc)
             v = self.ra * q / self.kt + self.ke * wc + self.k_esc * (wc - w)
+            emf = self.ke * w
+            if v > emf + self.v_ilim:  # ESC current limit: |v_a - K_e w| <= I_max R_a
+                v = emf + self.v_ilim
+            elif v < emf - self.v_ilim:
+                v = emf - self.v_ilim
             d = v / vbus if vbus > 1e-3 else 0.0
             self.duty[i] = lo if d < lo else (1.0 if d > 1.0 else d)
 

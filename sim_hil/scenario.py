@@ -404,7 +404,7 @@ def _parse(d: Mapping[str, Any], source: str, stem: str) -> Scenario:
     pk: dict[str, Any] = {}
     if "reversible_rotors" in p:
         pk["reversible_rotors"] = _bool(p, "reversible_rotors", "plant", None)
-    for k, lo in (("cg_below_cb_m", None), ("esc_bandwidth_rad_s", 0.1), ("ground_alt_m", 0.0), ("pv_update_s", 1e-3)):
+    for k, lo in (("cg_below_cb_m", None), ("esc_bandwidth_rad_s", 0.1), ("esc_current_limit_a", 1.0), ("ground_alt_m", 0.0), ("pv_update_s", 1e-3)):
         if k in p:
             pk[k] = _num(p, k, "plant", lo=lo)
     if "initial_soc" in p:

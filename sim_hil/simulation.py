@@ -226,8 +226,15 @@ class Simulation:
         self.steps += 1
         self.t_s = self.steps * dt
         self._draw_noise()
+        self._capture_stuck()
         for fn in self._listeners:
             fn(self)
+
+    def _capture_stuck(self) -> None:
+        """Freeze a stuck sensor at its measured value of the step its fault starts."""
+        for idx, f in enumerate(self.scenario.faults):
+            if f.kind == "sensor_stuck" and f.active(self.t_s) and idx not in self._stuck:
+                self._stuck[idx] = getattr(self.measure(), f.field)
 
     def run_until(self, t_s: float) -> None:
         while self.t_s < t_s - 1e-9:
@@ -427,9 +434,7 @@ class Simulation:
             if f.active(t):
                 if f.kind == "sensor_dropout":
                     ch[f.field] = None
-                else:  # stuck at the first value seen while active
-                    if idx not in self._stuck:
-                        self._stuck[idx] = ch.get(f.field, getattr(tr, f.field))
+                elif idx in self._stuck:  # captured in step() when the fault began
                     ch[f.field] = self._stuck[idx]
         # truth-only fields are not measured
         ch.update(pg_w=None, pnon_mech=None, pnon_elec=None, mech_power_w=None, wind_ned_m_s=None,

@@ -243,7 +243,7 @@ def test_bounds_are_physical_and_contain_mean():
         lo, hi = e.ipv_bounds_a
         assert 0.0 <= lo <= e.ipv_a <= hi <= max(ISC, 1.2 * VEH.solar_power_w / e.bus_voltage_v) + 1e-9
         assert 0.0 <= e.pg_bounds_w[0] <= e.pg_w <= e.pg_bounds_w[1]
-        assert 0.0 <= e.pc_bounds_w[0] <= e.pc_w <= e.pc_bounds_w[1]
+        assert e.pc_bounds_w[0] <= e.pc_w <= e.pc_bounds_w[1]
         k = EstimatorParams().bounds_k_sigma
         assert hi - lo <= 2 * k * e.ipv_std_a + 1e-9
 

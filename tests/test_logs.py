@@ -362,3 +362,38 @@ def test_find_logs(tmp_path):
     (tmp_path / "sub" / "b.csv").write_text("t_s,battery_voltage_v\n0,1\n")
     (tmp_path / "notes.txt").write_text("x")
     assert [p.name for p in find_logs(tmp_path)] == ["a.tlog", "b.csv"]
+
+
+# ---------------------------------------------------------------- a real sim_hil run through its MAVLink endpoint
+
+
+@pytest.fixture(scope="module")
+def sim_logs(tmp_path_factory):
+    from replay_fixtures import sim_flight_logs
+
+    return sim_flight_logs(tmp_path_factory.mktemp("sim"), duration_s=20.0)
+
+
+def test_sim_hil_tlog_matches_its_truth_log(sim_logs):
+    tlog, truth = sim_logs
+    r = open_log(tlog, motor_count=4)
+    out = list(r.samples())
+    rep = r.report
+    assert rep.complete and rep.autopilot == "px4"
+    assert 90 <= len(out) <= 101  # SYS_STATUS / BATTERY_STATUS at 5 Hz merge into one Sample per tick
+    for f in ("battery_voltage_v", "battery_current_a", "pv_current_a", "pv_voltage_v", "motor_duty",
+              "rotor_speed_rad_s", "attitude_rpy_rad", "velocity_ned_m_s"):
+        assert f in rep.fields_present, f
+    tr = list(open_log(truth, motor_count=4, min_interval_s=1e-9).samples())  # every simulation step
+    assert open_log(truth).format == "truth"
+    by_t = {round(s.t_s, 3): s for s in tr}
+    checked = 0
+    for s in out:
+        ref = by_t.get(round(s.t_s, 3))  # the endpoint stamps the tlog with simulation time
+        if ref is None:
+            continue
+        checked += 1
+        # the tlog carries the measured values (sensor noise, mV / cA quantization): close to the truth
+        assert s.battery_voltage_v == pytest.approx(ref.battery_voltage_v, abs=0.2)
+        assert s.pv_current_a == pytest.approx(ref.pv_current_a, abs=0.5)
+    assert checked >= len(out) - 2

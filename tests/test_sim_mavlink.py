@@ -35,12 +35,13 @@ class Client:
         self.parser = m2.MAVLink(None)
         self.parser.robust_parsing = True
         self.peer = None
-        self.received: list = []
+        self.inbox: list = []
 
     def close(self):
         self.sock.close()
 
     def pump(self, timeout_s: float = 0.05) -> list:
+        """Receive for up to ``timeout_s``; new messages also go to the inbox."""
         out = []
         deadline = time.monotonic() + timeout_s
         while True:
@@ -51,26 +52,34 @@ class Client:
                     break
                 continue
             self.peer = peer
-            for msg in self.parser.parse_buffer(data) or []:
-                out.append(msg)
+            out.extend(self.parser.parse_buffer(data) or [])
             if time.monotonic() >= deadline:
                 break
-        self.received.extend(out)
+        self.inbox.extend(out)
+        del self.inbox[:-5000]
         return out
 
     def wait(self, mtype: str, pred=lambda m: True, timeout_s: float = 5.0):
+        """First unconsumed message of ``mtype`` satisfying ``pred`` (consumes it)."""
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for msg in self.pump(0.02):
+        while True:
+            for k, msg in enumerate(self.inbox):
                 if msg.get_type() == mtype and pred(msg):
+                    del self.inbox[k]
                     return msg
-        raise TimeoutError(f"no {mtype} within {timeout_s} s")
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"no {mtype} within {timeout_s} s")
+            self.pump(0.02)
 
     def collect(self, seconds: float) -> list:
+        """Everything that arrives in the next ``seconds`` (the inbox is emptied first)."""
+        self.pump(0.0)
+        self.inbox.clear()
         out = []
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             out += self.pump(0.02)
+        self.inbox.clear()
         return out
 
     def send(self, msg):
@@ -143,7 +152,7 @@ def test_autopilot_version_home_and_unknown_commands(link):
     before = ep.vehicle.stats["rx_not_for_us"]
     c.send(m2.MAVLink_command_long_message(7, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
     assert wait_until(lambda: ep.vehicle.stats["rx_not_for_us"] > before, 3)
-    assert not ep.sim.armed
+    assert not ep.sim.truth().armed
 
 
 def test_duplicate_command_is_acked_from_cache_not_executed_twice(link):

@@ -222,7 +222,7 @@ class MavsdkLink:
         self._event_handlers: list[Callable[[str, str], None]] = []
         self._tel = _Telemetry()
         self._hb_local = 0.0
-        self._last_emit = 0.0
+        self._last_emit = -math.inf
         self._t0 = time.monotonic()
         self._param_types: dict[str, str] = {}
         self._mav = None
@@ -502,12 +502,14 @@ class MavsdkLink:
         )
 
     def _maybe_emit(self, arrival: int) -> None:
-        now = time.monotonic()
-        if now - self._last_emit < 0.95 / self.telemetry_rate_hz or self._queue is None:
+        # Rate in vehicle time: a simulator paced faster than real time still gets
+        # telemetry_rate_hz samples per simulated second (a reboot resets the clock).
+        vt = self.vehicle_time_s()
+        if (0.0 <= vt - self._last_emit < 0.95 / self.telemetry_rate_hz) or self._queue is None:
             return
         if not self._tel.battery:
             return  # nothing to estimate from yet
-        self._last_emit = now
+        self._last_emit = vt
         item = (self.current_sample(), arrival)
         if self._queue.full():
             self._queue.get_nowait()  # keep the freshest: a late sample is worth less than a current one

@@ -3,8 +3,8 @@
 For motor i with duty d_i, rotor speed w_i and bus voltage V (armature
 voltage v_a = d_i V, the PWM form of Section IV):
 
-* torque route (Eq. 8-9, quasi-steady, prop load b_p w + c w^2):
-      T_i = b_p w_i + c w_i^2,   I_ai = T_i / K_t
+* torque route (Eq. 8-9, prop load b_p w + c w|w|, dw/dt differenced):
+      T_i = J_m dw_i/dt + b_p w_i + c w_i |w_i|,   I_ai = T_i / K_t
 * electrical route (Eq. 12, inductance neglected):
       I_ai = (d_i V - K_e w_i) / R_a
 * steady route when no rotor speed is reported (Eq. 8 + 12 at equilibrium):
@@ -15,10 +15,9 @@ voltage v_a = d_i V, the PWM form of Section IV):
 The two routes are combined per motor by inverse variance; each variance
 comes from first-order propagation of the rotor-speed, duty and voltage noise
 (the electrical route is ill-conditioned in w: dI/dw = -K_e/R_a, so it only
-weighs in when the rotor speed is precise).  The quasi-steady torque route
-ignores J_m dw/dt (Eq. 8), so its variance grows with the observed rotor
-acceleration
-(``omega_rate``, differenced by the caller).
+weighs in when the rotor speed is precise); the torque route carries the
+noise of the differenced rotor acceleration through J_m.  All forms are odd
+in (d, w): reversible rotors (negative duty and speed) are handled.
 
 The arithmetic is the closed form of ``flightsw.physics.motor`` (same
 equations; tests check the two agree) in plain floats, because this runs
@@ -52,34 +51,36 @@ class MotorLoadModel:
         self.w_max = motor.max_speed_rad_s
 
     def steady_speed_rad_s(self, armature_voltage_v: float) -> float:
-        """Equilibrium rotor speed for armature voltage d V (Eq. 8 + 12) [rad/s]."""
-        if armature_voltage_v <= 0.0:
-            return 0.0
-        a = self.c
+        """Equilibrium rotor speed for armature voltage d V (Eq. 8 + 12) [rad/s], odd in d V."""
+        va = abs(armature_voltage_v)
         bb = self.b + self.kt * self.ke / self.r
-        cc = -self.kt * armature_voltage_v / self.r
-        if a <= 0.0:
-            return -cc / bb
-        return (-bb + math.sqrt(bb * bb - 4.0 * a * cc)) / (2.0 * a)
+        cc = self.kt * va / self.r
+        w = 2.0 * cc / (bb + math.sqrt(bb * bb + 4.0 * self.c * cc))  # cancellation-free root
+        return w if armature_voltage_v >= 0.0 else -w
 
-    def torque_route(self, w: float) -> tuple[float, float, float]:
-        """(P [W], dP/dw [W s/rad], I_a [A]) from the prop-load torque (Eq. 8-9, 15)."""
-        t = self.b * w + self.c * w * w
+    def torque_route(self, w: float, accel: float = 0.0) -> tuple[float, float, float]:
+        """(P [W], dP/dw [W s/rad], I_a [A]) from the rotor torque balance (Eq. 8-9, 15).
+
+        T = J dw/dt + b_p w + c w|w| (signed: reversible rotors), I_a = T / K_t.
+        """
+        t = self.j * accel + self.b * w + self.c * w * abs(w)
         ia = t / self.kt
         p = (self.r * ia + self.ke * w) * ia
-        dia = (self.b + 2.0 * self.c * w) / self.kt
+        dia = (self.b + 2.0 * self.c * abs(w)) / self.kt
         dp = (2.0 * self.r * ia + self.ke * w) * dia + self.ke * ia
         return p, dp, ia
 
     def current_a(self, duty: tuple[float, ...] | None, omega: tuple[float, ...] | None,
                   voltage_v: float, voltage_var_v2: float, *, duty_std: float,
                   omega_std: float, rel_std: float,
-                  omega_rate: tuple[float, ...] | None = None) -> tuple[float, float] | None:
+                  omega_rate: tuple[float, ...] | None = None,
+                  omega_rate_std: float = 0.0) -> tuple[float, float] | None:
         """Total motor bus current and its variance; None if not determined.
 
-        duty: per-motor duty in [0, 1] or None; omega: per-rotor |speed| [rad/s]
-        or None; voltage_v: bus voltage [V] with variance voltage_var_v2;
-        omega_rate: per-rotor dw/dt estimate [rad/s^2] (None = unknown).
+        duty: per-motor duty in [-1, 1] (negative = reversed) or None; omega:
+        per-rotor signed speed [rad/s] or None; voltage_v: bus voltage [V] with
+        variance voltage_var_v2; omega_rate: per-rotor dw/dt [rad/s^2] with
+        one-sigma omega_rate_std (None = quasi-steady, J dw/dt ignored).
         """
         if voltage_v <= 0.1:
             return None
@@ -90,31 +91,29 @@ class MotorLoadModel:
         var_tot = 0.0
         w2 = omega_std * omega_std
         d2 = duty_std * duty_std
+        eta = self.eta
         for i in range(self.n):
             if omega is not None:
                 w = omega[i]
-                p_m, dp_m, ia_m = self.torque_route(w)
+                acc = omega_rate[i] if omega_rate is not None else 0.0
+                p_m, dp_m, ia_m = self.torque_route(w, acc)
                 var_m = dp_m * dp_m * w2
-                # Unmodelled J dw/dt of Eq. (8): torque error J |dw/dt| -> power error.
-                if omega_rate is not None:
-                    dpe = (2.0 * self.r * ia_m + self.ke * w) * self.j * abs(omega_rate[i]) / self.kt
-                    var_m += dpe * dpe
+                # J dw/dt of Eq. (8): its noise (or its neglect) -> power error.
+                dpe = (2.0 * self.r * ia_m + self.ke * w) * self.j / self.kt
+                var_m += dpe * dpe * (omega_rate_std**2 if omega_rate is not None else 0.0)
                 if duty is not None:
                     d = duty[i]
                     va = d * voltage_v
                     ia_e = (va - self.ke * w) / self.r
-                    if ia_e > 0.0:
-                        p_e = va * ia_e
-                        dp_dd = voltage_v * ia_e + va * voltage_v / self.r
-                        dp_dw = -va * self.ke / self.r
-                        dp_dv = d * ia_e + va * d / self.r
-                        var_e = dp_dd * dp_dd * d2 + dp_dw * dp_dw * w2 + dp_dv * dp_dv * sig_v2
-                        wm = 1.0 / var_m if var_m > 0 else 1e12
-                        we = 1.0 / var_e if var_e > 0 else 1e12
-                        p_i = (p_m * wm + p_e * we) / (wm + we)
-                        var_i = 1.0 / (wm + we)
-                    else:
-                        p_i, var_i = p_m, var_m
+                    p_e = va * ia_e
+                    dp_dd = voltage_v * ia_e + va * voltage_v / self.r
+                    dp_dw = -va * self.ke / self.r
+                    dp_dv = d * ia_e + va * d / self.r
+                    var_e = dp_dd * dp_dd * d2 + dp_dw * dp_dw * w2 + dp_dv * dp_dv * sig_v2
+                    wm = 1.0 / var_m if var_m > 0 else 1e12
+                    we = 1.0 / var_e if var_e > 0 else 1e12
+                    p_i = (p_m * wm + p_e * we) / (wm + we)
+                    var_i = 1.0 / (wm + we)
                 else:
                     p_i, var_i = p_m, var_m
             else:
@@ -123,14 +122,18 @@ class MotorLoadModel:
                 w = self.steady_speed_rad_s(va)
                 p_i, dp_m, _ = self.torque_route(w)
                 # dw/d(va) at equilibrium, from the implicit quadratic.
-                dw_dva = (self.kt / self.r) / (2.0 * self.c * w + self.b + self.kt * self.ke / self.r)
+                dw_dva = (self.kt / self.r) / (2.0 * self.c * abs(w) + self.b + self.kt * self.ke / self.r)
                 sva2 = voltage_v * voltage_v * d2 + d * d * sig_v2
                 var_i = (dp_m * dw_dva) ** 2 * sva2
-            p_tot += p_i
-            var_tot += var_i
-        scale = 1.0 / (self.eta * voltage_v)
-        i_m = p_tot * scale
-        var = var_tot * scale * scale + (rel_std * i_m) ** 2
+            # ESC: bus power P / eta driving, P * eta regenerating (alpha = -1, Eq. 16).
+            if p_i >= 0.0:
+                p_tot += p_i / eta
+                var_tot += var_i / (eta * eta)
+            else:
+                p_tot += p_i * eta
+                var_tot += var_i * eta * eta
+        i_m = p_tot / voltage_v
+        var = var_tot / (voltage_v * voltage_v) + (rel_std * i_m) ** 2
         # Voltage uncertainty in the P -> I conversion.
         var += (i_m / voltage_v) ** 2 * sig_v2
         return i_m, var

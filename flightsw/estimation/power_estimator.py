@@ -45,7 +45,8 @@ Outputs (Section V): P_g = V I_PV, P_c = V I_L (Eq. 7: the sum of the motor
 powers plus avionics), P_non = P_c / P_g = I_L / I_PV, with first-order
 (delta-method) standard deviations using the bus-voltage variance, and OUQ
 bounds = mean +- k sigma intersected with the physical limits
-0 <= I_PV <= I_PV,max, 0 <= P_g <= I_PV,max V, 0 <= P_c <= stall power.
+0 <= I_PV <= I_PV,max, 0 <= P_g <= I_PV,max V, |P_c| <= stall power (P_c < 0:
+regeneration, alpha = -1 of Eq. 16).
 
 Robustness: non-finite / implausible inputs are dropped and counted; a
 sample with a duplicate or older timestamp is dropped and counted (the last
@@ -243,26 +244,28 @@ class PowerEstimator:
         if ib is not None:
             rows.append(("battery_current_a", ib, (-1.0, 1.0, 1.0, 0.0), p.battery_current_std_a**2))
 
-        duty = self._tuple("motor_duty", sample, -1e-6, 1.0 + 1e-6, t, reasons)
+        duty = self._tuple("motor_duty", sample, -1.0 - 1e-6, 1.0 + 1e-6, t, reasons)
         omega = self._tuple("rotor_speed_rad_s", sample, -self._w_lim, self._w_lim, t, reasons)
+        rate_std = 0.0
         if omega is not None:
-            omega = tuple(abs(w) for w in omega)
             rate = None
             if self._omega_prev is not None and 0.0 < t - self._omega_prev_t <= p.stale_timeout_s:
                 h = 1.0 / (t - self._omega_prev_t)
                 rate = tuple((a - b) * h for a, b in zip(omega, self._omega_prev))
+                rate_std = 1.4142135623730951 * p.rotor_speed_std_rad_s * h
             self._omega_prev = omega
             self._omega_prev_t = t
         else:
             rate = None
         if duty is not None:
-            duty = tuple(min(max(d_, 0.0), 1.0) for d_ in duty)
+            duty = tuple(min(max(d_, -1.0), 1.0) for d_ in duty)
         v_ok = st == OK or not ch["battery_voltage_v"].stale(t) and ch["battery_voltage_v"].seen
         mres = None
         if omega is not None or (duty is not None and v_ok):
             mres = self._motor.current_a(duty if v_ok else None, omega, v, self._v_var,
                                          duty_std=p.duty_std, omega_std=p.rotor_speed_std_rad_s,
-                                         rel_std=p.motor_model_rel_std, omega_rate=rate)
+                                         rel_std=p.motor_model_rel_std, omega_rate=rate,
+                                         omega_rate_std=rate_std)
         if mres is not None:
             i_m, var_m = mres
             s_ = x[SCALE]
@@ -364,7 +367,7 @@ class PowerEstimator:
             x, P = self._x, self._P
             xl, Pl = x.tolist(), P.tolist()
         c0 = min(max(xl[IPV], 0.0), self._ipv_max)
-        c1 = min(max(xl[LOAD], 0.0), self._load_max)
+        c1 = min(max(xl[LOAD], -self._load_max), self._load_max)  # < 0: regeneration
         c3 = min(max(xl[SCALE], 0.5), 1.5)
         if c0 != xl[IPV] or c1 != xl[LOAD] or c3 != xl[SCALE]:
             xl[IPV], xl[LOAD], xl[SCALE] = c0, c1, c3
@@ -461,7 +464,7 @@ class PowerEstimator:
         pg_max = ipv_max * v
         pg_b = (max(0.0, pg - k * sd_pg), min(pg_max, pg + k * sd_pg))
         pc_max = self._load_max * v
-        pc_b = (max(0.0, pc - k * sd_pc), min(pc_max, pc + k * sd_pc))
+        pc_b = (max(-pc_max, pc - k * sd_pc), min(pc_max, pc + k * sd_pc))
         if pg_b[0] > pg_b[1]:
             pg_b = (pg_max, pg_max)
         if sd_i > 0.1 * self._isc:

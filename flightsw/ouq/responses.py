@@ -256,9 +256,8 @@ def _pb_signs(r: Ranges) -> dict[str, int]:
 def _pb_solve(name: str, t: float, a: Mapping[str, Any]):
     drag = drag_power_w(a["v_m_s"], rho_kg_m3=a["rho_kg_m3"], cd=a["cd"], area_m2=a["area_m2"])
     acc = np.asarray(a.get("mass_kg", 0.0)) * a.get("accel_m_s2", 0.0) * np.asarray(a["v_m_s"])
-    pc = np.asarray(a["pc_other_w"]) + drag + acc
     if name == "pg_w":
-        return pc / t
+        return (np.asarray(a["pc_other_w"]) + drag + acc) / t
     if name == "pc_other_w":
         return t * np.asarray(a["pg_w"], dtype=float) - drag - acc
     return None
