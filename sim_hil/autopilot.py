@@ -32,9 +32,18 @@ F = m VP (P e - v) + m VI int(P e - v) = m(VP P - VI) e + m VI P int(e) - m VP d
     VP = k_D,F / m,  P = (k_P,F + sqrt(k_P,F^2 + 4 k_D,F k_I,F)) / (2 k_D,F),  VI = k_I,F / (m P)
 
 with P = MPC_XY_P (MPC_Z_P), VP = MPC_XY_VEL_P_ACC (MPC_Z_VEL_P_ACC), VI = MPC_XY_VEL_I_ACC
-(MPC_Z_VEL_I_ACC).  The identity holds while no limit is active (raise the
-MPC_*_VEL_MAX and MPC_ACC_* limits to reproduce the paper's unconstrained PID).
-:func:`force_pid_to_px4` / :func:`px4_to_force_pid` implement it.
+(MPC_Z_VEL_I_ACC), while no limit is active (raise the MPC_*_VEL_MAX and MPC_ACC_*
+limits to reproduce the paper's unconstrained PID).  :func:`force_pid_to_px4` /
+:func:`px4_to_force_pid` implement API.md's mapping.
+
+Caveat (measured in tests/test_sim_autopilot.py): with e = r - x and v = dx/dt the
+exact expansion of PX4's cascade for a reference change Delta r since the
+integrator started is
+    F = m (VP P + VI) e + m VI P int(e) - m VP v - m VI Delta r,
+so API.md's formula is exact when VI = 0 (k_I,F = 0, e.g. the paper's
+k_P = k_D = 100) and otherwise approximate: the velocity integrator adds
+m VI (e - Delta r) compared with a position-PID (about 12 N for Table 1's
+step gains, against a 123 N initial force).
 
 Modes: TAKEOFF, HOLD, MISSION, OFFBOARD, LAND, RTL; ``armed`` and ``landed`` are
 states.  Landed and in HOLD or LAND, the rotors idle.

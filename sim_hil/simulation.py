@@ -169,6 +169,8 @@ class Simulation:
         self._noise_keys = [k for k in MEASURED_FIELDS if scenario.sensors.noise.get(k, 0.0) > 0]
         self._noise = {}
         self._ref_origin = (0.0, 0.0, 0.0)
+        r0 = scenario.reference
+        self._follow_reference = r0.auto and not r0.waypoints and (r0.x.kind != "none" or r0.z.kind != "none")
         self._update_environment(force_pv=True)
         ref = scenario.reference
         if ref.waypoints:
@@ -215,7 +217,7 @@ class Simulation:
         t = self.t_s
         self._update_environment()
         self._apply_faults(t)
-        if self.scenario.reference.auto and self.autopilot.mode == "OFFBOARD" and not self.scenario.reference.waypoints:
+        if self._follow_reference and self.autopilot.mode == "OFFBOARD":
             self._apply_reference()
         pl, ap = self.plant, self.autopilot
         x = pl.x

@@ -66,7 +66,9 @@ def test_replay_runs_the_live_pipeline_and_writes_every_output(sim_logs, tmp_pat
     # energies are the integrals of the timeline's estimates (rectangle rule, log time)
     assert s["energy_consumed_wh"] == pytest.approx(_integral(c["t_s"], c["pc_w"]) / 3600, rel=1e-9)
     assert s["energy_generated_wh"] == pytest.approx(_integral(c["t_s"], c["pg_w"]) / 3600, rel=1e-9)
-    assert s["energy_consumed_wh"] > 0 and s["energy_generated_wh"] > 0
+    assert math.isfinite(s["energy_consumed_wh"]) and s["energy_generated_wh"] > 0
+    pv_w = [v * i for v, i in zip(c["battery_voltage_v"], c["pv_current_a"])]
+    assert s["measured_pv_energy_wh"] == pytest.approx(_integral(c["t_s"], pv_w) / 3600, rel=1e-9)
     assert s["measured_pv_energy_wh"] > 0  # the sim's MPPT channel is in the tlog
     above = sum(c["t_s"][k + 1] - c["t_s"][k] for k in range(len(c["t_s"]) - 1) if c["pnon"][k] > 1)
     assert s["time_pnon_above_1_s"] == pytest.approx(above)

@@ -57,19 +57,33 @@ def test_kp_kd_100_no_overshoot_and_pnon_at_most_one():
     assert alt[-1] == pytest.approx(6.0, abs=0.01)
 
 
-def test_cascade_force_is_the_paper_pid():
-    """With limits lifted, the commanded vertical force equals k_P e + k_I int(e) - k_D v."""
-    kp, ki, kd = 122.8, 10.8, 150.8
-    sim, rows = _run_step(None, t_end=6.0)
+def _force_residual(rows, dt, kp, ki, kd, extra):
     integ = 0.0
     worst = 0.0
-    for prev, r in zip(rows, rows[1:]):
-        e = -r.position_setpoint_ned_m[2] + r.position_ned_m[2]  # altitude error (up)
-        pid = kp * e + ki * integ - kd * (-r.velocity_ned_m_s[2])
-        f_up = -r.force_setpoint_ned_n[2]
-        worst = max(worst, abs(f_up - pid))
-        integ += e * sim.dt_s
-    assert worst < 0.02 * kp  # discretisation of the integral only
+    for prev, r in zip(rows, rows[1:]):  # the force of step r was computed from the state of prev
+        e = -r.position_setpoint_ned_m[2] + prev.position_ned_m[2]  # altitude error (up)
+        d_ref = 1.0 if prev.t_s > 1.0 - 1e-9 else 0.0  # the 1 m step at t = 1 s
+        pid = kp * e + ki * integ - kd * (-prev.velocity_ned_m_s[2]) + extra(e, d_ref)
+        worst = max(worst, abs(-r.force_setpoint_ned_n[2] - pid))
+        integ += e * dt
+    return worst
+
+
+def test_cascade_force_equals_paper_pid_when_ki_is_zero():
+    """k_I,F = 0: the PX4 cascade's vertical force is exactly k_P e - k_D v (API.md mapping)."""
+    sim, rows = _run_step((100.0, 0.0, 100.0), t_end=6.0)
+    assert _force_residual(rows, sim.dt_s, 100.0, 0.0, 100.0, lambda e, dr: 0.0) < 1e-6
+
+
+def test_cascade_force_with_integral_has_the_documented_extra_term():
+    """k_I,F > 0: F = m(VP P + VI) e + m VI P int(e) - m VP v - m VI (Delta r) (autopilot doc)."""
+    sim, rows = _run_step(None, t_end=6.0)
+    g = {k: sim.get_param(k) for k in ("MPC_Z_P", "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC")}
+    p, vp, vi = g["MPC_Z_P"], g["MPC_Z_VEL_P_ACC"], g["MPC_Z_VEL_I_ACC"]
+    exact = _force_residual(rows, sim.dt_s, M * (vp * p + vi), M * vi * p, M * vp, lambda e, dr: -M * vi * dr)
+    assert exact < 0.05  # integral discretisation only
+    api = _force_residual(rows, sim.dt_s, 122.8, 10.8, 150.8, lambda e, dr: 0.0)
+    assert api > 5.0  # API.md's PID form differs by m VI (e - Delta r)
 
 
 def test_param_change_takes_effect_at_next_step():
@@ -106,21 +120,21 @@ def test_arm_takeoff_hold_land_disarm():
 
 def test_mission_and_change_speed():
     sim = Simulation(SPHERE, scenario_from_dict({**CALM, "reference": {"auto": True, "start_alt_m": 5.0}}))
-    lat, lon, _ = sim.ned_to_global(60.0, 0.0, 0.0)
+    lat, lon, _ = sim.ned_to_global(150.0, 0.0, 0.0)
     sim.set_mission([MissionItem(lat, lon, 5.0)])
-    assert sim.global_to_ned(lat, lon, sim.home[2]) == pytest.approx((60.0, 0.0, 0.0), abs=1e-6)
+    assert sim.global_to_ned(lat, lon, sim.home[2]) == pytest.approx((150.0, 0.0, 0.0), abs=1e-6)
     assert sim.start_mission()
     assert sim.change_speed(1.5)
     sim.run_until(25.0)
     v = sim.truth().velocity_ned_m_s[0]
     assert v == pytest.approx(1.5, abs=0.05)
     assert sim.change_speed(2.5)
-    sim.run_until(35.0)
-    assert sim.truth().velocity_ned_m_s[0] == pytest.approx(2.5, abs=0.05)
-    sim.run_until(80.0)
+    sim.run_until(50.0)  # drag is taken up by the velocity integrator (VI = 0.4): slow
+    assert sim.truth().velocity_ned_m_s[0] == pytest.approx(2.5, abs=0.1)
+    sim.run_until(110.0)
     s = sim.truth()
     assert s.mission_finished and s.mode == "HOLD"
-    assert s.position_ned_m[0] == pytest.approx(60.0, abs=2.5)
+    assert s.position_ned_m[0] == pytest.approx(150.0, abs=2.5)
 
 
 def test_offboard_velocity_setpoint_and_speed_limit():

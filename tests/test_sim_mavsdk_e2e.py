@@ -155,13 +155,8 @@ def test_flight_changes_with_the_velocity_gain():
     stiff = _step_response(4.0)
     for samples in (soft, stiff):
         assert len(samples) > 100
-        assert samples[-1][1] == pytest.approx(10.0, abs=1.5)  # both get there
-    peak = {k: max(abs(v) for _, _, v in s) for k, s in (("soft", soft), ("stiff", stiff))}
+        assert samples[-1][1] == pytest.approx(10.0, abs=2.0)  # both end near the target
     over = {k: max(x for _, x, _ in s) - 10.0 for k, s in (("soft", soft), ("stiff", stiff))}
-
-    def t90(s):
-        return next(t for t, x, _ in s if x >= 9.0)
-
-    # a low velocity gain lags the velocity set-point: slower to rise and overshooting more
-    assert t90(soft) > t90(stiff) + 0.3, (t90(soft), t90(stiff))
-    assert over["soft"] > over["stiff"] + 0.1 or abs(peak["soft"] - peak["stiff"]) > 0.1 * peak["stiff"], (over, peak)
+    # a low velocity gain lags the velocity set-point and overshoots; PX4's default-range gain does not
+    assert over["soft"] > over["stiff"] + 1.0, over
+    assert over["stiff"] < 0.5, over

@@ -99,8 +99,11 @@ class MotorLoadModel:
                 p_m, dp_m, ia_m = self.torque_route(w, acc)
                 var_m = dp_m * dp_m * w2
                 # J dw/dt of Eq. (8): its noise (or its neglect) -> power error.
-                dpe = (2.0 * self.r * ia_m + self.ke * w) * self.j / self.kt
-                var_m += dpe * dpe * (omega_rate_std**2 if omega_rate is not None else 0.0)
+                # P is quadratic in I_a: keep the second-order term R sig_I^2 so a
+                # linearization at I_a ~ 0 (rotor reversal) does not look exact.
+                sig_ia = self.j / self.kt * (omega_rate_std if omega_rate is not None else 0.0)
+                dpe = (2.0 * self.r * abs(ia_m) + self.ke * abs(w)) * sig_ia
+                var_m += dpe * dpe + 2.0 * (self.r * sig_ia * sig_ia) ** 2
                 if duty is not None:
                     d = duty[i]
                     va = d * voltage_v

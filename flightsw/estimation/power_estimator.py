@@ -111,6 +111,7 @@ class PowerEstimator:
         self._load_max = self._n * self._v_hi / m.resistance_ohm + vehicle.avionics_power_w / max(
             self._v_nom - self._v_span, 1.0)
         self._w_lim = 2.0 * m.max_speed_rad_s
+        self._b_load = np.array([0.0, 1.0, 0.0, 0.0])
         self._q = np.array([p.q_ipv_a2_s, p.q_load_a2_s, p.q_bias_a2_s, p.q_scale_1_s])
         self._q_held = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, 0.0])
         self._q_scale_only = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, p.q_scale_1_s])
@@ -137,6 +138,7 @@ class PowerEstimator:
         self._v_var = (0.5 * self._v_span) ** 2
         self._v_t = -math.inf
         self._omega_prev: tuple[float, ...] | None = None
+        self._i_m_prev: float | None = None
         self._omega_prev_t = -math.inf
         self._last: Estimate | None = None
         self.last_nis = 0.0
@@ -269,9 +271,20 @@ class PowerEstimator:
         if mres is not None:
             i_m, var_m = mres
             s_ = x[SCALE]
+            # Input-driven prediction of the load (B u term of filterpy's predict):
+            # the load moves with the modelled motor current, so rotor transients
+            # are predicted rather than gated away as outliers.
+            if self._i_m_prev is not None and dt > 0.0:
+                du = i_m - self._i_m_prev
+                x = x + self._b_load * (s_ * du)
+                P = P.copy() if P is self._P else P
+                P[LOAD, LOAD] += (p.motor_model_rel_std * du) ** 2 + var_m
+            self._i_m_prev = i_m
             rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m), s_ * s_ * var_m + var_av))
-        elif self._n > 0 and self._counts["samples"] > 1:
-            reasons.append("no motor load input")
+        else:
+            self._i_m_prev = None
+            if self._n > 0 and self._counts["samples"] > 1:
+                reasons.append("no motor load input")
 
         esc = self._tuple("esc_current_a", sample, -p.max_current_a, p.max_current_a, t, reasons)
         if esc is not None:
