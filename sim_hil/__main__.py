@@ -74,18 +74,14 @@ def build(args):
 
         can_feed = CanFeed(args.can)
         closers.append(can_feed.close)
-    step_hook = None
     if args.truth_log:
         from sim_hil.truth_log import TruthLogWriter
 
         writer = TruthLogWriter(args.truth_log)
         closers.append(writer.close)
-
-        def step_hook(mv, _w=writer):
-            _w.write(mv.sim.truth())
-
+        sim.add_listener(writer)  # one truth row per sim step
     mv = MavlinkVehicle(sim, args.udp, speed=args.speed, lockstep=args.lockstep, tlog_path=args.tlog,
-                        can_feed=can_feed, step_hook=step_hook)
+                        can_feed=can_feed)
     return mv, closers
 
 
