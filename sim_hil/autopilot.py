@@ -24,26 +24,12 @@ every step, so a parameter change acts at the next step):
    the Section VII sphere) applies F directly in body axes; a vehicle with both
    force and moment authority gets the full wrench with a level attitude.
 
-Mapping to the paper's force-PID gains (API.md; mass m includes added mass).
-With a position step and no velocity feed-forward, v = de/dt and
-F = m VP (P e - v) + m VI int(P e - v) = m(VP P - VI) e + m VI P int(e) - m VP de/dt, so
-
-    k_P,F = m (VP P - VI),   k_I,F = m VI P,   k_D,F = m VP       (VD = 0)
-    VP = k_D,F / m,  P = (k_P,F + sqrt(k_P,F^2 + 4 k_D,F k_I,F)) / (2 k_D,F),  VI = k_I,F / (m P)
-
-with P = MPC_XY_P (MPC_Z_P), VP = MPC_XY_VEL_P_ACC (MPC_Z_VEL_P_ACC), VI = MPC_XY_VEL_I_ACC
-(MPC_Z_VEL_I_ACC), while no limit is active (raise the MPC_*_VEL_MAX and MPC_ACC_*
-limits to reproduce the paper's unconstrained PID).  :func:`force_pid_to_px4` /
-:func:`px4_to_force_pid` implement API.md's mapping.
-
-Caveat (measured in tests/test_sim_autopilot.py): with e = r - x and v = dx/dt the
-exact expansion of PX4's cascade for a reference change Delta r since the
-integrator started is
-    F = m (VP P + VI) e + m VI P int(e) - m VP v - m VI Delta r,
-so API.md's formula is exact when VI = 0 (k_I,F = 0, e.g. the paper's
-k_P = k_D = 100) and otherwise approximate: the velocity integrator adds
-m VI (e - Delta r) compared with a position-PID (about 12 N for Table 1's
-step gains, against a 123 N initial force).
+Mapping to the paper's force-PID gains: :mod:`flightsw.control.autopilot_params`
+(``force_pid_to_px4`` / ``px4_to_force_pid``, re-exported here).  With no limit
+active (raise the MPC_*_VEL_MAX and MPC_ACC_* limits to reproduce the paper's
+unconstrained PID), k_P,F = m (VP P + VI), k_I,F = m VI P, k_D,F = m VP, up to the
+constant -m VI Delta r a reference step leaves in the velocity integrator
+(measured in tests/test_sim_autopilot.py).
 
 Modes: TAKEOFF, HOLD, MISSION, OFFBOARD, LAND, RTL; ``armed`` and ``landed`` are
 states.  Landed and in HOLD or LAND, the rotors idle.
@@ -55,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightsw.control.autopilot_params import force_pid_to_px4, px4_to_force_pid  # noqa: F401 (re-export)
 from sim_hil.params import ParamStore
 
 MODES = ("HOLD", "TAKEOFF", "MISSION", "OFFBOARD", "LAND", "RTL")
@@ -65,26 +52,6 @@ MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_CHANGE_SPEED = 178
-
-
-def force_pid_to_px4(kp_f: float, ki_f: float, kd_f: float, mass_kg: float, axis: str = "xy") -> dict[str, float]:
-    """PX4 cascade gains equal to the paper's force PID (see module doc); VD = 0."""
-    if kd_f <= 0 or mass_kg <= 0:
-        raise ValueError(f"kd_f and mass_kg must be > 0, got kd_f={kd_f!r}, mass_kg={mass_kg!r}")
-    if kp_f < 0 or ki_f < 0:
-        raise ValueError(f"kp_f and ki_f must be >= 0, got {kp_f!r}, {ki_f!r}")
-    vp = kd_f / mass_kg
-    p = (kp_f + math.sqrt(kp_f * kp_f + 4.0 * kd_f * ki_f)) / (2.0 * kd_f)
-    vi = ki_f / (mass_kg * p) if p > 0 else 0.0
-    pre = {"xy": "MPC_XY", "z": "MPC_Z"}[axis]
-    return {f"{pre}_P": p, f"{pre}_VEL_P_ACC": vp, f"{pre}_VEL_I_ACC": vi, f"{pre}_VEL_D_ACC": 0.0}
-
-
-def px4_to_force_pid(params: dict[str, float], mass_kg: float, axis: str = "xy") -> tuple[float, float, float]:
-    """(k_P,F, k_I,F, k_D,F) of the PX4 cascade gains in ``params``."""
-    pre = {"xy": "MPC_XY", "z": "MPC_Z"}[axis]
-    p, vp, vi = params[f"{pre}_P"], params[f"{pre}_VEL_P_ACC"], params[f"{pre}_VEL_I_ACC"]
-    return mass_kg * (vp * p - vi), mass_kg * vi * p, mass_kg * vp
 
 
 @dataclass(frozen=True)

@@ -19,15 +19,21 @@ Protocol coverage:
     COMMAND_LONG / COMMAND_INT with COMMAND_ACK (duplicates answered from a
     cache, never executed twice); mission protocol (upload, download, clear,
     set current, MISSION_CURRENT, MISSION_ITEM_REACHED); offboard through
-    SET_POSITION_TARGET_LOCAL_NED; TIMESYNC.
+    SET_POSITION_TARGET_LOCAL_NED (OFFBOARD refused until a setpoint arrived;
+    PX4's offboard-loss failsafe: no setpoint for COM_OF_LOSS_T wall seconds ->
+    HOLD); TIMESYNC (answers requests, sends its own at 1 Hz).
 
-Battery convention: BATTERY_STATUS ``id`` 0 is the main battery (current
-positive = discharging, MAVLink's convention).  ``id`` 1 is the PV array /
-MPPT seen as a second "battery": ``voltages[0]`` is the PV voltage and
-``current_battery`` is MINUS the PV current into the bus, i.e. negative while
-the array charges the bus; ``battery_remaining`` = -1 (not a store),
-``battery_function`` = MAV_BATTERY_FUNCTION_UNKNOWN, ``charge_state`` =
-MAV_BATTERY_CHARGE_STATE_CHARGING while it delivers current.
+Battery convention: BATTERY_STATUS ``id`` 0 is the main battery (bus voltage,
+current positive = discharging, MAVLink's convention; ``battery_remaining`` from
+the state of charge).  ``id`` 1 is the PV array / MPPT seen as a second
+"battery" (PX4's second battery instance, BAT2): ``current_battery`` is MINUS the
+MPPT output current into the bus (Eq. 16's I_PV, the state's ``pv_current_a``),
+so it is negative while the array charges the bus; ``voltages[0]`` is the
+array-side PV voltage (``pv_voltage_v``), ``temperature`` the cell temperature,
+``battery_remaining`` = -1 (not a store), ``battery_function`` =
+MAV_BATTERY_FUNCTION_UNKNOWN, ``charge_state`` = CHARGING while it delivers
+current.  Without a PV sensor in the scenario (``pv_current_a`` None) id 1 is
+not sent.  Voltages over 65.534 V spill into ``voltages[1]`` as the spec says.
 
 Robustness: every datagram or stream chunk goes through pymavlink's parser in
 robust mode; bad bytes, unknown ids, messages for other systems and
@@ -565,6 +571,7 @@ class MavlinkVehicle:
         self._last_reported_current = -1
         self._reached_sent: set[int] = set()
         self.last_setpoint_t_s: float | None = None
+        self._last_setpoint_wall: float | None = None
         self._esc_counter = 0
         self._wall0 = None
         self._sim0 = None
@@ -888,7 +895,9 @@ class MavlinkVehicle:
                 st.next_t_s = t + st.interval_s
             if st.name == "HEARTBEAT":
                 self._last_hb_wall = time.monotonic()
-        if time.monotonic() - self._last_hb_wall > 1.0:  # keep MAVSDK's link alive in wall time
+        # paced runs slower than real time: keep MAVSDK's link alive in wall time (not in
+        # lockstep, whose output must depend on sim time only)
+        if not self.lockstep and time.monotonic() - self._last_hb_wall > 1.0:
             self.emit("HEARTBEAT")
             self._last_hb_wall = time.monotonic()
 
@@ -967,8 +976,7 @@ class MavlinkVehicle:
             self.tlog.write(self.t_s, bytes(msg.get_msgbuf()))
         tsys = getattr(msg, "target_system", None)
         tcomp = getattr(msg, "target_component", None)
-        if (tsys is not None and tsys not in (0, SYSTEM_ID)) or (
-                tcomp is not None and tcomp not in (0, COMPONENT_ID) and mtype != "SET_POSITION_TARGET_LOCAL_NED"):
+        if (tsys is not None and tsys not in (0, SYSTEM_ID)) or (tcomp is not None and tcomp not in (0, COMPONENT_ID)):
             self.stats["rx_not_for_us"] += 1
             return 0
         handler = self._handlers.get(mtype)
@@ -1064,9 +1072,13 @@ class MavlinkVehicle:
         after: list[Callable[[], None]] = []
         try:
             result = self._execute(command, params, frame, after)
-        except (ValueError, TypeError) as exc:
+        except (ValueError, TypeError, OverflowError) as exc:  # NaN / inf / junk in a param
             log.info("command %d refused: %s", command, exc)
             result = m2.MAV_RESULT_DENIED
+        except Exception as exc:  # the sim failed: say so instead of staying silent
+            self.stats["rx_handler_errors"] += 1
+            log.warning("command %d failed: %s", command, exc)
+            result = m2.MAV_RESULT_FAILED
         self._invalidate()
         self._cmd_cache[key] = (pkey, result, now)
         self.stats["cmd_" + _result_name(result)] += 1
@@ -1193,6 +1205,7 @@ class MavlinkVehicle:
             log.debug("setpoint refused: %s", exc)
             return
         self.last_setpoint_t_s = self.t_s
+        self._last_setpoint_wall = time.monotonic()
 
     # ----- timesync
     def _on_timesync(self, msg, src) -> None:
@@ -1443,8 +1456,26 @@ class MavlinkVehicle:
         self.sim.step()
         self._after_step()
 
+    def _offboard_failsafe(self) -> None:
+        """PX4's offboard-loss failsafe: no setpoint for COM_OF_LOSS_T -> HOLD.
+
+        The gap is measured in wall time because the companion streams in wall
+        time (MAVSDK: 20 Hz); in sim time a 20x-paced run would trip it falsely."""
+        if self._last_setpoint_wall is None or self._mode() != "OFFBOARD":
+            return
+        try:
+            timeout_s = float(self.sim.get_param("COM_OF_LOSS_T"))
+        except (KeyError, ValueError):
+            return
+        if timeout_s > 0 and time.monotonic() - self._last_setpoint_wall > timeout_s:
+            self.stats["offboard_loss_failsafe"] += 1
+            log.warning("offboard setpoints lost for %.1f s: HOLD", timeout_s)
+            self.sim.hold()
+            self._invalidate()
+
     def _after_step(self) -> None:
         try:
+            self._offboard_failsafe()
             self._track_mission()
         except Exception as exc:
             self.stats["mission_track_errors"] += 1
@@ -1479,13 +1510,15 @@ class MavlinkVehicle:
                 continue
             target = self._sim0 + (time.monotonic() - self._wall0) * self.speed
             n = 0
-            while self.t_s + 0.5 * dt <= target and n < 200:  # bounded batch keeps input responsive
+            while self.t_s + 0.5 * dt <= target and n < 200:  # catch up, bounded, input read every step
                 self.step()
+                self.poll()
                 n += 1
                 if t_end is not None and self.t_s >= t_end - 1e-9:
                     break
             self.lag_s = max(0.0, target - self.t_s)
-            self.poll()
+            if n == 0:
+                self.poll()
             wait = self._wall0 + (self.t_s + dt - self._sim0) / self.speed - time.monotonic()
             if wait > 0:
                 try:

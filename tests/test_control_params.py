@@ -2,7 +2,7 @@
 import math
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import assume, given, settings, strategies as st
 
 from flightsw.control.autopilot_params import (
     ParamError, ParamMap, force_pid_to_px4, px4_to_force_pid,
@@ -17,6 +17,7 @@ mass = st.floats(min_value=0.2, max_value=100.0, allow_nan=False)
 @settings(max_examples=200, deadline=None)
 @given(gain, gain, kd_gain, mass, st.sampled_from(["px4", "ardupilot"]), st.sampled_from(["xy", "z"]))
 def test_round_trip(kp, ki, kd, m, autopilot, axis):
+    assume(kp * kp >= 4.0 * kd * ki)  # a real cascade exists (see the next test)
     pm = ParamMap(autopilot)
     params = pm.gains_to_params(kp, ki, kd, m, axis)
     assert set(params) == set(pm.gain_names(axis))
@@ -27,13 +28,18 @@ def test_round_trip(kp, ki, kd, m, autopilot, axis):
     assert kd2 == pytest.approx(kd, rel=1e-12)
 
 
+def test_gains_no_cascade_can_realize_are_refused():
+    with pytest.raises(ParamError, match="k_P,F\\^2 >= 4 k_D,F k_I,F"):
+        force_pid_to_px4(10.0, 10.0, 10.0, 11.3)
+
+
 def test_px4_mapping_matches_api_formulas():
     m = 11.3
     p = force_pid_to_px4(122.8, 10.8, 150.8, m)
     vp, P, vi = p["MPC_XY_VEL_P_ACC"], p["MPC_XY_P"], p["MPC_XY_VEL_I_ACC"]
     assert vp == pytest.approx(150.8 / m)
-    # forward relations of API.md: kP = m (VP P - VI), kI = m VI P, kD = m VP
-    assert m * (vp * P - vi) == pytest.approx(122.8)
+    # forward relations of the exact cascade expansion: kP = m (VP P + VI), kI = m VI P, kD = m VP
+    assert m * (vp * P + vi) == pytest.approx(122.8)
     assert m * vi * P == pytest.approx(10.8)
     assert p["MPC_XY_VEL_D_ACC"] == 0.0
     z = force_pid_to_px4(100, 0, 100, m, axis="z")

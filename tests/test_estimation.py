@@ -199,7 +199,17 @@ def test_persistent_step_is_accepted_not_rejected_forever():
     out = run(est, stream(1300, seed=10))  # cloud step at t = 40 s and back at 60 s
     errs = [abs(o[1].ipv_a - o[2]) for o in out if 42.0 < o[0].t_s < 58.0]
     assert max(errs) < 0.1 * ISC
-    assert any("step accepted" in o[1].degraded_reason for o in out)
+    # An abrupt, lasting 3 A shift of the battery current (motors unchanged):
+    # first gated as an outlier, then accepted as a real step.
+    est = PowerEstimator(VEH)
+    src = list(stream(600, seed=10, cloud=False))
+    res = [(s, est.update(dataclasses.replace(s, battery_current_a=s.battery_current_a + 3.0))
+            if s.t_s > 20.0 else est.update(s), ipv) for s, ipv, _ in src]
+    reasons = [e.degraded_reason for s, e, _ in res if 20.0 < s.t_s < 21.0]
+    assert any("outlier rejected: battery_current_a" in r for r in reasons)
+    assert any("step accepted on battery_current_a" in r for r in reasons)
+    late = [abs(e.ipv_a - (ipv - 3.0)) for s, e, ipv in res if s.t_s > 22.0]
+    assert max(late) < 0.05 * ISC
 
 
 def test_stuck_pv_sensor_detected_and_ignored():

@@ -158,11 +158,18 @@ def _per_log(fleet):
     return {Path(r["log"]).name: r for r in fleet["per_log"]}
 
 
-def test_fleet_replay_in_a_process_pool_matches_serial(sim_logs, tmp_path, capfd):
-    d = _fleet_dir(sim_logs, tmp_path)
-    opts = ReplayOptions(plots=False)
-    serial = replay_many(sorted(d.iterdir()), "brunel-quadrotor", tmp_path / "serial", jobs=1, options=opts,
-                         progress=False)
+@pytest.fixture(scope="module")
+def fleet_serial(sim_logs, tmp_path_factory):
+    """(log folder, the serial in-process fleet replay of it) shared by the parallel tests."""
+    tmp = tmp_path_factory.mktemp("fleet")
+    d = _fleet_dir(sim_logs, tmp)
+    serial = replay_many(sorted(d.iterdir()), "brunel-quadrotor", tmp / "serial", jobs=1,
+                         options=ReplayOptions(plots=False), progress=False)
+    return d, serial
+
+
+def test_fleet_replay_in_a_process_pool_matches_serial(fleet_serial, tmp_path, capfd):
+    d, serial = fleet_serial
     rc = cli_main(["replay", str(d), "--vehicle", "brunel-quadrotor", "--out", str(tmp_path / "par"),
                    "--jobs", "2", "--no-plots"])
     assert rc == 0
@@ -181,12 +188,11 @@ def test_fleet_replay_in_a_process_pool_matches_serial(sim_logs, tmp_path, capfd
     assert (tmp_path / "par" / "fleet_summary.md").is_file() and (tmp_path / "par" / "fleet.csv").is_file()
 
 
-def test_fleet_replay_on_a_local_dask_cluster(sim_logs, tmp_path):
+def test_fleet_replay_on_a_local_dask_cluster(fleet_serial, tmp_path):
     distributed = pytest.importorskip("dask.distributed", reason="dask[distributed] not installed")
-    d = _fleet_dir(sim_logs, tmp_path)
+    d, serial = fleet_serial
     logs = sorted(d.iterdir())
     opts = ReplayOptions(plots=False)
-    serial = replay_many(logs, "brunel-quadrotor", tmp_path / "serial", options=opts, progress=False)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         addr = cluster.scheduler_address

@@ -82,8 +82,11 @@ def test_cascade_force_with_integral_has_the_documented_extra_term():
     p, vp, vi = g["MPC_Z_P"], g["MPC_Z_VEL_P_ACC"], g["MPC_Z_VEL_I_ACC"]
     exact = _force_residual(rows, sim.dt_s, M * (vp * p + vi), M * vi * p, M * vp, lambda e, dr: -M * vi * dr)
     assert exact < 0.05  # integral discretisation only
-    api = _force_residual(rows, sim.dt_s, 122.8, 10.8, 150.8, lambda e, dr: 0.0)
-    assert api > 5.0  # API.md's PID form differs by m VI (e - Delta r)
+    # the shipped params are Table 1's gains through the mapping: the paper's PID plus the offset
+    table1 = _force_residual(rows, sim.dt_s, 122.8, 10.8, 150.8, lambda e, dr: -M * vi * dr)
+    assert table1 < 0.05
+    # without the integrator's offset term the forms differ by m VI Delta r (a real difference)
+    assert _force_residual(rows, sim.dt_s, 122.8, 10.8, 150.8, lambda e, dr: 0.0) > 5.0
 
 
 def test_param_change_takes_effect_at_next_step():

@@ -247,6 +247,22 @@ def test_pymavlink_mavutil_lists_all_parameters():
         conn.close()
 
 
+def test_offboard_needs_a_setpoint_and_falls_back_to_hold_when_setpoints_stop(link):
+    ep, c = link
+    offboard = (float(m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), 6.0, 0.0)
+    assert c.command_long(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == 0
+    assert c.command_long(m2.MAV_CMD_DO_SET_MODE, *offboard).result == m2.MAV_RESULT_DENIED
+    c.send(m2.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, m2.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000, 0.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
+    assert wait_until(lambda: ep.vehicle.last_setpoint_t_s is not None, 3)
+    assert c.command_long(m2.MAV_CMD_DO_SET_MODE, *offboard).result == m2.MAV_RESULT_ACCEPTED
+    c.wait("HEARTBEAT", lambda h: px4_mode_from_custom(h.custom_mode)[0] == 6)
+    # no more setpoints: after COM_OF_LOSS_T (1 s of the sender's wall time) PX4 goes to HOLD
+    hb = c.wait("HEARTBEAT", lambda h: px4_mode_from_custom(h.custom_mode) == (PX4_MAIN_AUTO, PX4_AUTO_LOITER), 5)
+    assert hb.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED
+    assert ep.vehicle.stats["offboard_loss_failsafe"] == 1
+
+
 # ------------------------------------------------------------------ parameters
 def test_param_set_echo_int_bytewise_and_refusals(link):
     ep, c = link
@@ -386,7 +402,7 @@ def test_tlog_has_sent_and_received_messages_and_mavutil_reads_it(tmp_path):
     port = free_udp_port()
     c = Client(port)
     try:
-        with sim_endpoint(port=port, speed=10.0, tlog_path=str(path), tlog_epoch_s=1.7e9) as ep:
+        with sim_endpoint(port=port, speed=10.0, tlog_path=str(path), tlog_epoch_s=1.7e9):
             c.wait("HEARTBEAT")
             c.send(m2.MAVLink_param_request_read_message(1, 1, b"MPC_XY_P", -1))
             c.wait("PARAM_VALUE")
@@ -425,7 +441,7 @@ def test_lockstep_is_deterministic(tmp_path):
 def test_tcp_server_transport():
     port = free_tcp_port()
     sim = make_simulation()
-    with sim_endpoint(sim=sim, transport="tcp", port=port, speed=10.0) as ep:
+    with sim_endpoint(sim=sim, transport="tcp", port=port, speed=10.0):
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
         try:
             hb = conn.wait_heartbeat(timeout=5)
@@ -446,3 +462,42 @@ def test_bad_addresses_and_options_are_named():
         MavlinkVehicle(sim, "udpout:127.0.0.1:14999", speed=0)
     with pytest.raises(ValueError, match="rates_hz"):
         MavlinkVehicle(sim, "udpout:127.0.0.1:14999", rates_hz={"NOPE": 1.0})
+
+
+# --------------------------------------------------------------------- CLIs
+def test_python_m_sim_hil_writes_tlog_truth_log_and_can_frames(tmp_path, capsys):
+    import can
+
+    from sim_hil.__main__ import main as sim_main
+    from sim_hil.truth_log import read_truth_log
+
+    tlog, truth = tmp_path / "run.tlog", tmp_path / "truth.csv"
+    listener = can.Bus(interface="virtual", channel="sim-mavlink-cli", receive_own_messages=False)
+    try:
+        rc = sim_main(["--udp", f"udpout:127.0.0.1:{free_udp_port()}", "--lockstep", "--duration", "2",
+                       "--tlog", str(tlog), "--truth-log", str(truth), "--can", "virtual:sim-mavlink-cli",
+                       "--json"])
+        assert rc == 0
+        frames = []
+        while (f := listener.recv(timeout=0.0)) is not None:
+            frames.append(f)
+    finally:
+        listener.shutdown()
+    import json
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["sim_s"] == pytest.approx(2.0, abs=0.01)
+    assert summary["stats"]["tx_messages"] > 50
+    assert len(frames) >= 5  # PV/battery DroneCAN frames at 5 Hz for 2 sim s
+    rows = read_truth_log(truth)
+    assert len(rows) >= 390  # one row per 5 ms step
+    log = mavutil.mavlink_connection(str(tlog))
+    assert log.recv_match(type="HEARTBEAT") is not None
+
+
+def test_flightsw_sim_command_delegates_and_refuses_bad_address(capsys):
+    from flightsw.cli import main as flightsw_main
+
+    assert flightsw_main(["sim", "--udp", f"udpout:127.0.0.1:{free_udp_port()}", "--lockstep",
+                          "--duration", "0.5"]) == 0
+    assert flightsw_main(["sim", "--udp", "udpout:nowhere"]) == 2
+    assert "address" in capsys.readouterr().err

@@ -6,7 +6,6 @@ tests/sim_fixtures.py (in-flight calls drained before destroy()).
 """
 from __future__ import annotations
 
-import asyncio
 import math
 
 import pytest
@@ -160,3 +159,14 @@ def test_flight_changes_with_the_velocity_gain():
     # a low velocity gain lags the velocity set-point and overshoots; PX4's default-range gain does not
     assert over["soft"] > over["stiff"] + 1.0, over
     assert over["stiff"] < 0.5, over
+
+
+def test_mavsdk_over_tcp():
+    with sim_endpoint(speed=10.0, transport="tcp") as ep:
+
+        async def body(s):
+            await s.call(s.param.set_param_float("MPC_Z_VEL_P_ACC", 5.5))
+            return await s.call(s.param.get_param_float("MPC_Z_VEL_P_ACC"))
+
+        assert run_mavsdk(ep.mavsdk_url, body) == pytest.approx(5.5)
+        assert ep.sim.get_param("MPC_Z_VEL_P_ACC") == pytest.approx(5.5)

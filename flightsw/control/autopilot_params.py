@@ -3,12 +3,19 @@
 The paper's loop (Figure 7) is a force PID on position error: F = k_P e +
 k_I int(e) + k_D de/dt.  PX4 and ArduPilot run a cascade: position P ->
 velocity setpoint, velocity PID -> acceleration setpoint, F = m a_sp.
-Expanding the cascade with v = de/dt (docs/API.md, "Force-PID <-> PX4"):
+Expanding the cascade for a position reference r, e = r - x, v = dx/dt
+and a reference change Delta r since the velocity integrator started:
 
-    k_P,F = m (VP P - VI),   k_I,F = m VI P,   k_D,F = m VP     (VD = 0)
+    F = m VP (P e - v) + m VI int(P e - v) dt
+      = m (VP P + VI) e + m VI P int(e) dt - m VP v - m VI Delta r
 
-and the inverse  VP = k_D/m,  P = (k_P + sqrt(k_P^2 + 4 k_D k_I)) / (2 k_D),
-VI = k_I / (m P).  ArduPilot's PSC_* position controller has the same
+so, up to the constant -m VI Delta r that a step leaves in the integrator,
+
+    k_P,F = m (VP P + VI),   k_I,F = m VI P,   k_D,F = m VP     (VD = 0)
+
+and the inverse  VP = k_D/m,  P = (k_P + sqrt(k_P^2 - 4 k_D k_I)) / (2 k_D),
+VI = k_I / (m P)  (the larger root: the smaller velocity integrator).  A real
+cascade exists only when k_P^2 >= 4 k_D k_I; every Table 1 column satisfies it.  ArduPilot's PSC_* position controller has the same
 structure (PSC_POSXY_P, PSC_VELXY_P/I/D; PSC_POSZ_P, PSC_VELZ_P/I), with gains
 in cm-based but ratio units, so the numbers are the same; its speed and
 acceleration limits are in cm/s and cm/s^2 (WPNAV_SPEED, WPNAV_ACCEL).
@@ -120,8 +127,12 @@ def force_pid_to_cascade(kp_f: float, ki_f: float, kd_f: float, mass_kg: float) 
         raise ParamError(f"kp_f, ki_f: must be >= 0, got {kp_f!r}, {ki_f!r}")
     if kd_f <= 0:
         raise ParamError(f"kd_f: the cascade needs a velocity loop, k_D,F > 0 (got {kd_f!r})")
+    disc = kp_f * kp_f - 4.0 * kd_f * ki_f
+    if disc < 0:
+        raise ParamError(f"no PX4 cascade gives k_P,F={kp_f!r}, k_I,F={ki_f!r}, k_D,F={kd_f!r}: "
+                         "needs k_P,F^2 >= 4 k_D,F k_I,F")
     vp = kd_f / mass_kg
-    p = (kp_f + math.sqrt(kp_f * kp_f + 4.0 * kd_f * ki_f)) / (2.0 * kd_f)
+    p = (kp_f + math.sqrt(disc)) / (2.0 * kd_f)
     vi = ki_f / (mass_kg * p) if p > 0 else 0.0
     return p, vp, vi
 
@@ -133,7 +144,7 @@ def cascade_to_force_pid(p: float, vp: float, vi: float, mass_kg: float) -> tupl
             raise ParamError(f"{name}: must be a finite number, got {val!r}")
     if mass_kg <= 0:
         raise ParamError(f"mass_kg: must be > 0, got {mass_kg!r}")
-    return mass_kg * (vp * p - vi), mass_kg * vi * p, mass_kg * vp
+    return mass_kg * (vp * p + vi), mass_kg * vi * p, mass_kg * vp
 
 
 class ParamMap:

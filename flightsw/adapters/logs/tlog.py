@@ -23,7 +23,7 @@ import math
 import struct
 from typing import Iterator, Mapping
 
-from flightsw.adapters.logs.base import LogFormatError, LogReader, duty_from_outputs
+from flightsw.adapters.logs.base import LogReader, duty_from_outputs
 from flightsw.records import Sample
 
 _UINT16_MAX = 65535
@@ -60,7 +60,19 @@ def _battery_voltage_v(msg) -> float | None:
 
 
 class TlogReader(LogReader):
+    """Read a .tlog record by record; only the messages listed above are decoded.
+
+    The scanner walks (timestamp, packet) records using the MAVLink header's
+    length, so messages the replay does not need are skipped without decoding
+    (a QGroundControl tlog carries dozens of types).  Wanted packets are
+    decoded by pymavlink with their CRC checked.  A record that does not line
+    up (bad magic byte, timestamp out of range, bad CRC) is counted and the
+    scanner resynchronises on the next plausible record.
+    """
+
     format = "tlog"
+    #: timestamps further than this from the previous record are corruption [us]
+    MAX_TIME_JUMP_US = 3 * 24 * 3600 * 1_000_000
 
     def __init__(self, path, *, pv_battery_id: int = 1, named_values: Mapping[str, tuple[str, float]] | None = None,
                  **kw) -> None:
@@ -69,168 +81,253 @@ class TlogReader(LogReader):
         self.named_values = dict(DEFAULT_NAMED_VALUES if named_values is None else named_values)
         self.report.clock = "tlog timestamp, seconds since the first message"
 
-    def _open(self):
-        from pymavlink import mavutil
-
-        try:
-            return mavutil.mavlink_connection(self.path, dialect="ardupilotmega", robust_parsing=True)
-        except Exception as exc:
-            raise LogFormatError(f"{self.path}: pymavlink cannot open it as a tlog: {exc}") from exc
-
     def _iterate(self) -> Iterator[Sample]:
+        import mmap
+
+        from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+        rep = self.report
+        size = rep.file_size_bytes
+        if size == 0:
+            rep.stop_reason = "empty file"
+            return
+        with open(self.path, "rb") as fh:
+            data = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            yield from self._scan(data, size, mav2)
+        finally:
+            data.close()
+
+    def _scan(self, data, size: int, mav2) -> Iterator[Sample]:
         rep = self.report
         merger = self.merger
         upd = merger.update
-        conn = self._open()
-        f = conn.f
-        t0: float | None = None
+        parser = mav2.MAVLink(None)
+        parser.robust_parsing = True
+        decode = parser.decode
+        mav_map = mav2.mavlink_map
+        wanted = {mav2.MAVLINK_MSG_ID_BATTERY_STATUS, mav2.MAVLINK_MSG_ID_SYS_STATUS,
+                  mav2.MAVLINK_MSG_ID_ATTITUDE, mav2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                  mav2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mav2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+                  _ESC_STATUS_ID, mav2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, mav2.MAVLINK_MSG_ID_PARAM_VALUE,
+                  mav2.MAVLINK_MSG_ID_HEARTBEAT}
+        unpack_ts = struct.Struct(">Q").unpack_from
+        counts: dict[int, int] = {}
+        max_jump = self.MAX_TIME_JUMP_US
+        t0_us: int | None = None
+        prev_us: int | None = None
         t_prev = -math.inf
         have_batt0 = False
         motors = self.motor_count
         pv_id = self.pv_battery_id
         named = self.named_values
-        jumps = 0
+        vehicle_sysid: int | None = None
+        ofs = 0
         end_good = 0
-        try:
-            while True:
-                try:
-                    msg = conn.recv_match()
-                except Exception as exc:  # a packet pymavlink chokes on: skip it, stop if it persists
-                    rep.bad_messages += 1
-                    if rep.bad_messages > 10_000:
-                        rep.stop_reason = f"too many undecodable records (last: {exc})"
-                        break
-                    continue
-                if msg is None:
-                    rep.bytes_read = end_good
-                    leftover = rep.file_size_bytes - end_good
-                    if leftover > 0:
-                        rep.stop_reason = (f"truncated or corrupt tail: {leftover} bytes after the last "
-                                           f"decodable message at byte {end_good}")
-                    else:
-                        rep.complete = True
-                    break
-                mtype = msg.get_type()
-                if mtype == "BAD_DATA":
-                    rep.bad_messages += 1
-                    continue
-                end_good = f.tell()
-                ts = getattr(msg, "_timestamp", None)
-                if ts is None or not math.isfinite(ts):
-                    rep.bad_messages += 1
-                    continue
-                if t0 is None:
-                    t0 = ts
-                t = ts - t0
-                # a timestamp far outside the run is corruption, not time travel
-                if t < t_prev - 1.0 or t > t_prev + 86400.0 and t_prev > -math.inf:
-                    jumps += 1
-                    rep.bad_messages += 1
-                    continue
-                if t > t_prev:
-                    t_prev = t
-                s = merger.poll(t)
-                if s is not None:
-                    yield s
-                raw_esc = mtype == "UNKNOWN_291"
-                if raw_esc:
-                    mtype = "ESC_STATUS"
-                rep.count(mtype)
+        bad_bytes = 0
+        resyncs = 0
 
-                if mtype == "BATTERY_STATUS":
-                    bid = msg.id
-                    if bid == 0:
-                        have_batt0 = True
-                        upd(t, "battery_voltage_v", _battery_voltage_v(msg), mtype)
-                        if msg.current_battery == -1:
-                            merger.forget("battery_current_a")
-                        else:
-                            upd(t, "battery_current_a", msg.current_battery * 0.01, mtype)
-                        if 0 <= msg.battery_remaining <= 100:
-                            upd(t, "battery_remaining_frac", msg.battery_remaining / 100.0, mtype)
-                        merger.trigger(t)
-                    elif bid == pv_id:
-                        upd(t, "pv_voltage_v", _battery_voltage_v(msg), mtype + f"[id={bid}]")
-                        if msg.current_battery != -1:
-                            # sim_hil convention: negative current = charging = PV into the bus
-                            upd(t, "pv_current_a", -msg.current_battery * 0.01, mtype + f"[id={bid}]")
-                elif mtype == "SYS_STATUS":
-                    # the autopilot's first battery again, often at a higher rate than BATTERY_STATUS
-                    if msg.voltage_battery not in (_UINT16_MAX, 0):
-                        upd(t, "battery_voltage_v", msg.voltage_battery / 1000.0, mtype)
-                    if msg.current_battery != -1:
-                        upd(t, "battery_current_a", msg.current_battery * 0.01, mtype)
-                    if not have_batt0 and 0 <= msg.battery_remaining <= 100:
-                        upd(t, "battery_remaining_frac", msg.battery_remaining / 100.0, mtype)
-                    merger.trigger(t)
-                elif mtype == "ATTITUDE":
-                    upd(t, "attitude_rpy_rad", (msg.roll, msg.pitch, msg.yaw), mtype)
-                elif mtype == "LOCAL_POSITION_NED":
-                    upd(t, "position_ned_m", (msg.x, msg.y, msg.z), mtype)
-                    upd(t, "velocity_ned_m_s", (msg.vx, msg.vy, msg.vz), mtype)
-                elif mtype == "SERVO_OUTPUT_RAW":
-                    if getattr(msg, "port", 0) == 0:
-                        vals = [getattr(msg, f"servo{i}_raw", 0) for i in range(1, 17) if hasattr(msg, f"servo{i}_raw")]
-                        upd(t, "motor_duty", duty_from_outputs(vals, motors), mtype)
-                elif mtype == "ACTUATOR_OUTPUT_STATUS":
-                    n = min(int(msg.active), len(msg.actuator)) if msg.active else None
-                    vals = list(msg.actuator[: n or len(msg.actuator)])
-                    upd(t, "motor_duty", duty_from_outputs(vals, motors or n), mtype)
-                elif mtype == "ESC_STATUS":
-                    if not raw_esc:
-                        base, rpm, cur = int(msg.index), list(msg.rpm), list(msg.current)
-                    else:
-                        dec = _decode_esc_status_raw(msg)
-                        if dec is None:
-                            rep.bad_messages += 1
-                            continue
-                        base, rpm, cur = dec
-                    if base == 0:
-                        n = motors or sum(1 for r in rpm if r != 0) or len(rpm)
-                        upd(t, "rotor_speed_rad_s", tuple(abs(r) * _RPM_TO_RAD_S for r in rpm[:n]), mtype)
-                        upd(t, "esc_current_a", tuple(float(c) for c in cur[:n]), mtype)
-                    else:
-                        # ESCs 4..7 arrive in a second message: extend the first block
-                        prev_w = merger._values.get("rotor_speed_rad_s")
-                        prev_i = merger._values.get("esc_current_a")
-                        n = (motors - base) if motors else sum(1 for r in rpm if r != 0)
-                        if prev_w is not None and len(prev_w) == base and n > 0:
-                            upd(t, "rotor_speed_rad_s", prev_w + tuple(abs(r) * _RPM_TO_RAD_S for r in rpm[:n]), mtype)
-                            upd(t, "esc_current_a", prev_i + tuple(float(c) for c in cur[:n]), mtype)
-                elif mtype == "NAMED_VALUE_FLOAT":
-                    name = msg.name
-                    if isinstance(name, bytes):
-                        name = name.decode("ascii", "replace")
-                    name = name.rstrip("\x00").strip().upper()
-                    hit = named.get(name)
-                    if hit is not None and math.isfinite(msg.value):
-                        upd(t, hit[0], msg.value * hit[1], f"{mtype}[{name}]")
-                elif mtype == "PARAM_VALUE":
-                    pid = msg.param_id
-                    if isinstance(pid, bytes):
-                        pid = pid.decode("ascii", "replace")
-                    pid = pid.rstrip("\x00")
-                    if pid and math.isfinite(msg.param_value):
-                        self._params({pid: float(msg.param_value)})
-                elif mtype == "HEARTBEAT":
-                    if not rep.autopilot:
-                        ap = _MAV_AUTOPILOT.get(int(msg.autopilot))
-                        if ap:
-                            rep.autopilot = ap
-            s = merger.flush()
+        def resync(start: int) -> int:
+            """Offset of the next record whose magic byte and timestamp look right, or size."""
+            nonlocal resyncs
+            resyncs += 1
+            k = start
+            while True:
+                a = data.find(b"\xfd", k + 8)
+                b = data.find(b"\xfe", k + 8)
+                cands = [x for x in (a, b) if x >= 0]
+                if not cands:
+                    return size
+                m = min(cands)
+                r = m - 8
+                if r >= start and m + 1 < size:
+                    ts = unpack_ts(data, r)[0]
+                    if prev_us is None or abs(ts - prev_us) <= max_jump:
+                        return r
+                k = m - 7
+
+        while ofs + 9 < size:
+            magic = data[ofs + 8]
+            if magic == 0xFD:
+                if ofs + 18 > size:
+                    break
+                plen = data[ofs + 9]
+                flen = 12 + plen + (13 if data[ofs + 10] & 0x01 else 0)
+                msgid = data[ofs + 15] | (data[ofs + 16] << 8) | (data[ofs + 17] << 16)
+                sysid = data[ofs + 13]
+            elif magic == 0xFE:
+                if ofs + 14 > size:
+                    break
+                plen = data[ofs + 9]
+                flen = 8 + plen
+                msgid = data[ofs + 13]
+                sysid = data[ofs + 11]
+            else:
+                nxt = resync(ofs + 1)
+                bad_bytes += nxt - ofs
+                rep.bad_messages += 1
+                ofs = nxt
+                continue
+            ts_us = unpack_ts(data, ofs)[0]
+            if prev_us is not None and abs(ts_us - prev_us) > max_jump:
+                nxt = resync(ofs + 1)
+                bad_bytes += nxt - ofs
+                rep.bad_messages += 1
+                ofs = nxt
+                continue
+            rec_end = ofs + 8 + flen
+            if rec_end > size:
+                break  # truncated last record
+            counts[msgid] = counts.get(msgid, 0) + 1
+            if msgid not in wanted or (vehicle_sysid is not None and sysid != vehicle_sysid):
+                prev_us = ts_us
+                end_good = rec_end
+                ofs = rec_end
+                continue
+            pkt = data[ofs + 8:rec_end]
+            if msgid == _ESC_STATUS_ID and msgid not in mav_map:
+                msg = None
+            else:
+                try:
+                    msg = decode(bytearray(pkt))
+                except Exception:
+                    # bad CRC / length: this record is not what its header says
+                    counts[msgid] -= 1
+                    nxt = resync(ofs + 1)
+                    bad_bytes += nxt - ofs
+                    rep.bad_messages += 1
+                    ofs = nxt
+                    continue
+            prev_us = ts_us
+            end_good = rec_end
+            ofs = rec_end
+            if t0_us is None:
+                t0_us = ts_us
+            t = (ts_us - t0_us) * 1e-6
+            if t < t_prev - 1.0:
+                rep.bad_messages += 1  # a record from the past: out of order, not usable in log time
+                continue
+            if t > t_prev:
+                t_prev = t
+            s = merger.poll(t)
             if s is not None:
                 yield s
-        finally:
-            rep.bytes_read = rep.bytes_read or end_good
-            rep.stopped_at = f"byte {rep.bytes_read} of {rep.file_size_bytes}"
-            if jumps:
-                rep.notes.append(f"{jumps} messages with out-of-range timestamps skipped")
-            if rep.bad_messages:
-                rep.notes.append(f"{rep.bad_messages} undecodable records skipped")
-            try:
-                conn.close()
-            except Exception:
-                pass
+
+            if msgid == 147:  # BATTERY_STATUS
+                mtype = "BATTERY_STATUS"
+                bid = msg.id
+                if bid == 0:
+                    have_batt0 = True
+                    upd(t, "battery_voltage_v", _battery_voltage_v(msg), mtype)
+                    if msg.current_battery == -1:
+                        merger.forget("battery_current_a")
+                    else:
+                        upd(t, "battery_current_a", msg.current_battery * 0.01, mtype)
+                    if 0 <= msg.battery_remaining <= 100:
+                        upd(t, "battery_remaining_frac", msg.battery_remaining / 100.0, mtype)
+                    merger.trigger(t)
+                elif bid == pv_id:
+                    src = f"BATTERY_STATUS[id={bid}]"
+                    upd(t, "pv_voltage_v", _battery_voltage_v(msg), src)
+                    if msg.current_battery != -1:
+                        # sim_hil convention: negative current = charging = PV into the bus
+                        upd(t, "pv_current_a", -msg.current_battery * 0.01, src)
+            elif msgid == 1:  # SYS_STATUS: the first battery again, often faster than BATTERY_STATUS
+                mtype = "SYS_STATUS"
+                if msg.voltage_battery not in (_UINT16_MAX, 0):
+                    upd(t, "battery_voltage_v", msg.voltage_battery / 1000.0, mtype)
+                if msg.current_battery != -1:
+                    upd(t, "battery_current_a", msg.current_battery * 0.01, mtype)
+                if not have_batt0 and 0 <= msg.battery_remaining <= 100:
+                    upd(t, "battery_remaining_frac", msg.battery_remaining / 100.0, mtype)
+                merger.trigger(t)
+            elif msgid == 30:
+                upd(t, "attitude_rpy_rad", (msg.roll, msg.pitch, msg.yaw), "ATTITUDE")
+            elif msgid == 32:
+                upd(t, "position_ned_m", (msg.x, msg.y, msg.z), "LOCAL_POSITION_NED")
+                upd(t, "velocity_ned_m_s", (msg.vx, msg.vy, msg.vz), "LOCAL_POSITION_NED")
+            elif msgid == 36:
+                if getattr(msg, "port", 0) == 0:
+                    vals = [getattr(msg, f"servo{i}_raw", 0) for i in range(1, 17)]
+                    upd(t, "motor_duty", duty_from_outputs(vals, motors), "SERVO_OUTPUT_RAW")
+            elif msgid == 375:
+                n = min(int(msg.active), len(msg.actuator)) if msg.active else None
+                vals = list(msg.actuator[: n or len(msg.actuator)])
+                upd(t, "motor_duty", duty_from_outputs(vals, motors or n), "ACTUATOR_OUTPUT_STATUS")
+            elif msgid == _ESC_STATUS_ID:
+                if msg is not None:
+                    base, rpm, cur = int(msg.index), list(msg.rpm), list(msg.current)
+                else:
+                    dec = _decode_esc_status_payload(bytes(pkt))
+                    if dec is None:
+                        rep.bad_messages += 1
+                        continue
+                    base, rpm, cur = dec
+                self._esc(t, base, rpm, cur)
+            elif msgid == 251:  # NAMED_VALUE_FLOAT
+                name = msg.name
+                if isinstance(name, bytes):
+                    name = name.decode("ascii", "replace")
+                name = name.rstrip("\x00").strip().upper()
+                hit = named.get(name)
+                if hit is not None and math.isfinite(msg.value):
+                    upd(t, hit[0], msg.value * hit[1], f"NAMED_VALUE_FLOAT[{name}]")
+            elif msgid == 22:  # PARAM_VALUE
+                pid = msg.param_id
+                if isinstance(pid, bytes):
+                    pid = pid.decode("ascii", "replace")
+                pid = pid.rstrip("\x00")
+                if pid and math.isfinite(msg.param_value):
+                    self._params({pid: float(msg.param_value)})
+            elif msgid == 0:  # HEARTBEAT
+                ap = _MAV_AUTOPILOT.get(int(msg.autopilot))
+                if ap:
+                    if not rep.autopilot:
+                        rep.autopilot = ap
+                    if vehicle_sysid is None:
+                        vehicle_sysid = sysid  # ignore other systems (GCS, companions) from here on
+        s = merger.flush()
+        if s is not None:
+            yield s
+        # report
+        for mid, n in counts.items():
+            cls = mav_map.get(mid)
+            name = cls.msgname if cls is not None else ("ESC_STATUS" if mid == _ESC_STATUS_ID else f"UNKNOWN_{mid}")
+            if n:
+                rep.message_counts[name] = rep.message_counts.get(name, 0) + n
+        rep.messages_read = sum(rep.message_counts.values())
+        rep.bytes_read = end_good
+        leftover = size - end_good
+        rep.stopped_at = f"byte {end_good} of {size}"
+        if leftover > 0 and bad_bytes < leftover:
+            rep.stop_reason = (f"truncated or corrupt tail: {leftover - bad_bytes} bytes after the last "
+                               f"decodable message at byte {end_good}")
+        elif leftover > 0:
+            rep.stop_reason = f"unreadable data from byte {end_good} of {size} to the end"
+        else:
+            rep.complete = True
+        if resyncs:
+            rep.notes.append(f"{rep.bad_messages} undecodable records skipped ({bad_bytes} bytes, "
+                             f"{resyncs} resynchronisations)")
+
+    def _esc(self, t: float, base: int, rpm: list, cur: list) -> None:
+        merger = self.merger
+        motors = self.motor_count
+        if base == 0:
+            n = motors or sum(1 for r in rpm if r != 0) or len(rpm)
+            n = min(n, len(rpm))
+            merger.update(t, "rotor_speed_rad_s", tuple(abs(r) * _RPM_TO_RAD_S for r in rpm[:n]), "ESC_STATUS")
+            merger.update(t, "esc_current_a", tuple(float(c) for c in cur[:n]), "ESC_STATUS")
+            return
+        # ESCs 4..7 arrive in a second message: extend the first block
+        prev_w = merger.value("rotor_speed_rad_s")
+        prev_i = merger.value("esc_current_a")
+        n = (motors - base) if motors else sum(1 for r in rpm if r != 0)
+        n = min(n, len(rpm))
+        if prev_w is not None and prev_i is not None and len(prev_w) == base and n > 0:
+            merger.update(t, "rotor_speed_rad_s", prev_w + tuple(abs(r) * _RPM_TO_RAD_S for r in rpm[:n]),
+                          "ESC_STATUS")
+            merger.update(t, "esc_current_a", prev_i + tuple(float(c) for c in cur[:n]), "ESC_STATUS")
 
 
 # ---------------------------------------------------------------------------
@@ -242,13 +339,14 @@ _ESC_STATUS_CRC_EXTRA = 10
 _ESC_STATUS_STRUCT = struct.Struct("<Q4i4f4fB")  # wire order: time_usec, rpm, voltage, current, index
 
 
-def _decode_esc_status_raw(msg) -> tuple[int, list[int], list[float]] | None:
-    """(index, rpm[4], current[4]) from an UNKNOWN_291 message's frame, or None."""
-    buf = bytes(getattr(msg, "_msgbuf", b"") or b"")
-    if len(buf) < 12 or buf[0] != 0xFD:
+def _decode_esc_status_payload(frame: bytes) -> tuple[int, list[int], list[float]] | None:
+    """(index, rpm[4], current[4]) from a raw MAVLink 2 ESC_STATUS frame, or None."""
+    if len(frame) < 12 or frame[0] != 0xFD:
         return None
-    mlen = buf[1]
-    payload = buf[10:10 + mlen]
+    mlen = frame[1]
+    payload = frame[10:10 + mlen]
+    if len(payload) < mlen:
+        return None
     payload = payload + b"\x00" * (_ESC_STATUS_STRUCT.size - len(payload))  # MAVLink 2 trims trailing zeros
     try:
         vals = _ESC_STATUS_STRUCT.unpack(payload[:_ESC_STATUS_STRUCT.size])

@@ -1,0 +1,237 @@
+"""End to end over real UDP: sim_hil's MAVLink vehicle <-> MAVSDK <-> the service.
+
+* a cloud scenario where, without the service, the vehicle's true electrical
+  P_non exceeds 1 while the clouds pass; with the service in active mode it
+  limits speed / gains and P_non stays <= 1 (or the margin U <= epsilon);
+  every written parameter is within bounds and the journal holds each step;
+* a link drop in the middle of a parameter write (a real UDP relay that goes
+  silent right after forwarding a PARAM_SET) ends with the vehicle on the
+  known-good values, verified on the simulator's own parameter store.
+"""
+from __future__ import annotations
+
+import asyncio
+import io
+import math
+import pathlib
+import socket
+import threading
+import time
+
+import pytest
+
+from sim_fixtures import free_udp_port
+from flightsw.adapters.config import load_settings
+from flightsw.adapters.journal import JournalReader
+from flightsw.adapters.mavsdk_link import MavsdkLink
+from flightsw.adapters.param_writer import ParamWriter
+from flightsw.records import ParamWrite
+
+pytestmark = pytest.mark.e2e
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CLOUD_START_S, CLOUD_END_S = 60.0, 150.0
+
+
+def cloud_scenario(tmp_path, transmittance: float = 0.6) -> str:
+    """demo-clouds with a thinner cloud, so that slowing down can keep P_non <= 1."""
+    src = (ROOT / "sim_hil/scenarios/demo-clouds.toml").read_text()
+    assert "transmittance = 0.25" in src
+    p = tmp_path / "e2e-clouds.toml"
+    p.write_text(src.replace("transmittance = 0.25", f"transmittance = {transmittance}"))
+    return str(p)
+
+
+def baseline_pnon(scenario: str, until_s: float) -> list[tuple[float, float]]:
+    """The same scenario without any service: truth electrical P_non every second."""
+    from sim_hil.simulation import Simulation
+    sim = Simulation(None, scenario)
+    out = []
+    while sim.t_s < until_s:
+        sim.run_until(sim.t_s + 1.0)
+        tr = sim.truth()
+        if tr.pnon_elec is not None:
+            out.append((sim.t_s, tr.pnon_elec))
+    return out
+
+
+class UdpRelay:
+    """Real UDP relay vehicle <-> MAVSDK that can go silent (a link drop) on cue.
+
+    The vehicle sends to ``vehicle_port`` (its ``udpout``); the relay forwards to
+    MAVSDK's ``udpin`` port and forwards MAVSDK's replies back.  With
+    ``cut_on_param_set = n`` the n-th PARAM_SET is forwarded (the autopilot
+    applies it) and then nothing passes either way for ``cut_s`` seconds.
+    """
+
+    def __init__(self, mavsdk_port: int):
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.vehicle_port = self.vehicle_side.getsockname()[1]
+        self.mavsdk_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.mavsdk_side.bind(("127.0.0.1", 0))
+        self.mavsdk_addr = ("127.0.0.1", mavsdk_port)
+        self.vehicle_addr = None
+        self.cut_on_param_set: int | None = None
+        self.cut_s = 4.0
+        self.param_sets = 0
+        self.cut_until = 0.0
+        self.cuts = 0
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    @staticmethod
+    def msgid(data: bytes) -> int | None:
+        if len(data) >= 10 and data[0] == 0xFD:
+            return data[7] | (data[8] << 8) | (data[9] << 16)
+        if len(data) >= 6 and data[0] == 0xFE:
+            return data[5]
+        return None
+
+    def _run(self):
+        import select
+        socks = [self.vehicle_side, self.mavsdk_side]
+        while not self._stop.is_set():
+            r, _, _ = select.select(socks, [], [], 0.05)
+            for s in r:
+                data, addr = s.recvfrom(65535)
+                silent = time.monotonic() < self.cut_until
+                if s is self.vehicle_side:
+                    self.vehicle_addr = addr
+                    if not silent:
+                        self.mavsdk_side.sendto(data, self.mavsdk_addr)
+                elif self.vehicle_addr is not None and not silent:
+                    self.vehicle_side.sendto(data, self.vehicle_addr)
+                    if self.msgid(data) == 23:  # PARAM_SET
+                        self.param_sets += 1
+                        if self.cut_on_param_set is not None and self.param_sets == self.cut_on_param_set:
+                            self.cut_until = time.monotonic() + self.cut_s
+                            self.cuts += 1
+
+    def close(self):
+        self._stop.set()
+        self._t.join(2)
+        self.vehicle_side.close()
+        self.mavsdk_side.close()
+
+
+def test_link_drop_mid_write_ends_on_known_good(tmp_path):
+    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.simulation import Simulation
+    from flightsw.adapters.journal import Journal
+
+    sim = Simulation(None, "clear-sky")
+    mport = free_udp_port()
+    relay = UdpRelay(mport)
+    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{relay.vehicle_port}", speed=1.0)
+    mv.start()
+    s = load_settings(check_core=False)
+    journal = Journal(tmp_path / "j.sqlite", synchronous="NORMAL")
+    names = ["MPC_XY_VEL_MAX", "MPC_XY_VEL_P_ACC", "MPC_XY_P"]
+    before = {n: sim.params.get(n) for n in names}
+
+    async def body():
+        link = MavsdkLink(f"udpin://127.0.0.1:{mport}", system_wait_s=10, heartbeat_timeout_s=1.5,
+                          param_timeout_s=2.0, telemetry_rate_hz=5)
+        await link.connect()
+        try:
+            w = ParamWriter(link, journal, s.bounds, s.write, rollback_wait_s=15.0)
+            relay.cut_on_param_set = relay.param_sets + 2   # the second write of the transaction
+            t0 = time.monotonic()
+            res = await w.apply([ParamWrite("MPC_XY_VEL_MAX", before["MPC_XY_VEL_MAX"] - 3.0),
+                                 ParamWrite("MPC_XY_VEL_P_ACC", before["MPC_XY_VEL_P_ACC"] + 0.5),
+                                 ParamWrite("MPC_XY_P", before["MPC_XY_P"] - 0.2)])
+            took = time.monotonic() - t0
+            losses = link.link_losses
+            # after it: a normal transaction works again on the same link
+            res2 = await w.apply({"MPC_XY_VEL_MAX": before["MPC_XY_VEL_MAX"] - 1.0})
+            return res, res2, took, losses
+        finally:
+            assert await link.close(grace_s=10.0)
+
+    try:
+        res, res2, took, losses = asyncio.run(asyncio.wait_for(body(), 90))
+    finally:
+        mv.close()
+        relay.close()
+    assert relay.cuts == 1
+    assert not res.ok and res.rolled_back and res.rollback_ok, res
+    assert losses >= 1, "the relay's silence should have been seen as a link loss"
+    # the vehicle's own store: the touched parameters are back on the known-good values
+    after = {n: sim.params.get(n) for n in names}
+    assert after["MPC_XY_VEL_P_ACC"] == pytest.approx(before["MPC_XY_VEL_P_ACC"], rel=1e-6)
+    assert after["MPC_XY_P"] == pytest.approx(before["MPC_XY_P"], rel=1e-6)   # never written
+    assert res2.ok and after["MPC_XY_VEL_MAX"] == pytest.approx(before["MPC_XY_VEL_MAX"] - 1.0, rel=1e-6)
+    journal.close()
+    rows = JournalReader(tmp_path / "j.sqlite").param_writes()
+    assert any(r["kind"] == "rollback" and r["ok"] and r["name"] == "MPC_XY_VEL_P_ACC" for r in rows)
+    assert any(r["kind"] == "write" and not r["ok"] for r in rows)
+
+
+def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
+    from sim_hil.can_feed import CanFeed
+    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.simulation import Simulation
+    from flightsw.service import Service
+
+    scenario = cloud_scenario(tmp_path)
+    until = CLOUD_END_S
+    base = baseline_pnon(scenario, until)
+    base_cloud = [p for t, p in base if CLOUD_START_S + 20 <= t <= until]
+    assert max(base_cloud) > 1.0, "the scenario must overload the vehicle without the service"
+
+    sim = Simulation(None, scenario)
+    truth: list[tuple[float, float]] = []
+    nxt = [0.0]
+
+    def hook(v):
+        if v.t_s >= nxt[0]:
+            nxt[0] += 1.0
+            tr = v.sim.truth()
+            if tr.pnon_elec is not None:
+                truth.append((v.t_s, tr.pnon_elec))
+
+    port = free_udp_port()
+    chan = f"virtual:e2e-{port}"
+    feed = CanFeed(chan, rate_hz=5.0)
+    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=10.0, can_feed=feed, step_hook=hook)
+    settings = load_settings().with_overrides(
+        connection={"url": f"udpin://127.0.0.1:{port}", "system_wait_s": 15.0, "pv_battery_id": 1,
+                    "pv_current_sign": -1.0},
+        can={"channel": chan},
+        service={"mode": "active", "restore_on_exit": False, "min_write_interval_s": 0.3,
+                 "status_line": False},
+        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
+    originals = {n: sim.params.get(n) for n in settings.bounds if n in sim.params}
+    mv.start()
+    try:
+        svc = Service(settings, sim.vehicle, out=io.StringIO(), install_signal_handlers=False)
+        summary = asyncio.run(svc.run(duration_s=until / 10.0 * 2 + 20, until_t_s=until))
+    finally:
+        mv.close()
+        feed.close()
+    assert summary.steps > 100, summary.error
+    # the journal holds each step, and every parameter write is within its bound
+    r = JournalReader(tmp_path / "svc.sqlite")
+    assert r.integrity_check() == "ok"
+    assert r.counts()["samples"] == summary.steps == r.counts()["decisions"]
+    writes = [w for w in r.param_writes() if w["kind"] == "write"]
+    assert writes, "the service never wrote a parameter"
+    for w in writes:
+        b = settings.bounds[w["name"]]
+        assert b.min - 1e-9 <= w["requested"] <= b.max + 1e-9
+        if w["ok"]:
+            assert b.min - 1e-6 <= w["after"] <= b.max + 1e-6
+    for n, v in sim.params.as_dict().items():
+        if n in settings.bounds and v != originals.get(n):
+            assert settings.bounds[n].contains(v), (n, v)
+    # the service lowered gains or speed
+    lowered = [w for w in writes if w["ok"] and w["after"] < w["before"]]
+    assert lowered
+    # outcome: P_non <= 1 through the clouds (after the reaction time), or the margin recovered
+    svc_cloud = [p for t, p in truth if CLOUD_START_S + 20 <= t <= until]
+    steps = r.steps()
+    eps = steps[-1]["epsilon"]
+    late_u = [s["upper_bound"] for s in steps if s["t_s"] >= until - 20]
+    assert max(svc_cloud) <= 1.0 or max(late_u) <= eps, (max(svc_cloud), max(late_u))
