@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tlog", default=None, metavar="FILE", help="write every MAVLink message here (.tlog)")
     p.add_argument("--can", default=None, metavar="CHANNEL",
                    help="also send PV/battery DroneCAN frames, e.g. virtual:0 or socketcan:can0")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--model", choices=("6dof", "3dof"), default="6dof", help="plant model (default 6dof)")
     p.add_argument("--json", action="store_true", help="print the final statistics as JSON")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")

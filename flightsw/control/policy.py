@@ -290,6 +290,12 @@ class RetunePolicy:
         else:
             kp_t, ki_t, kd_t = kp * p.retune_kp_scale, ki * p.retune_kp_scale, kd
             how = f"k_P,F and k_I,F x {p.retune_kp_scale:g}, k_D,F kept"
+            # A PX4 cascade realizes the force PID only while k_P^2 >= 4 k_D k_I
+            # (autopilot_params); the integral term costs least power, so cap it.
+            ki_cap = kp_t * kp_t / (4.0 * max(kd_t, 1e-9))
+            if ki_t > ki_cap:
+                ki_t = ki_cap
+                how += f", k_I,F capped at k_P,F^2/(4 k_D,F) = {ki_cap:.3g} N/(m s)"
         try:
             targets = self.map.gains_to_params(kp_t, ki_t, max(kd_t, 1e-9), self.mass_kg, p.axis)
         except ParamError as exc:
