@@ -44,6 +44,10 @@ class ReplayOptions:
     pv_battery_id: BATTERY_STATUS id of the PV/MPPT channel in a tlog.
     integration_gap_s: energy is not integrated across sample gaps longer than this.
     plots: write PNG plots and report.html.
+    apply_writes: after a decision with parameter writes, tell the pipeline
+        the new values (``note_params``) as the service does once the autopilot
+        confirms them in active mode, so later decisions start from them.  False
+        replays monitor mode: the log's own parameter values stay in force.
     """
 
     fmt: str | None = None
@@ -55,6 +59,7 @@ class ReplayOptions:
     integration_gap_s: float = 5.0
     plots: bool = True
     max_decisions_listed: int = 200
+    apply_writes: bool = True
 
 
 #: timeline columns, in order
@@ -227,6 +232,8 @@ def replay_log(path: str | os.PathLike, vehicle, config=None, *, options: Replay
                 error_samples.append(f"t_s={sample.t_s:.3f}: {type(exc).__name__}: {exc}")
             continue
         d = step.decision
+        if d.writes and opts.apply_writes:
+            pipe.note_params({w.name: w.value for w in d.writes})
         if d.action is not Action.NONE:
             decisions.append({
                 "t_s": d.t_s, "action": d.action.value, "reason": d.reason,
@@ -394,6 +401,7 @@ def summarize(res: ReplayResult, opts: ReplayOptions) -> dict[str, Any]:
         "field_sources": dict(rep.sources),
         "stale_drops": dict(rep.stale_drops),
         "params_in_log": len(rep.params),
+        "writes_assumed_applied": opts.apply_writes,
         "notes": list(rep.notes),
         "wall_s": wall,
         "log_s_per_wall_s": (duration / wall) if wall > 0 else None,
@@ -420,6 +428,8 @@ def summary_markdown(s: Mapping[str, Any]) -> str:
         f"{'complete' if s['complete'] else 'INCOMPLETE'}: {s['stop_reason']} ({s['stopped_at']})",
         f"- duration: {_fmt(s['duration_s'])} s of log, replayed in {_fmt(s['wall_s'])} s "
         f"({_fmt(s['log_s_per_wall_s'])} log s per wall s)",
+        f"- parameter writes {'assumed applied (active mode)' if s['writes_assumed_applied'] else 'not applied (monitor mode)'}; "
+        f"{s['params_in_log']} autopilot parameters in the log",
         "",
         "## Energy",
         "",
@@ -452,7 +462,8 @@ def summary_markdown(s: Mapping[str, Any]) -> str:
         lines += ["| t [s] | action | reason | writes |", "| --- | --- | --- | --- |"]
         for d in acting:
             w = ", ".join(f"{x['name']}={x['value']:g}" for x in d["writes"]) or "-"
-            lines.append(f"| {d['t_s']:.2f} | {d['action']} | {d['reason']} | {w} |")
+            why = d["reason"] if len(d["reason"]) <= 240 else d["reason"][:237] + "..."
+            lines.append(f"| {d['t_s']:.2f} | {d['action']} | {why.replace('|', '/')} | {w} |")
         if s["decisions"]["truncated"]:
             lines.append(f"| ... | | {s['decisions']['acting'] - len(acting)} more in summary counts | |")
     else:
@@ -702,9 +713,12 @@ def replay_many(paths: Sequence[str | os.PathLike], vehicle: str, out_root: str 
             if bar:
                 bar.advance(logs[k].name)
     else:
+        import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed as cf_completed
 
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        # spawn, not fork: the caller may have threads (a service, a test run) that fork would copy mid-lock
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(jobs, len(logs)), mp_context=ctx) as pool:
             futs = {pool.submit(replay_to_dir, *a): k for k, a in enumerate(args)}
             for fut in cf_completed(futs):
                 k = futs[fut]

@@ -6,7 +6,6 @@ marks the acting decisions with vertical lines so they line up across plots.
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 

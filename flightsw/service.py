@@ -18,6 +18,7 @@ protocol, plain datagram socket, no extra dependency).
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import dataclasses
 import logging
 import math
@@ -114,7 +115,8 @@ def build_pipeline(vehicle: Any, settings: Settings, autopilot: str) -> Any:
     from flightsw.pipeline import Pipeline, PipelineConfig
     cfg = PipelineConfig(estimator=core_params(settings, "estimator"), monitor=core_params(settings, "monitor"),
                          policy=core_params(settings, "policy"),
-                         autopilot=autopilot if autopilot in ("px4", "ardupilot") else "px4")
+                         autopilot=autopilot if autopilot in ("px4", "ardupilot") else "px4",
+                         margin_period_s=settings.service.margin_period_s)
     return Pipeline(vehicle, cfg)
 
 
@@ -202,6 +204,10 @@ class Service:
         self._confirmed: dict[str, float] = {}
         self._tty = hasattr(self.out, "isatty") and self.out.isatty()
         self.until_t_s: float | None = None
+        # The pipeline (OUQ solves) runs on one worker thread, never on the event loop, so a slow
+        # solve cannot stall heartbeats, parameter transactions or shutdown; one thread keeps
+        # step() and note_params() strictly ordered.
+        self._pipe_exec = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="flightsw-pipeline")
 
     # ------------------------------------------------------------------ helpers
     def _spawn(self, coro, name: str) -> asyncio.Task:
@@ -273,8 +279,12 @@ class Service:
                 log.debug("param %s: %s", n, exc)
         if vals:
             self._confirmed.update(vals)
-            if self.pipeline is not None:
-                self.pipeline.note_params(dict(self._confirmed))
+            await self._note_params()
+
+    async def _note_params(self) -> None:
+        if self.pipeline is not None:
+            await asyncio.get_running_loop().run_in_executor(self._pipe_exec, self.pipeline.note_params,
+                                                             dict(self._confirmed))
 
     # ------------------------------------------------------------------ decisions
     async def _execute(self, step: Step) -> None:
@@ -286,8 +296,10 @@ class Service:
             self.summary.transactions_ok += 1
             self._confirmed.update(res.applied)
             self.summary.writes.append(dict(res.applied))
-            if self.pipeline is not None:
-                self.pipeline.note_params(dict(self._confirmed))
+            await self._note_params()
+            if self.journal is not None and hasattr(self.pipeline, "set_originals"):
+                await asyncio.get_running_loop().run_in_executor(self._pipe_exec, self.pipeline.set_originals,
+                                                                 self.journal.originals())
             await self.say(f"{d.action.value}: {res.summary}")
         else:
             if res.rolled_back:
@@ -367,6 +379,7 @@ class Service:
 
     async def _sample_loop(self) -> None:
         assert self.link is not None
+        loop = asyncio.get_running_loop()
         while True:
             item = await self.link.next_sample(1.0)
             if item is None:
@@ -374,7 +387,7 @@ class Service:
             sample, arrival_ns = item
             try:
                 sample = merge_can(sample, self.can, self.settings.can.use_battery_info)
-                step = self.pipeline.step(sample)
+                step = await loop.run_in_executor(self._pipe_exec, self.pipeline.step, sample)
             except Exception as exc:  # bad data must never kill the loop
                 log.exception("pipeline step failed")
                 self.summary.error = repr(exc)
@@ -447,6 +460,10 @@ class Service:
             self.writer = ParamWriter(self.link, self.journal, bounds, s.write, say=self.say,
                                       rollback_wait_s=max(5.0, 2 * c.heartbeat_timeout_s + c.param_timeout_s))
             await self._refresh_params()
+            held = self.journal.originals()
+            if held and hasattr(self.pipeline, "set_originals"):
+                # originals from an earlier run that was not restored: RESTORE returns to those
+                self.pipeline.set_originals(held)
             self.notify.notify("READY=1")
             await self.say(f"started in {self.mode} mode")
             self._spawn(self._sample_loop(), "samples")
@@ -497,5 +514,6 @@ class Service:
             self.journal.event("stop", f"steps={self.summary.steps}")
             self.journal.close()
         self.notify.close()
+        self._pipe_exec.shutdown(wait=False, cancel_futures=True)
         if self._tty:
             self.out.write("\n")

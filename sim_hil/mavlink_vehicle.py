@@ -13,11 +13,14 @@ Addresses (pymavlink spelling):
 
 Protocol coverage:
     telemetry streams at PX4's normal-mode default rates (:data:`DEFAULT_RATES_HZ`,
-    simulated time), changeable with MAV_CMD_SET_MESSAGE_INTERVAL; HEARTBEAT
-    additionally at least once per wall second so a slow-running sim keeps the
-    link alive; parameter protocol v1 (PX4 bytewise INT32 encoding);
-    COMMAND_LONG / COMMAND_INT with COMMAND_ACK (duplicates answered from a
-    cache, never executed twice); mission protocol (upload, download, clear,
+    simulated time), changeable with MAV_CMD_SET_MESSAGE_INTERVAL, built from
+    ``Simulation.measure()`` (a sensor dropout, None, silences its streams);
+    HEARTBEAT additionally at least once per wall second when paced, so a
+    slow-running sim keeps MAVSDK's link alive; parameter protocol v1 (PX4
+    bytewise INT32 encoding, echo of the stored value after PARAM_SET, also
+    when refused); COMMAND_LONG / COMMAND_INT with COMMAND_ACK (a retried
+    command with side effects is answered from a cache, never executed twice);
+    ESC_INFO / ESC_STATUS from :mod:`sim_hil.mavlink_messages`; mission protocol (upload, download, clear,
     set current, MISSION_CURRENT, MISSION_ITEM_REACHED); offboard through
     SET_POSITION_TARGET_LOCAL_NED (OFFBOARD refused until a setpoint arrived;
     PX4's offboard-loss failsafe: no setpoint for COM_OF_LOSS_T wall seconds ->
@@ -44,7 +47,10 @@ leaves the loop.
 Time: ``time_boot_ms`` / ``time_usec`` are simulated time since the sim's
 start.  ``lockstep=True`` steps the plant as fast as possible (deterministic
 telemetry schedule in sim time); otherwise the loop is paced so that
-sim time = speed x wall time.
+sim time = speed x wall time.  ``tlog_path`` records every sent and received
+message as .tlog (8-byte big-endian microseconds since the Unix epoch, then the
+raw packet; timestamps are ``tlog_epoch_s`` + sim time, readable by
+``mavutil.mavlink_connection(path)``).
 """
 from __future__ import annotations
 
@@ -283,6 +289,7 @@ class _TcpLink(_Link):
         self.kind = kind
         self.addr = (host, port)
         self.clients: dict[socket.socket, Any] = {}
+        self._out: dict[socket.socket, bytearray] = {}
         self.server: socket.socket | None = None
         self._next_connect = 0.0
         if kind == "tcpin":
@@ -317,6 +324,7 @@ class _TcpLink(_Link):
 
     def _drop(self, s: socket.socket) -> None:
         self.clients.pop(s, None)
+        self._out.pop(s, None)
         try:
             s.close()
         except OSError:
@@ -327,12 +335,18 @@ class _TcpLink(_Link):
             self._try_connect()
         sent = 0
         for s in list(self.clients):
+            buf = self._out.setdefault(s, bytearray())
+            buf += data
             try:
-                s.sendall(data)  # small messages; a full buffer drops the client
+                n = s.send(buf)  # non-blocking: keep the rest for the next send (no torn packets)
+                del buf[:n]
                 sent += 1
             except (BlockingIOError, InterruptedError):
                 pass
             except OSError:
+                self._drop(s)
+                continue
+            if len(buf) > (1 << 20):  # a reader that stopped reading: let it go
                 self._drop(s)
         return sent
 
@@ -472,6 +486,13 @@ class _Upload:
     retries: int = 0
 
 
+#: commands without side effects on the vehicle: a repeat is simply executed again
+#: (so a retried REQUEST_MESSAGE gets its message)
+_READ_ONLY_COMMANDS = {
+    m2.MAV_CMD_REQUEST_MESSAGE, m2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, m2.MAV_CMD_GET_HOME_POSITION,
+    m2.MAV_CMD_SET_MESSAGE_INTERVAL, m2.MAV_CMD_GET_MESSAGE_INTERVAL,
+}
+
 MISSION_NAV_COMMANDS = {
     m2.MAV_CMD_NAV_WAYPOINT, m2.MAV_CMD_NAV_LOITER_UNLIM, m2.MAV_CMD_NAV_LOITER_TIME,
     m2.MAV_CMD_NAV_RETURN_TO_LAUNCH, m2.MAV_CMD_NAV_LAND, m2.MAV_CMD_NAV_TAKEOFF,
@@ -517,8 +538,9 @@ class MavlinkVehicle:
         tlog_epoch_s: Unix time of sim t = 0 in the tlog (default: wall clock at start).
         rates_hz: overrides of :data:`DEFAULT_RATES_HZ` (0 disables a stream).
         home: (lat_deg, lon_deg, alt_amsl_m) of the local NED origin (default: the sim's ``home``).
-        can_feed: optional :class:`sim_hil.can_feed.CanFeed`; ``send(state)`` at ``can_rate_hz``.
-        can_rate_hz: PV/battery CAN frame rate [Hz of sim time] (DroneCAN MPPT practice: 1-10).
+        can_feed: optional :class:`sim_hil.can_feed.CanFeed`; ``send(state)`` every
+            ``can_feed.period_s`` of sim time (else at ``can_rate_hz``).
+        can_rate_hz: PV/battery CAN frame rate [Hz of sim time] for a feed without ``period_s``.
         step_hook: optional callable(vehicle) after every sim step (truth logging).
     """
 
@@ -544,7 +566,8 @@ class MavlinkVehicle:
         self.can_feed = can_feed
         if not (isinstance(can_rate_hz, (int, float)) and can_rate_hz > 0):
             raise ValueError(f"can_rate_hz: must be > 0, got {can_rate_hz!r}")
-        self._can_interval_s = 1.0 / float(can_rate_hz)
+        # the feed's own period when it has one (CanFeed(rate_hz=...)); measure() only then
+        self._can_interval_s = float(getattr(can_feed, "period_s", 1.0 / float(can_rate_hz)))
         self._can_next_t_s = float(sim.t_s)
         self.step_hook = step_hook
         self.stats: collections.Counter = collections.Counter()
@@ -1064,7 +1087,7 @@ class MavlinkVehicle:
         now = time.monotonic()
         # MAVSDK resends an unacknowledged command (confirmation+1 on COMMAND_LONG);
         # answer the repeat from the cache so it never acts twice.
-        if cached is not None and cached[0] == pkey and (
+        if command not in _READ_ONLY_COMMANDS and cached is not None and cached[0] == pkey and (
                 (confirmation is not None and confirmation > 0) or (confirmation is None and now - cached[2] < 1.0)):
             self.stats["cmd_duplicates"] += 1
             self._ack(command, cached[1], src)
@@ -1451,6 +1474,9 @@ class MavlinkVehicle:
     }
 
     # ------------------------------------------------------------------ loop
+    #: paced mode: minimum wall time between wake-ups [s] (input wakes the loop at once)
+    PACE_MIN_SLEEP_S = 0.01
+
     def step(self) -> None:
         """One plant step, then mission tracking, telemetry due, CAN feed, hooks."""
         self.sim.step()
@@ -1498,6 +1524,7 @@ class MavlinkVehicle:
         dt = float(self.sim.dt_s)
         self._wall0 = time.monotonic()
         self._sim0 = self.t_s
+        self._last_wake = self._wall0
         socks = self.link.fileno_list
         self._send_due_telemetry()
         self.poll()
@@ -1519,7 +1546,10 @@ class MavlinkVehicle:
             self.lag_s = max(0.0, target - self.t_s)
             if n == 0:
                 self.poll()
-            wait = self._wall0 + (self.t_s + dt - self._sim0) / self.speed - time.monotonic()
+            # sleep until the next step is due, but at least PACE_MIN_SLEEP_S: a few steps per
+            # wake-up cost less CPU than one (input still wakes select at once)
+            next_due = self._wall0 + (self.t_s + dt - self._sim0) / self.speed
+            wait = max(next_due, self._last_wake + self.PACE_MIN_SLEEP_S) - time.monotonic()
             if wait > 0:
                 try:
                     ready, _, _ = select.select(socks(), [], [], min(wait, 0.05))
@@ -1528,6 +1558,7 @@ class MavlinkVehicle:
                     ready = []
                 if ready:
                     self.poll()
+            self._last_wake = time.monotonic()
 
     def start(self, duration_s: float | None = None) -> threading.Thread:
         """Run in a daemon thread; :meth:`stop` ends it."""

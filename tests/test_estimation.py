@@ -27,8 +27,13 @@ def truth_at(t: float, *, cloud: bool = True) -> tuple[float, np.ndarray, float]
 
 
 def stream(n: int = 2000, *, seed: int = 0, pv_sensor: bool = False, cloud: bool = True,
-           dt_s: float = 0.05, jitter_s: float = 0.02, esc: bool = False):
-    """Yield (Sample, true I_PV, true load current) with Eq. 8-16 at steady state."""
+           dt_s: float = 0.05, jitter_s: float = 0.02, esc: bool = False,
+           duty_noise: float = 0.0005):
+    """Yield (Sample, true I_PV, true load current) with Eq. 8-16 at steady state.
+
+    ``duty_noise``: one-sigma error of the reported duty (default: PWM
+    quantization, as EstimatorParams.duty_std assumes).
+    """
     rng = np.random.default_rng(seed)
     m = VEH.motor
     t = 0.0
@@ -44,7 +49,7 @@ def stream(n: int = 2000, *, seed: int = 0, pv_sensor: bool = False, cloud: bool
             t_s=t,
             battery_voltage_v=vb + rng.normal(0, 0.05),
             battery_current_a=ib + rng.normal(0, 0.1),
-            motor_duty=tuple(np.clip(d + rng.normal(0, 0.005, d.size), 0, 1)),
+            motor_duty=tuple(np.clip(d + rng.normal(0, duty_noise, d.size), 0, 1)),
             rotor_speed_rad_s=tuple(w + rng.normal(0, 5.0, d.size)),
             pv_current_a=(ipv + rng.normal(0, 0.05)) if pv_sensor else None,
             esc_current_a=tuple(p_esc / vb + rng.normal(0, 0.2, d.size)) if esc else None,

@@ -397,3 +397,69 @@ def test_sim_hil_tlog_matches_its_truth_log(sim_logs):
         assert s.battery_voltage_v == pytest.approx(ref.battery_voltage_v, abs=0.2)
         assert s.pv_current_a == pytest.approx(ref.pv_current_a, abs=0.5)
     assert checked >= len(out) - 2
+
+
+# ---------------------------------------------------------------- a modern DataFlash log, written here by the format spec
+
+_DF_STRUCT = {"b": "b", "B": "B", "h": "h", "H": "H", "i": "i", "I": "I", "f": "f", "Q": "Q", "n": "4s",
+              "N": "16s", "Z": "64s", "c": "h", "C": "H"}
+
+
+def _dataflash(path: Path, n: int = 30, motors: int = 4) -> Path:
+    """FMT records then BAT / MPPT / RCOU / ESC / ATT / XKF1 / PARM at 10 Hz (ArduPilot 4.x layouts)."""
+    fmts = {
+        "PARM": (64, "QNf", "TimeUS,Name,Value"),
+        "BAT": (65, "QBffffB", "TimeUS,Instance,Volt,VoltR,Curr,CurrTot,RemPct"),
+        "MPPT": (66, "QBHBbffffff", "TimeUS,Inst,SN,F,Temp,InV,InC,InP,OutV,OutC,OutP"),
+        "RCOU": (67, "QHHHHHHHH", "TimeUS,C1,C2,C3,C4,C5,C6,C7,C8"),
+        "ESC": (68, "QBiff", "TimeUS,Instance,RPM,Volt,Curr"),
+        "ATT": (69, "QccccCC", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw"),
+        "XKF1": (70, "QBccCfffffff", "TimeUS,C,Roll,Pitch,Yaw,VN,VE,VD,dPD,PN,PE,PD"),
+    }
+    out = bytearray()
+
+    def rec(mtype: int, fmt: str, *vals) -> None:
+        out.extend(b"\xa3\x95" + bytes([mtype]) + struct.pack("<" + "".join(_DF_STRUCT[c] for c in fmt), *vals))
+
+    for name, (tid, fmt, cols) in fmts.items():
+        length = 3 + struct.calcsize("<" + "".join(_DF_STRUCT[c] for c in fmt))
+        rec(128, "BBnNZ", tid, length, name.encode(), fmt.encode(), cols.encode())
+    rec(64, "QNf", 1000, b"BATT_CAPACITY", 5000.0)
+    rec(64, "QNf", 1000, b"WPNAV_SPEED", 500.0)
+    for k in range(n):
+        us = 10_000_000 + 100_000 * k
+        rec(69, "QccccCC", us, 0, 150, 0, -250, 9000, 9000)             # roll 1.5 deg, pitch -2.5, yaw 90
+        rec(70, "QBccCfffffff", us + 10, 0, 150, -250, 9000, 2.0, 0.5, -0.1, 0.0, 0.2 * k, 0.0, -10.0)
+        rec(70, "QBccCfffffff", us + 11, 1, 0, 0, 0, 99.0, 99.0, 99.0, 0.0, 99.0, 99.0, 99.0)  # core 1: ignored
+        rec(67, "QHHHHHHHH", us + 20, 1500, 1510, 1520, 1530, 1000, 1000, 0, 0)
+        for i in range(motors):
+            rec(68, "QBiff", us + 30 + i, i, 6000 + 100 * i, 15.0, 3.0 + i)
+        rec(66, "QBHBbffffff", us + 40, 0, 7, 0, 30, 18.0, 2.0, 36.0, 15.0, 2.2, 33.0)
+        rec(65, "QBffffB", us + 50, 0, 15.1, 15.2, 12.5, 100.0 + k, 80)
+        rec(65, "QBffffB", us + 51, 1, 11.0, 11.0, 99.0, 0.0, 10)       # a second battery: not the main one
+    path.write_bytes(bytes(out))
+    return path
+
+
+def test_modern_dataflash_bat_mppt_rcou_esc_xkf1(tmp_path):
+    p = _dataflash(tmp_path / "ap4.bin")
+    params = {}
+    r = open_log(p, motor_count=4, on_params=params.update)
+    out = list(r.samples())
+    rep = r.report
+    assert rep.complete, rep.stop_reason
+    assert len(out) == 30
+    s = out[-1]
+    assert s.t_s == pytest.approx(10.0 + 2.9 + 50e-6)
+    assert s.battery_voltage_v == pytest.approx(15.1, abs=1e-5) and s.battery_current_a == pytest.approx(12.5)
+    assert s.battery_remaining_frac == pytest.approx(0.80)
+    assert s.pv_voltage_v == pytest.approx(18.0) and s.pv_current_a == pytest.approx(2.2)  # MPPT OutC into the bus
+    assert s.motor_duty == pytest.approx((0.5, 0.51, 0.52, 0.53))
+    assert s.rotor_speed_rad_s == pytest.approx(tuple((6000 + 100 * i) * 2 * math.pi / 60 for i in range(4)))
+    assert s.esc_current_a == pytest.approx((3.0, 4.0, 5.0, 6.0))
+    assert s.attitude_rpy_rad == pytest.approx((math.radians(1.5), math.radians(-2.5), math.radians(90.0)))
+    assert s.velocity_ned_m_s == pytest.approx((2.0, 0.5, -0.1), abs=1e-6)   # EKF core 0 only
+    assert s.position_ned_m == pytest.approx((0.2 * 29, 0.0, -10.0), abs=1e-5)
+    assert params == {"BATT_CAPACITY": 5000.0, "WPNAV_SPEED": 500.0}
+    assert set(rep.fields_missing) == {"airspeed_m_s", "irradiance_w_m2"}
+    assert rep.sources["pv_current_a"] == ["MPPT"] and rep.sources["battery_voltage_v"] == ["BAT"]

@@ -52,7 +52,13 @@ def test_replay_runs_the_live_pipeline_and_writes_every_output(sim_logs, tmp_pat
 
     out = tmp_path / "out"
     files = write_outputs(res, out)
-    for name in ("timeline.csv", "timeline.parquet", "summary.json", "summary.md", "report.html") + PNGS:
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:  # parquet is optional: the summary must say it was not written
+        pq = None
+        assert any("pyarrow is not installed" in n for n in res.summary["notes"])
+    for name in ("timeline.csv", "summary.json", "summary.md", "report.html") + PNGS + (
+            ("timeline.parquet",) if pq else ()):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
         assert name in files
     for png in PNGS:
@@ -79,12 +85,11 @@ def test_replay_runs_the_live_pipeline_and_writes_every_output(sim_logs, tmp_pat
     md = (out / "summary.md").read_text()
     assert "P_non > 1" in md and "OUQ upper bound" in md
 
-    import pyarrow.parquet as pq
-
-    table = pq.read_table(out / "timeline.parquet")
-    assert table.column_names == list(COLUMNS)
-    assert table.num_rows == len(c["t_s"])
-    assert table.column("t_s").to_pylist() == pytest.approx(c["t_s"])
+    if pq is not None:
+        table = pq.read_table(out / "timeline.parquet")
+        assert table.column_names == list(COLUMNS)
+        assert table.num_rows == len(c["t_s"])
+        assert table.column("t_s").to_pylist() == pytest.approx(c["t_s"])
     with open(out / "timeline.csv") as fh:
         assert sum(1 for _ in fh) == len(c["t_s"]) + 1
 
@@ -112,6 +117,15 @@ def test_public_dataflash_replay_says_what_it_could_not_estimate(tmp_path):
     md = (out / "summary.md").read_text()
     assert "no PV channel" in md and "no motor outputs" in md
     assert (out / "report.html").is_file()
+    # writes are fed back as confirmed values (active mode): each write starts where the last one left off
+    last: dict[str, float] = {}
+    writes = [w for d in s["decisions"]["list"] for w in d["writes"]]
+    for w in writes:
+        if w["name"] in last:
+            assert w["previous"] == pytest.approx(last[w["name"]])
+        else:
+            assert w["previous"] == pytest.approx(r.report.params[w["name"]])  # the log's own value
+        last[w["name"]] = w["value"]
 
 
 def test_truncated_log_replays_what_is_readable_and_garbage_exits_nonzero(sim_logs, tmp_path):

@@ -190,7 +190,8 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
             nxt[0] += 1.0
             tr = v.sim.truth()
             if tr.pnon_elec is not None:
-                truth.append((v.t_s, tr.pnon_elec))
+                truth.append((v.t_s, tr.pnon_elec, math.hypot(*tr.velocity_ned_m_s[:2]),
+                              v.sim.params.get("MPC_XY_VEL_MAX")))
 
     port = free_udp_port()
     chan = f"virtual:e2e-{port}"
@@ -202,7 +203,10 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
         can={"channel": chan},
         service={"mode": "active", "restore_on_exit": False, "min_write_interval_s": 0.3,
                  "status_line": False},
-        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
+        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5},
+        # a companion tuned to react within seconds: bigger speed steps, no RESTORE while the cloud lasts
+        policy={"min_action_interval_s": 3.0, "max_change": {"MPC_XY_VEL_MAX": 6.0}, "recover_dwell_s": 120.0},
+        bounds={"MPC_XY_VEL_MAX": {"min": 1.0, "max": 12.0, "max_step": 6.0}})
     originals = {n: sim.params.get(n) for n in settings.bounds if n in sim.params}
     mv.start()
     try:
@@ -230,7 +234,9 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
     lowered = [w for w in writes if w["ok"] and w["after"] < w["before"]]
     assert lowered
     # outcome: P_non <= 1 through the clouds (after the reaction time), or the margin recovered
-    svc_cloud = [p for t, p in truth if CLOUD_START_S + 20 <= t <= until]
+    (tmp_path / "truth.csv").write_text("t_s,pnon_elec,speed_m_s,MPC_XY_VEL_MAX\n" + "".join(
+        ",".join(f"{x:.4g}" for x in row) + "\n" for row in truth))   # for diagnosis
+    svc_cloud = [p for t, p, *_ in truth if CLOUD_START_S + 20 <= t <= until]
     steps = r.steps()
     eps = steps[-1]["epsilon"]
     late_u = [s["upper_bound"] for s in steps if s["t_s"] >= until - 20]

@@ -453,6 +453,23 @@ def test_tcp_server_transport():
             conn.close()
 
 
+def test_tcp_client_transport_connects_to_a_server():
+    port = free_tcp_port()
+    server = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    try:
+        mv = MavlinkVehicle(make_simulation(), f"tcp:127.0.0.1:{port}", speed=10.0)
+        mv.start()
+        try:
+            assert server.wait_heartbeat(timeout=5) is not None
+            server.mav.param_request_read_send(1, 1, b"MPC_XY_P", -1)
+            pv = server.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+            assert pv is not None and pv.param_index == mv.sim.params.index("MPC_XY_P")
+        finally:
+            mv.close()
+    finally:
+        server.close()
+
+
 def test_bad_addresses_and_options_are_named():
     for bad in ("udpout:127.0.0.1", "serial:/dev/x:57600", "udpout:127.0.0.1:notaport", "udpout:127.0.0.1:70000"):
         with pytest.raises(AddressError, match="address"):

@@ -13,6 +13,7 @@ this module does not depend on their exact fields.
 """
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import importlib
 import math
@@ -73,6 +74,7 @@ class ServiceConfig:
     ground_report_interval_s: float = 1.0   # NAMED_VALUE_FLOAT period
     ground_reports: bool = True
     min_write_interval_s: float = 2.0   # never two retune transactions closer than this
+    margin_period_s: float = 1.0        # OUQ margin at most this often (vehicle time); carried forward between
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,11 @@ class Settings:
             cur = getattr(out, sec)
             if dataclasses.is_dataclass(cur):
                 new = _build(type(cur), {**dataclasses.asdict(cur), **values}, sec)
+            elif sec == "bounds":
+                new = dict(cur)
+                for n, b in values.items():
+                    base = dataclasses.asdict(cur[n]) if n in cur else {}
+                    new[n] = b if isinstance(b, Bound) else _check_type({**base, **b}, Bound, f"bounds.{n}")
             else:
                 new = {**cur, **values}
             out = dataclasses.replace(out, **{sec: new})
@@ -192,7 +199,7 @@ def _check_type(value: Any, tp: Any, key: str) -> Any:
             a = args[0] if args else Any
             items = [_check_type(v, a, f"{key}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
-    if origin in (dict, Mapping, typing.Mapping) or tp in (dict, Mapping):
+    if origin in (dict, collections.abc.Mapping) or tp in (dict, Mapping, collections.abc.Mapping):
         if not isinstance(value, Mapping):
             raise ConfigError(key, f"expected a table, got {value!r}")
         args = typing.get_args(tp)
@@ -325,6 +332,8 @@ def _validate(s: Settings) -> None:
         raise ConfigError("can.node_id", "must be in 0..127")
     if s.service.mode not in MODES:
         raise ConfigError("service.mode", f"must be one of {', '.join(MODES)}, not {s.service.mode!r}")
+    if not (math.isfinite(s.service.margin_period_s) and s.service.margin_period_s >= 0):
+        raise ConfigError("service.margin_period_s", "must be a finite number >= 0")
     for k in ("status_interval_s", "ground_report_interval_s"):
         if not getattr(s.service, k) > 0:
             raise ConfigError(f"service.{k}", "must be > 0")

@@ -193,7 +193,7 @@ class MavsdkLink:
                  telemetry_rate_hz: float = 10.0, param_timeout_s: float = 3.0, command_timeout_s: float = 5.0,
                  max_concurrent_calls: int = 2, executor_workers: int = 16, heartbeat_timeout_s: float = 3.0,
                  main_battery_id: int = 0, pv_battery_id: int = -1, pv_current_sign: float = 1.0,
-                 n_motors: int = 4, system_id: int = 1, component_id: int = 195, sample_queue: int = 64):
+                 n_motors: int = 4, system_id: int = 1, component_id: int = 195, sample_queue: int = 20):
         self.url = url
         self.autopilot_hint = autopilot
         self.system_wait_s = system_wait_s

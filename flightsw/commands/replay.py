@@ -33,6 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stale-after", type=float, default=2.0, metavar="S",
                    help="drop a carried value older than this many log seconds (default 2)")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and report.html")
+    p.add_argument("--monitor-only", action="store_true",
+                   help="do not assume the policy's parameter writes took effect (default: assume, as in active mode)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -65,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"flightsw replay: no log files (.tlog .bin .ulg .csv) in {', '.join(args.logs)}", file=sys.stderr)
         return 1
     opts = ReplayOptions(fmt=args.fmt, autopilot=args.autopilot, pv_battery_id=args.pv_battery_id,
-                         stale_after_s=args.stale_after, plots=not args.no_plots)
+                         stale_after_s=args.stale_after, plots=not args.no_plots,
+                         apply_writes=not args.monitor_only)
     single = len(logs) == 1 and Path(args.logs[0]).is_file() and len(args.logs) == 1 and not args.scheduler
     if single:
         s = replay_to_dir(str(logs[0]), args.vehicle, args.out, args.config, opts)

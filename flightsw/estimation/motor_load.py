@@ -140,3 +140,205 @@ class MotorLoadModel:
         # Voltage uncertainty in the P -> I conversion.
         var += (i_m / voltage_v) ** 2 * sig_v2
         return i_m, var
+
+    def electrical_current_a(self, va: list[float], omega: list[float], omega_var: list[float],
+                             voltage_v: float, voltage_var_v2: float, *, duty_std: float,
+                             rel_std: float) -> tuple[float, float]:
+        """Motor bus current and variance from armature voltages and *filtered* rotor speeds.
+
+        Per motor two estimates of P = v_a I_a (PWM form of Eq. 15), combined
+        by inverse variance:
+
+        * electrical, Eq. (12) at the filtered speed: I_a = (v_a - K_e w) / R_a.
+          Exact through transients (J dw/dt is in the filtered speed), but
+          I_a moves by 1/R_a per volt of v_a error, so a noisy bus voltage or
+          duty hurts it;
+        * steady, Eq. (8) + (12) at equilibrium for v_a: insensitive to v_a
+          error, wrong by the rotor's acceleration torque J dw/dt, which the
+          filter's model gives as J f(w, v_a) (its variance).
+
+        ``va`` = duty x V_bus [V], ``omega`` the rotor speeds of
+        :class:`RotorSpeedFilter` [rad/s] with variances ``omega_var``.
+        """
+        r = self.r
+        ke = self.ke
+        kt = self.kt
+        eta = self.eta
+        j = self.j
+        v = voltage_v
+        d2v2 = duty_std * duty_std * v * v  # armature-voltage variance from the duty
+        vv_rel = voltage_var_v2 / (v * v)
+        p_tot = 0.0
+        var_tot = 0.0
+        bb = self.b + kt * ke / r
+        for i in range(self.n):
+            a = va[i]
+            w = omega[i]
+            var_a = d2v2 + a * a * vv_rel
+            ia = (a - ke * w) / r
+            p_e = a * ia
+            dp_da = ia + a / r
+            dp_dw = a * ke / r
+            var_e = dp_dw * dp_dw * omega_var[i] + dp_da * dp_da * var_a
+            # steady route for the same v_a
+            aa = abs(a)
+            cc = kt * aa / r
+            ws = 2.0 * cc / (bb + math.sqrt(bb * bb + 4.0 * self.c * cc))
+            if a < 0.0:
+                ws = -ws
+            ia_s = (a - ke * ws) / r
+            p_s = a * ia_s
+            dws = (kt / r) / (2.0 * self.c * abs(ws) + bb)  # dw_ss / dv_a
+            dps = ia_s + a * (1.0 - ke * dws) / r
+            # acceleration torque the steady route ignores: J dw/dt = K_t I_a - load
+            acc_ia = (kt * ia - self.b * w - self.c * w * abs(w)) / kt
+            dp_unst = (2.0 * r * abs(ia) + ke * abs(w)) * acc_ia
+            var_s = dps * dps * var_a + dp_unst * dp_unst + (dp_dw * dp_dw * omega_var[i] if j <= 0 else 0.0)
+            if var_s > 0.0 and var_e > 0.0:
+                we = var_s / (var_s + var_e)
+                p = we * p_e + (1.0 - we) * p_s
+                var = var_e * var_s / (var_s + var_e)
+            else:
+                p, var = (p_e, var_e) if var_e <= var_s else (p_s, var_s)
+            if p >= 0.0:
+                p_tot += p / eta
+                var_tot += var / (eta * eta)
+            else:
+                p_tot += p * eta
+                var_tot += var * eta * eta
+        i_m = p_tot / v
+        var = var_tot / (v * v) + (rel_std * i_m) ** 2 + (i_m / v) ** 2 * voltage_var_v2
+        return i_m, var
+
+
+class RotorSpeedFilter:
+    """Per-rotor scalar Kalman filter on the rotor speed, driven by the motor model.
+
+    Process model, Eq. (8) + (9) + (12) (inductance neglected):
+        J dw/dt = K_t (v_a - K_e w) / R_a - b_p w - c w|w|
+    with the armature voltage v_a = duty x V_bus known at both ends of the
+    sample interval and taken as linear in between.  The mean is integrated
+    with the exponential-Euler step (stable for any dt, also when the rotor
+    time constant J R_a / (K_t K_e) is far shorter than the sample period),
+    exact for the linearized rotor under a v_a ramp (first-order hold, so a
+    fast rotor ends on the steady speed of the latest v_a, not a lagged one);
+    the variance with the same linearization, plus process noise
+    ``accel_psd * dt`` (unmodelled torque) and ``(path_frac * g * dv_a)^2``:
+    the unknown v_a path between samples (the ESC updates far faster than
+    telemetry) deviates from the straight line by about ``path_frac`` of the
+    change, and ``g`` [rad/s per V] is the rotor's response to a constant
+    v_a error held over the interval (the reported duty's own resolution
+    enters the same way).  So the filter trusts the model while
+    the commands are steady and the measurement while they move.
+
+    Measurement: the reported rotor speed, variance ``omega_std^2``, gated by
+    chi-square; ``reset_count`` consecutive rejections restart the filter on
+    the measurement (the model is off, not the sensor).
+
+    Plain floats on purpose (one scalar filter per rotor; numpy would cost
+    more than the arithmetic).  The power filter itself is filterpy's.
+    """
+
+    __slots__ = ("model", "n", "omega_var", "accel_psd", "path_frac", "gate", "reset_count",
+                 "h_max", "w", "p", "va", "t", "reject_run", "_kk", "n_rejected")
+
+    def __init__(self, model: MotorLoadModel, *, omega_std: float, accel_psd: float,
+                 path_frac: float, gate_chi2: float, reset_count: int, h_max_s: float = 0.025) -> None:
+        self.model = model
+        self.n = model.n
+        self.omega_var = omega_std * omega_std
+        self.accel_psd = accel_psd
+        self.path_frac = path_frac
+        self.gate = gate_chi2
+        self.reset_count = reset_count
+        self.h_max = h_max_s
+        # K_t / (R_a J): rotor acceleration per volt of armature voltage [rad/s^2/V]
+        self._kk = model.kt / (model.r * model.j) if model.j > 0 else 0.0
+        self.n_rejected = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.w: list[float] | None = None
+        self.p: list[float] = [0.0] * self.n
+        self.va: list[float] = [0.0] * self.n
+        self.t = -math.inf
+        self.reject_run = 0
+
+    @property
+    def enabled(self) -> bool:
+        """False when the motor has no rotor inertia (no dynamics to filter with)."""
+        return self.n > 0 and self.model.j > 0.0
+
+    def step(self, t_s: float, va: list[float], omega: tuple[float, ...] | None,
+             max_dt_s: float, va_var: float = 0.0) -> bool:
+        """Advance to ``t_s`` with armature voltages ``va`` [V], fuse ``omega``; True if usable.
+
+        ``va_var`` [V^2] is the variance of each reported v_a (duty
+        resolution x V_bus).  Without a rotor-speed reading the filter predicts only (variance
+        grows); it is restarted when the gap exceeds ``max_dt_s`` or there is
+        nothing to start from.
+        """
+        dt = t_s - self.t
+        if self.w is None or not 0.0 < dt <= max_dt_s:
+            if omega is None:
+                self.w = None
+                return False
+            self.w = list(omega)
+            self.p = [self.omega_var] * self.n
+            self.va = va
+            self.t = t_s
+            return True
+        m = self.model
+        kt_r, ke, b, c, j = m.kt / m.r, m.ke, m.b, m.c, m.j
+        a0 = (kt_r * ke + b) / j
+        c2 = 2.0 * c / j
+        bu = kt_r / j  # df/dv_a [rad/s^2 per V]
+        nsub = 1 if dt <= self.h_max else int(math.ceil(dt / self.h_max))
+        h = dt / nsub
+        q0 = self.accel_psd * dt
+        pf = self.path_frac * self._kk
+        w_l, p_l, va0_l = self.w, self.p, self.va
+        r = self.omega_var
+        gate = self.gate
+        rejected = False
+        for i in range(self.n):
+            w = w_l[i]
+            p = p_l[i]
+            va0 = va0_l[i]
+            dva = va[i] - va0
+            ud = dva / dt
+            for k in range(nsub):
+                u = va0 + dva * (k / nsub)
+                lam = a0 + c2 * abs(w)  # -df/dw > 0
+                f = bu * (u - ke * w) - (b * w + c * w * abs(w)) / j
+                e = math.exp(-lam * h)
+                # exact for the linearized rotor driven by a v_a ramp (first-order hold)
+                w += f * (1.0 - e) / lam + bu * ud * (lam * h - 1.0 + e) / (lam * lam)
+                p *= e * e
+            lam = a0 + c2 * abs(w)
+            g = (1.0 - math.exp(-lam * dt)) / lam  # response to a held v_a error [rad/s per (rad/s^2)]
+            gp = pf * g * dva
+            gv = bu * g
+            p += q0 + gp * gp + gv * gv * va_var
+            if omega is not None:
+                y = omega[i] - w
+                s = p + r
+                if y * y <= gate * s:
+                    k_ = p / s
+                    w += k_ * y
+                    p = p * r / s
+                else:
+                    rejected = True
+            w_l[i] = w
+            p_l[i] = p
+        self.va = va
+        self.t = t_s
+        if rejected:
+            self.reject_run += 1
+            self.n_rejected += 1
+            if self.reject_run >= self.reset_count:
+                self.w = None
+                return self.step(t_s, va, omega, max_dt_s, va_var)
+        else:
+            self.reject_run = 0
+        return True

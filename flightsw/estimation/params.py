@@ -29,11 +29,20 @@ class EstimatorParams:
     Measurement noise (one-sigma):
         battery_current_std_a [A], battery_voltage_std_v [V],
         pv_current_std_a [A], esc_current_std_a [A] (per ESC),
-        rotor_speed_std_rad_s [rad/s] (per rotor), duty_std [-] (per motor),
+        rotor_speed_std_rad_s [rad/s] (per rotor), duty_std [-] (per motor;
+        default: 1 us of PWM on a reversible 1000-2000 us ESC, 0.002 / sqrt(12)),
         avionics_power_std_w [W] (the avionics load the motors do not see),
         motor_model_rel_std [-] (white per-sample error of the Eq. 12-15
         load model, relative), irradiance_rel_std [-] (irradiance
         pseudo-measurement).
+
+    Rotor-speed filter (:class:`flightsw.estimation.motor_load.RotorSpeedFilter`,
+    used when duty and rotor speed are both reported):
+        rotor_accel_psd_rad2_s3: white unmodelled rotor acceleration, the
+            speed variance grows by this times dt [rad^2/s^3].
+        duty_path_frac: the armature voltage between two samples departs
+            from the straight line joining them by this fraction of its
+            change [-] (sets the process noise while the commands move).
 
     Robustness:
         gate_chi2: chi-square gate on each scalar normalized innovation
@@ -74,10 +83,12 @@ class EstimatorParams:
     pv_current_std_a: float = 0.05
     esc_current_std_a: float = 0.2
     rotor_speed_std_rad_s: float = 5.0
-    duty_std: float = 0.005
+    duty_std: float = 0.0005
     avionics_power_std_w: float = 0.5
     motor_model_rel_std: float = 0.02
     irradiance_rel_std: float = 0.15
+    rotor_accel_psd_rad2_s3: float = 1.0
+    duty_path_frac: float = 0.2
     gate_chi2: float = 10.83
     gate_reset_count: int = 5
     stale_timeout_s: float = 2.0

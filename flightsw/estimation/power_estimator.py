@@ -65,7 +65,7 @@ from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 
 from flightsw.estimation.channels import ABSENT, BAD, OK, STUCK, Channel, finite_scalar, finite_tuple
-from flightsw.estimation.motor_load import MotorLoadModel
+from flightsw.estimation.motor_load import MotorLoadModel, RotorSpeedFilter
 from flightsw.estimation.params import EstimatorParams
 from flightsw.records import Estimate, Sample
 from flightsw.vehicle import Vehicle
@@ -97,6 +97,9 @@ class PowerEstimator:
         self.params = p = params if params is not None else EstimatorParams()
         self._n = vehicle.rotors.count
         self._motor = MotorLoadModel(vehicle.motor, self._n)
+        self._rotor = RotorSpeedFilter(self._motor, omega_std=p.rotor_speed_std_rad_s,
+                                       accel_psd=p.rotor_accel_psd_rad2_s3, path_frac=p.duty_path_frac,
+                                       gate_chi2=p.gate_chi2, reset_count=int(p.gate_reset_count))
         self._isc = vehicle.pv_isc_array_a
         bat = vehicle.battery
         self._v_nom = vehicle.battery_nominal_v
@@ -140,6 +143,7 @@ class PowerEstimator:
         self._omega_prev: tuple[float, ...] | None = None
         self._i_m_prev: float | None = None
         self._omega_prev_t = -math.inf
+        self._rotor.reset()
         self._last: Estimate | None = None
         self.last_nis = 0.0
         self.last_nis_dof = 0
@@ -248,22 +252,34 @@ class PowerEstimator:
 
         duty = self._tuple("motor_duty", sample, -1.0 - 1e-6, 1.0 + 1e-6, t, reasons)
         omega = self._tuple("rotor_speed_rad_s", sample, -self._w_lim, self._w_lim, t, reasons)
+        if duty is not None:
+            duty = tuple(min(max(d_, -1.0), 1.0) for d_ in duty)
+        v_ok = st == OK or not ch["battery_voltage_v"].stale(t) and ch["battery_voltage_v"].seen
+        mres = None
+        rf = self._rotor
+        if duty is not None and v_ok and rf.enabled:
+            # Preferred route: rotor speeds filtered through the motor dynamics
+            # (Eq. 8 + 12) driven by the commanded armature voltage, then Eq. (12)
+            # + (15) at the filtered speed: exact through transients.
+            va = [d_ * v for d_ in duty]
+            if rf.step(t, va, omega, p.stale_timeout_s, (p.duty_std * v) ** 2 + self._v_var * max(duty) ** 2):
+                mres = self._motor.electrical_current_a(
+                    va, rf.w, rf.p, v, self._v_var, duty_std=p.duty_std,  # type: ignore[arg-type]
+                    rel_std=p.motor_model_rel_std)
+        elif rf.w is not None:
+            rf.reset()
+        rate = None
         rate_std = 0.0
         if omega is not None:
-            rate = None
-            if self._omega_prev is not None and 0.0 < t - self._omega_prev_t <= p.stale_timeout_s:
+            if mres is None and self._omega_prev is not None and 0.0 < t - self._omega_prev_t <= p.stale_timeout_s:
                 h = 1.0 / (t - self._omega_prev_t)
                 rate = tuple((a - b) * h for a, b in zip(omega, self._omega_prev))
                 rate_std = 1.4142135623730951 * p.rotor_speed_std_rad_s * h
             self._omega_prev = omega
             self._omega_prev_t = t
-        else:
-            rate = None
-        if duty is not None:
-            duty = tuple(min(max(d_, -1.0), 1.0) for d_ in duty)
-        v_ok = st == OK or not ch["battery_voltage_v"].stale(t) and ch["battery_voltage_v"].seen
-        mres = None
-        if omega is not None or (duty is not None and v_ok):
+        if mres is None and (omega is not None or (duty is not None and v_ok)):
+            # Fallbacks: rotor speed without duty (torque route, differenced
+            # acceleration) or duty without rotor speed (steady route).
             mres = self._motor.current_a(duty if v_ok else None, omega, v, self._v_var,
                                          duty_std=p.duty_std, omega_std=p.rotor_speed_std_rad_s,
                                          rel_std=p.motor_model_rel_std, omega_rate=rate,

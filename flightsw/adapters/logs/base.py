@@ -244,15 +244,6 @@ class SampleMerger:
         rep.fields_missing = {f: FIELD_CONSEQUENCE[f] for f in SAMPLE_FIELDS if f not in self._present}
 
 
-def finite_or_none(x: Any, scale: float = 1.0) -> float | None:
-    """``float(x) * scale`` when finite, else None (the field counts as not reported)."""
-    try:
-        v = float(x) * scale
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
 def file_size(path: str | os.PathLike) -> int:
     try:
         return os.path.getsize(path)

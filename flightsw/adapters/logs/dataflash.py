@@ -114,15 +114,12 @@ class DataflashReader(LogReader):
         esc_i: dict[int, float] = {}
         decoded = 0
         try:
-            while True:
-                msg = df.recv_match(type=WANTED)
+            for msg in _indexed_messages(df, WANTED):
                 if msg is None:
-                    break
-                decoded += 1
-                mtype = msg.get_type()
-                if mtype == "BAD_DATA":
                     rep.bad_messages += 1
                     continue
+                decoded += 1
+                mtype = msg.mtype
                 tus = getattr(msg, "TimeUS", None)
                 if tus is not None:
                     tn = tus * 1e-6
@@ -242,6 +239,98 @@ class DataflashReader(LogReader):
                 df.close()
             except Exception:
                 pass
+
+
+class _Rec:
+    """One decoded DataFlash message: its columns as attributes (DFReader's units and multipliers)."""
+
+    __slots__ = ("__dict__",)
+
+    def __init__(self, mtype: str, fmt, values: dict) -> None:
+        self.__dict__ = values
+        values["mtype"] = mtype
+        values["fmt"] = fmt
+
+    def get_type(self) -> str:
+        return self.mtype
+
+
+def _indexed_messages(df, wanted: set[str]):
+    """The wanted messages in file order, decoded straight from DFReader's index.
+
+    DFReader's own ``recv_match`` builds a DFMessage with per-field
+    ``__getattr__`` for every message; unpacking the indexed bodies with the
+    format's struct and applying its multipliers once is several times faster
+    and gives the same values.  Yields None for a body that cannot be unpacked.
+    """
+    import struct
+
+    import numpy as np
+
+    data = df.data_map
+    size = int(df.data_len)
+    plans = {}
+    offs = []
+    kinds = []
+    for tnum, fmt in df.formats.items():
+        if fmt.name not in wanted or tnum >= len(df.counts) or not df.counts[tnum]:
+            continue
+        unpack = struct.Struct(fmt.msg_struct).unpack_from
+        conv = []
+        for i, col in enumerate(fmt.columns):
+            ch = fmt.format[i]
+            mult = fmt.msg_mults[i] if i < len(fmt.msg_mults) else None
+            if mult is not None and 0.0 < mult < 1.0:
+                div = 1.0 / mult  # DFReader divides for accuracy (1e2, 1e7)
+                conv.append((col, "div", div))
+            elif mult is not None and mult != 1.0:
+                conv.append((col, "mul", mult))
+            elif ch in "nNZ":
+                conv.append((col, "str", None))
+            else:
+                conv.append((col, None, None))
+        plans[tnum] = (fmt.name, fmt, unpack, conv, int(fmt.len))
+        offs.append(np.asarray(df.offsets[tnum][: df.counts[tnum]], dtype=np.int64))
+        kinds.append(np.full(int(df.counts[tnum]), tnum, dtype=np.int32))
+    if not offs:
+        return
+    all_offs = np.concatenate(offs)
+    all_kinds = np.concatenate(kinds)
+    order = np.argsort(all_offs, kind="stable")
+    for k in order.tolist():
+        ofs = int(all_offs[k])
+        name, fmt, unpack, conv, mlen = plans[int(all_kinds[k])]
+        if ofs + mlen > size:
+            yield None  # the file ends inside this message
+            continue
+        try:
+            vals = unpack(data, ofs + 3)
+        except struct.error:
+            yield None
+            continue
+        d = {}
+        for (col, how, arg), v in zip(conv, vals):
+            if how is None:
+                d[col] = v
+            elif how == "div":
+                d[col] = v / arg
+            elif how == "mul":
+                d[col] = v * arg
+            else:
+                d[col] = _null_term(v)
+        yield _Rec(name, fmt, d)
+
+
+def _null_term(b) -> str:
+    if isinstance(b, bytes):
+        i = b.find(b"\x00")
+        if i >= 0:
+            b = b[:i]
+        try:
+            return b.decode("utf-8")
+        except UnicodeDecodeError:
+            return b.decode("ISO-8859-1")
+    return str(b)
 
 
 def _index_end(df) -> tuple[int, str]:
