@@ -371,8 +371,12 @@ class Service:
                     self.notify.notify(f"STATUS={line[:200]}")
                 next_status = now + status
             if wd and now >= next_wd:
-                # ping only while samples flow: a stuck pipeline should be restarted by systemd
-                if self._last_step_wall and now - self._last_step_wall < max(wd, 5.0):
+                # Ping while the loop runs and samples flow.  With the link up but no step for
+                # longer than the watchdog period the pipeline is stuck: let systemd restart us.
+                # A lost link is not a reason to restart (MAVSDK reconnects by itself).
+                link_up = bool(self.link and self.link.connected)
+                stalled = link_up and self._last_step_wall and now - self._last_step_wall > max(wd, 5.0)
+                if not stalled:
                     self.notify.notify("WATCHDOG=1")
                 next_wd = now + wd / 2
             await asyncio.sleep(0.05)

@@ -119,3 +119,12 @@ def test_core_params_when_available():
         with pytest.raises(ConfigError) as ei:
             core_params(s.with_overrides(**{sec: {"no_such_field_xyz": 1}}), sec)
         assert ei.value.key == f"{sec}.no_such_field_xyz"
+
+
+def test_deploy_example_config_is_valid():
+    from pathlib import Path
+    p = Path(__file__).resolve().parents[1] / "deploy" / "flightsw-companion.toml"
+    s = load_settings(p)
+    assert s.connection.url.startswith("serial:///dev/")
+    assert s.can.channel == "socketcan:can0"
+    assert s.bounds["MPC_XY_VEL_MAX"].max == 8.0

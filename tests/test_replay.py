@@ -37,13 +37,13 @@ def _integral(t, y):
 
 def test_replay_runs_the_live_pipeline_and_writes_every_output(sim_logs, tmp_path):
     tlog, _ = sim_logs
-    res = replay_log(tlog, "brunel-quadrotor")
+    res = replay_log(tlog, "section7-sphere")
     assert res.readable and res.step_errors == 0
     c = res.columns
     assert len(c["t_s"]) == res.report.samples > 100
 
     # the same Pipeline object the service uses, fed the same samples, gives the same timeline
-    veh = load_vehicle("brunel-quadrotor")
+    veh = load_vehicle("section7-sphere")
     pipe = Pipeline(veh, pipeline_config(None, autopilot="px4"))
     direct = [pipe.step(s) for s in open_log(tlog, motor_count=veh.rotors.count).samples()]
     assert [st.estimate.pnon for st in direct] == pytest.approx(c["pnon"], nan_ok=True)

@@ -241,3 +241,50 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
     eps = steps[-1]["epsilon"]
     late_u = [s["upper_bound"] for s in steps if s["t_s"] >= until - 20]
     assert max(svc_cloud) <= 1.0 or max(late_u) <= eps, (max(svc_cloud), max(late_u))
+
+
+def test_flightsw_run_sigterm_clean_exit_with_sd_notify(tmp_path):
+    """`flightsw run` as systemd would start it: READY/WATCHDOG over NOTIFY_SOCKET, SIGTERM -> clean exit."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from sim_fixtures import sim_endpoint
+
+    sock_path = str(tmp_path / "notify.sock")
+    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ns.bind(sock_path)
+    ns.settimeout(0.5)
+    got: list[str] = []
+    with sim_endpoint(vehicle="section7-sphere", scenario="clear-sky", speed=1.0) as ep:
+        env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="1000000")
+        env.pop("WATCHDOG_PID", None)
+        proc = subprocess.Popen([sys.executable, "-m", "flightsw", "run", "--connect", ep.mavsdk_url,
+                                 "--mode", "monitor", "--journal", str(tmp_path / "run.sqlite"),
+                                 "--vehicle", "section7-sphere"],
+                                cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 40
+            while time.monotonic() < deadline and sum(m == "WATCHDOG=1" for m in got) < 2:
+                try:
+                    got.append(ns.recv(4096).decode())
+                except socket.timeout:
+                    assert proc.poll() is None, proc.communicate()
+            proc.send_signal(signal.SIGTERM)
+            out, err = proc.communicate(timeout=30)
+            while True:
+                try:
+                    got.append(ns.recv(4096).decode())
+                except (socket.timeout, OSError):
+                    break
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            ns.close()
+    assert proc.returncode == 0, err[-2000:]
+    assert "READY=1" in got and got.count("WATCHDOG=1") >= 2 and "STOPPING=1" in got
+    assert any(m.startswith("STATUS=") for m in got)
+    r = JournalReader(tmp_path / "run.sqlite")
+    kinds = [e["kind"] for e in r.events()]
+    assert kinds[0] == "start" and kinds[-1] == "stop"
+    assert r.counts()["samples"] > 0 and r.integrity_check() == "ok"

@@ -482,15 +482,17 @@ class MavsdkLink:
         main = t.battery.get(self.main_battery_id)
         pv = t.battery.get(self.pv_battery_id) if self.pv_battery_id >= 0 else None
         fresh_esc = now - t.esc_t < 2.0 and t.rpm_rad_s and all(x is not None for x in t.rpm_rad_s)
-        pv_i = None
+        pv_i = pv_v = None
         if pv is not None and pv[1] is not None and now - pv[3] < 5.0:
             pv_i = self.pv_current_sign * pv[1]
+            pv_v = pv[0]  # that instance's voltage is the array side (sim_hil, PX4 BAT2 on an MPPT)
         return Sample(
             t_s=self.vehicle_time_s(),
             battery_voltage_v=main[0] if main else None,
             battery_current_a=main[1] if main else None,
             battery_remaining_frac=main[2] if main else None,
             pv_current_a=pv_i,
+            pv_voltage_v=pv_v,
             motor_duty=t.duty,
             rotor_speed_rad_s=tuple(t.rpm_rad_s) if fresh_esc else None,  # type: ignore[arg-type]
             esc_current_a=tuple(t.esc_current) if fresh_esc and all(
@@ -505,7 +507,7 @@ class MavsdkLink:
         # Rate in vehicle time: a simulator paced faster than real time still gets
         # telemetry_rate_hz samples per simulated second (a reboot resets the clock).
         vt = self.vehicle_time_s()
-        if (0.0 <= vt - self._last_emit < 0.95 / self.telemetry_rate_hz) or self._queue is None:
+        if (-1.0 <= vt - self._last_emit < 0.95 / self.telemetry_rate_hz) or self._queue is None:
             return
         if not self._tel.battery:
             return  # nothing to estimate from yet

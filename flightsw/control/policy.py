@@ -262,7 +262,7 @@ class RetunePolicy:
             v_ref = gs if gs is not None and gs > 0.5 else v_lim
             if v_ref is not None:
                 v_t = p.speed_margin * v_ref * (1.0 / float(margin.pnon_sup)) ** (1.0 / 3.0)
-                basis = f"{v_ref:.2f} m/s x (1/P_non,sup = 1/{margin.pnon_sup:.2f})^(1/3) x {p.speed_margin:g}"
+                basis = f"{v_ref:.2f} m/s x (1/P_non,sup = 1/{margin.pnon_sup:.3g})^(1/3) x {p.speed_margin:g}"
         if v_t is not None:
             v_t = max(v_t, p.min_speed_m_s)
             numbers["target_speed_m_s"] = v_t

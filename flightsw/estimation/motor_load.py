@@ -142,8 +142,8 @@ class MotorLoadModel:
         return i_m, var
 
     def electrical_current_a(self, va: list[float], omega: list[float], omega_var: list[float],
-                             voltage_v: float, voltage_var_v2: float, *, duty_std: float,
-                             rel_std: float) -> tuple[float, float]:
+                             va_rate: list[float], voltage_v: float, voltage_var_v2: float, *,
+                             duty_std: float, rel_std: float) -> tuple[float, float]:
         """Motor bus current and variance from armature voltages and *filtered* rotor speeds.
 
         Per motor two estimates of P = v_a I_a (PWM form of Eq. 15), combined
@@ -154,11 +154,14 @@ class MotorLoadModel:
           I_a moves by 1/R_a per volt of v_a error, so a noisy bus voltage or
           duty hurts it;
         * steady, Eq. (8) + (12) at equilibrium for v_a: insensitive to v_a
-          error, wrong by the rotor's acceleration torque J dw/dt, which the
-          filter's model gives as J f(w, v_a) (its variance).
+          error, wrong by as much as the rotor is away from equilibrium; the
+          filtered departure w - w_ss (squared) is taken as its variance, so
+          the steady route weighs in only while the rotor is (statistically)
+          at equilibrium, e.g. a fast rotor with a noisy bus voltage.
 
         ``va`` = duty x V_bus [V], ``omega`` the rotor speeds of
-        :class:`RotorSpeedFilter` [rad/s] with variances ``omega_var``.
+        :class:`RotorSpeedFilter` [rad/s] with variances ``omega_var``,
+        ``va_rate`` dv_a/dt over the last interval [V/s].
         """
         r = self.r
         ke = self.ke
@@ -190,10 +193,9 @@ class MotorLoadModel:
             p_s = a * ia_s
             dws = (kt / r) / (2.0 * self.c * abs(ws) + bb)  # dw_ss / dv_a
             dps = ia_s + a * (1.0 - ke * dws) / r
-            # acceleration torque the steady route ignores: J dw/dt = K_t I_a - load
-            acc_ia = (kt * ia - self.b * w - self.c * w * abs(w)) / kt
-            dp_unst = (2.0 * r * abs(ia) + ke * abs(w)) * acc_ia
-            var_s = dps * dps * var_a + dp_unst * dp_unst + (dp_dw * dp_dw * omega_var[i] if j <= 0 else 0.0)
+            # its error: the rotor's departure from equilibrium, as the filter sees it
+            dp_unst = dp_dw * (w - ws)
+            var_s = dps * dps * var_a + dp_unst * dp_unst
             if var_s > 0.0 and var_e > 0.0:
                 we = var_s / (var_s + var_e)
                 p = we * p_e + (1.0 - we) * p_s
@@ -231,6 +233,11 @@ class RotorSpeedFilter:
     enters the same way).  So the filter trusts the model while
     the commands are steady and the measurement while they move.
 
+    Used only while the rotor remembers: when the sample interval exceeds
+    ``fast_ratio`` rotor time constants (a small, fast rotor at telemetry
+    rates) :meth:`step` returns False and the caller uses the equilibrium /
+    torque routes of :meth:`MotorLoadModel.current_a`.
+
     Measurement: the reported rotor speed, variance ``omega_std^2``, gated by
     chi-square; ``reset_count`` consecutive rejections restart the filter on
     the measurement (the model is off, not the sensor).
@@ -240,10 +247,11 @@ class RotorSpeedFilter:
     """
 
     __slots__ = ("model", "n", "omega_var", "accel_psd", "path_frac", "gate", "reset_count",
-                 "h_max", "w", "p", "va", "t", "reject_run", "_kk", "n_rejected")
+                 "h_max", "fast_ratio", "_lam0", "w", "p", "va", "va_rate", "t", "reject_run", "_kk", "n_rejected")
 
     def __init__(self, model: MotorLoadModel, *, omega_std: float, accel_psd: float,
-                 path_frac: float, gate_chi2: float, reset_count: int, h_max_s: float = 0.025) -> None:
+                 path_frac: float, gate_chi2: float, reset_count: int, h_max_s: float = 0.025,
+                 fast_ratio: float = 2.0) -> None:
         self.model = model
         self.n = model.n
         self.omega_var = omega_std * omega_std
@@ -254,6 +262,9 @@ class RotorSpeedFilter:
         self.h_max = h_max_s
         # K_t / (R_a J): rotor acceleration per volt of armature voltage [rad/s^2/V]
         self._kk = model.kt / (model.r * model.j) if model.j > 0 else 0.0
+        # slowest rotor decay rate (K_t K_e / R_a + b_p) / J [1/s]
+        self._lam0 = (model.kt * model.ke / model.r + model.b) / model.j if model.j > 0 else math.inf
+        self.fast_ratio = fast_ratio
         self.n_rejected = 0
         self.reset()
 
@@ -261,6 +272,7 @@ class RotorSpeedFilter:
         self.w: list[float] | None = None
         self.p: list[float] = [0.0] * self.n
         self.va: list[float] = [0.0] * self.n
+        self.va_rate: list[float] = [0.0] * self.n
         self.t = -math.inf
         self.reject_run = 0
 
@@ -279,13 +291,21 @@ class RotorSpeedFilter:
         nothing to start from.
         """
         dt = t_s - self.t
-        if self.w is None or not 0.0 < dt <= max_dt_s:
+        if dt * self._lam0 > self.fast_ratio or dt <= 0.0:
+            # The rotor settles within the interval (or no interval yet): its
+            # speed carries no memory between samples, the equilibrium and
+            # torque routes of current_a() say all there is.
+            self.w = None
+            self.t = t_s
+            return False
+        if self.w is None or dt > max_dt_s:
             if omega is None:
                 self.w = None
                 return False
             self.w = list(omega)
             self.p = [self.omega_var] * self.n
             self.va = va
+            self.va_rate = [0.0] * self.n
             self.t = t_s
             return True
         m = self.model
@@ -331,6 +351,7 @@ class RotorSpeedFilter:
                     rejected = True
             w_l[i] = w
             p_l[i] = p
+        self.va_rate = [(a - b0) / dt for a, b0 in zip(va, va0_l)]
         self.va = va
         self.t = t_s
         if rejected:

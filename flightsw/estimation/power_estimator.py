@@ -264,7 +264,7 @@ class PowerEstimator:
             va = [d_ * v for d_ in duty]
             if rf.step(t, va, omega, p.stale_timeout_s, (p.duty_std * v) ** 2 + self._v_var * max(duty) ** 2):
                 mres = self._motor.electrical_current_a(
-                    va, rf.w, rf.p, v, self._v_var, duty_std=p.duty_std,  # type: ignore[arg-type]
+                    va, rf.w, rf.p, rf.va_rate, v, self._v_var, duty_std=p.duty_std,  # type: ignore[arg-type]
                     rel_std=p.motor_model_rel_std)
         elif rf.w is not None:
             rf.reset()
