@@ -41,10 +41,7 @@ NEES_BAND = tuple(chi2.ppf([0.025, 0.975], 2))
 
 def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: int):
     """Yield (vehicle, scenario) then (measured Sample, truth Sample) pairs from sim_hil."""
-    try:
-        from sim_hil.samples import state_to_sample
-    except ImportError:  # S's converter not there yet: same-named fields
-        state_to_sample = _state_to_sample_fallback
+    from sim_hil.samples import state_to_sample  # S's converter: what the pipeline sees
     from sim_hil.scenario import load_scenario
     from sim_hil.simulation import Simulation
 
@@ -61,11 +58,6 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
         for _ in range(n):
             sim.step()
         yield state_to_sample(sim.measure(), source="sim"), state_to_sample(sim.truth(), source="truth")
-
-
-def _state_to_sample_fallback(state, source: str = "sim") -> Sample:
-    names = [f for f in Sample.__slots__ if f not in ("source",)]
-    return Sample(**{f: getattr(state, f, None) for f in names}, source=source)
 
 
 def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int = 0,

@@ -365,9 +365,10 @@ class Service:
                 next_flush = now + flush
             if now >= next_status:
                 st = self._last_step
-                if st is not None and self.settings.service.status_line:
+                if st is not None:
                     line = format_status(st, self.mode, bool(self.link and self.link.connected))
-                    self._print(line, status=True)
+                    if self.settings.service.status_line:
+                        self._print(line, status=True)
                     self.notify.notify(f"STATUS={line[:200]}")
                 next_status = now + status
             if wd and now >= next_wd:

@@ -94,3 +94,145 @@ def test_model_source_eta_irradiance(vehicle):
 def test_bad_speed_input_does_not_raise(vehicle):
     m = MarginMonitor(vehicle).evaluate(est(), speed_m_s=float("nan"), accel_m_s2=float("inf"))
     assert 0.0 <= m.upper_bound <= 1.0
+
+
+# --- the exact fast path (flightsw.ouq.fast) against the general solver ------------------------
+
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+
+import numpy as np  # noqa: E402
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+from flightsw.ouq import lower_bound, pnon_sup  # noqa: E402
+from flightsw.ouq.fast import sup_p_diff_ge  # noqa: E402
+
+
+def _interval3(draw, hi_max):
+    """(lower, mean, upper) with lower <= mean <= upper, often degenerate (zero width, mean at an end)."""
+    pts = sorted(draw(st.lists(st.floats(0.0, hi_max, allow_nan=False), min_size=3, max_size=3)))
+    lo, m, hi = pts
+    kind = draw(st.sampled_from(["free", "free", "free", "mean_lo", "mean_hi", "point"]))
+    if kind == "mean_lo":
+        m = lo
+    elif kind == "mean_hi":
+        m = hi
+    elif kind == "point":
+        lo = m = hi
+    return lo, m, hi
+
+
+@st.composite
+def monitor_inputs(draw):
+    pc = _interval3(draw, 600.0)
+    pg = _interval3(draw, 300.0)
+    v = draw(st.one_of(st.just(0.0), st.floats(0.0, 8.0)))
+    accel = draw(st.one_of(st.just(0.0), st.floats(0.0, 2.0)))
+    eps = draw(st.sampled_from([0.0, 0.01, 0.05, 0.2, 0.5]))
+    return pc, pg, v, accel, eps
+
+
+def _est_from(pc, pg):
+    lo, m, hi = pc
+    glo, gm, ghi = pg
+    return est(pg=gm, pg_b=(glo, ghi), pc=m, pc_b=(lo, hi))
+
+
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(monitor_inputs())
+def test_fast_path_equals_general_solver(vehicle, case):
+    pc, pg, v, accel, eps = case
+    e = _est_from(pc, pg)
+    mon = MarginMonitor(vehicle, MonitorParams(epsilon=eps, compute_certified_speed=False))
+    assert mon.fast_path_applies(v, accel)
+    m = mon.evaluate(e, speed_m_s=v, accel_m_s2=accel)
+    prob, why = mon.problem(e, speed_m_s=v, accel_m_s2=accel)
+    if prob is None:   # unusable / no sun: same early answer as the general path
+        assert m.upper_bound == 1.0 and why in m.note
+        return
+    for sense, fast, solver in ((+1, m.upper_bound, upper_bound), (-1, m.lower_bound, lower_bound)):
+        r = solver(prob, thorough=True)
+        if r.certified:
+            assert fast == pytest.approx(r.value, abs=1e-9), (sense, case)
+        else:   # numerical optimum: the exact value lies between it and the rigorous bracket end
+            lo_, hi_ = sorted((r.value, r.rigorous))
+            assert lo_ - 1e-9 <= fast <= hi_ + 1e-9, (sense, case, r)
+    sup, _, _ = pnon_sup(prob)
+    assert (math.isinf(m.pnon_sup) and math.isinf(sup)) or m.pnon_sup == pytest.approx(sup, rel=1e-12)
+    assert m.certified and 0.0 <= m.lower_bound <= m.upper_bound <= 1.0
+
+
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(monitor_inputs())
+def test_fast_certified_speed_is_the_general_solvers_crossing(vehicle, case):
+    pc, pg, v, accel, eps = case
+    eps = max(eps, 0.01)
+    params = MonitorParams(epsilon=eps)
+    mon = MarginMonitor(vehicle, params)
+    e = _est_from(pc, pg)
+    m = mon.evaluate(e, speed_m_s=v, accel_m_s2=accel)
+    prob, _ = mon.problem(e, speed_m_s=v, accel_m_s2=accel)
+    if prob is None:
+        return
+    lo, hi = params.speed_bracket_m_s
+    s = m.certified_speed_m_s
+    if s is None:
+        assert upper_bound(prob.with_constant("v_m_s", lo), thorough=True).value > eps
+        return
+    assert upper_bound(prob.with_constant("v_m_s", s), thorough=True).value <= eps + 1e-12
+    if s < hi:
+        assert upper_bound(prob.with_constant("v_m_s", s + 2e-3), thorough=True).value > eps
+
+
+def _brute_sup(a1, m1, b1, a2, m2, b2, c, n=21):
+    """max of P[X - Y >= c] over every pair of two-point measures drawn from fine support sets.
+
+    Support sets: an n-point grid of each interval, its mean, and the threshold crossings of the
+    other input's grid and mean (x = y + c, y = x - c), as an exhaustive OUQ check would place them.
+    """
+    gx, gy = np.linspace(a1, b1, n), np.linspace(a2, b2, n)
+    sx = np.concatenate([gx, [m1, m2 + c], gy + c])
+    sy = np.concatenate([gy, [m2, m1 - c], gx - c])
+
+    def pairs(s, a, m, b):
+        g = np.unique(s[(s >= a) & (s <= b)])
+        lo, hi = np.meshgrid(g[g <= m], g[g >= m], indexing="ij")
+        lo, hi = lo.ravel(), hi.ravel()
+        w = np.where(hi > lo, (m - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0)   # weight on hi
+        return lo, hi, w
+    x1, x2, px = pairs(sx, a1, m1, b1)
+    y1, y2, qy = pairs(sy, a2, m2, b2)
+    tot = np.zeros((x1.size, y1.size))
+    for xs, wx in ((x1, 1 - px), (x2, px)):
+        for ys, wy in ((y1, 1 - qy), (y2, qy)):
+            tot += wx[:, None] * wy[None, :] * (xs[:, None] - ys[None, :] >= c - 1e-9)
+    return float(tot.max())
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_closed_form_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    a1, b1 = sorted(rng.uniform(0, 10, 2))
+    a2, b2 = sorted(rng.uniform(0, 10, 2))
+    m1, m2 = rng.uniform(a1, b1), rng.uniform(a2, b2)
+    if seed % 5 == 0:
+        m1 = a1 if seed % 10 else b1      # mean at an end: a Dirac
+    # c spread over the range where the answer is strictly between 0 and 1
+    c = rng.uniform(min(m1 - m2, a1 - b2), b1 - a2)
+    exact = sup_p_diff_ge(a1, m1, b1, a2, m2, b2, c)
+    assert exact == pytest.approx(_brute_sup(a1, m1, b1, a2, m2, b2, c), abs=1e-9), (a1, m1, b1, a2, m2, b2, c)
+
+
+def test_unbounded_sup_is_inf_and_json_safe(vehicle):
+    from flightsw.adapters.journal import _dumps
+
+    for params in (MonitorParams(), MonitorParams(compute_certified_speed=False)):
+        m = MarginMonitor(vehicle, params).evaluate(est(pg=40.0, pg_b=(0.0, 90.0)), speed_m_s=1.0)
+        assert m.pnon_sup == math.inf and m.pnon_sup != sys.float_info.max
+        back = json.loads(_dumps(m), parse_constant=lambda s: pytest.fail(f"non-standard JSON {s}"))
+        assert back["pnon_sup"] == "inf"
+    # the general path (pg_source="model" is not on the fast path) reports inf too
+    prob, _ = MarginMonitor(vehicle).problem(est(pg=40.0, pg_b=(0.0, 90.0)), speed_m_s=1.0)
+    assert pnon_sup(prob)[0] == math.inf
+    assert dataclasses.asdict(m)["pnon_sup"] == math.inf

@@ -38,6 +38,8 @@ class StoreTarget:
         return self.store.get(name)
 
     async def _link_back(self):
+        if self.link_back_after_s is None:
+            return  # the test brings the link back itself
         await asyncio.sleep(self.link_back_after_s)
         self.connected = True
 
@@ -159,7 +161,7 @@ def test_failure_mid_transaction_rolls_back_to_known_good(tmp_path, fault):
 def test_pending_rollback_finished_when_link_returns(tmp_path):
     t, j, w, said = make(tmp_path)
     w.rollback_wait_s = 0.1
-    t.link_back_after_s = 0.5          # longer than the rollback wait
+    t.link_back_after_s = None         # stays down longer than the rollback wait
     before = t.store.as_dict()
     t.faults["MPC_XY_VEL_MAX"] = "link_drop"
 
@@ -169,7 +171,7 @@ def test_pending_rollback_finished_when_link_returns(tmp_path):
         # a new retune is refused while the rollback is pending and the link is down
         r2 = await w.apply({"MPC_XY_VEL_P_ACC": 2.0})
         assert not r2.ok
-        await asyncio.sleep(0.6)
+        t.connected = True             # the link is back
         ok = await w.recover()
         return r, ok
 

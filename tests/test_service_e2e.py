@@ -265,7 +265,8 @@ def test_flightsw_run_sigterm_clean_exit_with_sd_notify(tmp_path):
                                 cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             deadline = time.monotonic() + 40
-            while time.monotonic() < deadline and sum(m == "WATCHDOG=1" for m in got) < 2:
+            while time.monotonic() < deadline and (sum(m == "WATCHDOG=1" for m in got) < 2
+                                                   or not any(m.startswith("STATUS=") for m in got)):
                 try:
                     got.append(ns.recv(4096).decode())
                 except socket.timeout:

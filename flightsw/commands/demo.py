@@ -58,8 +58,9 @@ def _timeline(steps, n: int = 12) -> list[str]:
     if not steps:
         return []
     k = max(1, len(steps) // n)
+    acted = [i for i, x in enumerate(steps) if x[4]][:8]   # the retunes themselves
     rows = []
-    for i in list(range(0, len(steps), k)) + [len(steps) - 1]:
+    for i in sorted(set(range(0, len(steps), k)) | set(acted) | {len(steps) - 1}):
         t, u, pnon, action, executed = steps[i]
         bar = "#" * int(round(min(max(u, 0.0), 1.0) * 30))
         rows.append(f"  t={t:6.1f}s  U={u:5.3f} {bar:<30} P_non={pnon:5.2f} {action}{' *' if executed else ''}")

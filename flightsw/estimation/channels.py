@@ -91,14 +91,14 @@ def finite_scalar(x: object, limit: float) -> float | None:
 def finite_tuple(x: object, n: int, lo: float, hi: float) -> tuple[float, ...] | None:
     """``x`` as a tuple of ``n`` floats each within [lo, hi], else None."""
     if type(x) is tuple and len(x) == n:
-        # Fast path for the usual tuple of floats: one C-level sum finds any
-        # NaN / inf (and raises on non-numbers), then the range check.
-        try:
-            if all(type(v) is float for v in x) and math.isfinite(math.fsum(x)):
-                if n == 0 or (lo <= min(x) and max(x) <= hi):
-                    return x
-                return None
-        except (TypeError, OverflowError):
+        # Fast path for the usual tuple of floats: NaN is the one value
+        # unequal to itself; the (finite) range check then rejects inf.
+        for v in x:
+            if type(v) is not float or v != v:
+                break
+        else:
+            if n == 0 or (lo <= min(x) and max(x) <= hi):
+                return x
             return None
     if not isinstance(x, (tuple, list, np.ndarray)):
         return None

@@ -250,7 +250,7 @@ class RotorSpeedFilter:
                  "h_max", "fast_ratio", "_lam0", "w", "p", "va", "va_rate", "t", "reject_run", "_kk", "n_rejected")
 
     def __init__(self, model: MotorLoadModel, *, omega_std: float, accel_psd: float,
-                 path_frac: float, gate_chi2: float, reset_count: int, h_max_s: float = 0.025,
+                 path_frac: float, gate_chi2: float, reset_count: int, h_max_s: float = 0.1,
                  fast_ratio: float = 2.0) -> None:
         self.model = model
         self.n = model.n

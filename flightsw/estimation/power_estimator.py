@@ -8,7 +8,8 @@ State (linear Kalman filter on filterpy's procedural ``predict``/``update``)::
           s      motor-model scale error (Eq. 12-15 is s-times off) [-] ]
 
 Process model: every state is a random walk, x_k = x_{k-1} + w,
-``Q = diag(q) dt`` with the sample's own dt (irregular sampling is exact
+``Q = diag(q) dt`` with the sample's own dt, plus the input-driven load
+step B u = s (I_m,k - I_m,k-1) (irregular sampling is exact
 for a random walk).  The bias and scale random walks are switched on only
 while they are observable (below); otherwise they are held, so their prior
 uncertainty stays in the covariance instead of drifting.
@@ -20,8 +21,15 @@ Measurements (each a row of H; all fused in one filterpy ``update``):
   ``z_b = I_L - I_PV + b``.
 * Motor model, Eq. (8)-(15) (see :mod:`flightsw.estimation.motor_load`):
   the motor bus current I_m computed from duty, rotor speed and bus voltage
-  is a pseudo-measurement of the load, ``I_av = I_L - s I_m`` with I_av the
-  avionics current (vehicle.avionics_power_w / V); H = [0, 1, 0, -I_m] is
+  is a pseudo-measurement of the load.  When duty and rotor speed are both
+  reported and the rotor is slow enough to remember its speed between
+  samples, the speeds are first filtered through the rotor dynamics of
+  Eq. (8) + (12) driven by the commanded armature voltage
+  (:class:`~flightsw.estimation.motor_load.RotorSpeedFilter`, process noise
+  scaled by the change of the command), and I_m follows from Eq. (12) + (15)
+  at the filtered speed: exact through rotor transients, where the old
+  differenced-acceleration torque route lagged.  The pseudo-measurement is
+  ``I_av = I_L - s I_m`` with I_av the avionics current (vehicle.avionics_power_w / V); H = [0, 1, 0, -I_m] is
   linear in the state because I_m is an input.  Its variance propagates the
   duty / rotor-speed / voltage noise through the model.
 * ESC current telemetry when reported: ``sum_i I_esc,i + I_av = I_L``.
@@ -73,11 +81,12 @@ from flightsw.vehicle import Vehicle
 STATE_NAMES = ("ipv_a", "load_a", "ibat_bias_a", "motor_scale")
 IPV, LOAD, BIAS, SCALE = 0, 1, 2, 3
 _EYE4 = np.eye(4)
+# Measurement rows (H) and their nonzero columns, built once.
+_H_BAT, _NZ_BAT = (-1.0, 1.0, 1.0, 0.0), (IPV, LOAD, BIAS)
+_H_LOAD, _NZ_LOAD = (0.0, 1.0, 0.0, 0.0), (LOAD,)
+_H_IPV, _NZ_IPV = (1.0, 0.0, 0.0, 0.0), (IPV,)
+_NZ_MOTOR = (LOAD, SCALE)
 _STATUS_WORD = {BAD: "bad", STUCK: "stuck"}
-#: consider-state indices by (bias estimated, scale estimated)
-_CONSIDER = {(False, False): slice(BIAS, SCALE + 1), (False, True): slice(BIAS, BIAS + 1),
-             (True, False): slice(SCALE, SCALE + 1)}
-
 
 class PowerEstimator:
     """Kalman filter turning each :class:`Sample` into an :class:`Estimate`.
@@ -119,6 +128,20 @@ class PowerEstimator:
         self._q_held = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, 0.0])
         self._q_scale_only = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, p.q_scale_1_s])
         self._var_cap = np.array([self._ipv_max**2, self._load_max**2, 1.0e4, 1.0])
+        self._var_cap_l = self._var_cap.tolist()
+        self._q_l = self._q.tolist()
+        self._q_held_l = self._q_held.tolist()
+        self._q_scale_only_l = self._q_scale_only.tolist()
+        # Q per second as matrices (P + Q dt in one numpy op)
+        self._qm = np.diag(self._q)
+        self._qm_held = np.diag(self._q_held)
+        self._qm_scale_only = np.diag(self._q_scale_only)
+        self._r_bat = p.battery_current_std_a**2
+        self._r_pv = p.pv_current_std_a**2
+        self._r_esc = self._n * p.esc_current_std_a**2
+        self._duty_var = p.duty_std**2
+        self._avionics_w = vehicle.avionics_power_w
+        self._eta_area = vehicle.pv.efficiency * vehicle.pv.area_m2
         st, sw, sm = p.stale_timeout_s, p.stuck_window_s, int(p.stuck_min_samples)
         self._ch = {
             "battery_current_a": Channel("battery_current_a", st, sw, sm),
@@ -129,13 +152,19 @@ class PowerEstimator:
             "esc_current_a": Channel("esc_current_a", st, sw, sm),
             "irradiance_w_m2": Channel("irradiance_w_m2", p.pv_stale_timeout_s, sw, sm),
         }
+        self._c_pv = self._ch["pv_current_a"]
+        self._c_esc = self._ch["esc_current_a"]
+        self._c_v = self._ch["battery_voltage_v"]
+        self._c_duty = self._ch["motor_duty"]
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget everything: back to the prior, counters zeroed."""
-        self._x: np.ndarray | None = None
-        self._P: np.ndarray | None = None
+        # State and covariance as Python lists between samples (numpy arrays
+        # only around filterpy's update: 4x4 numpy ops cost more than the maths).
+        self._x: list[float] | None = None
+        self._P: list[list[float]] | None = None
         self._t: float | None = None
         self._v = self._v_nom
         self._v_var = (0.5 * self._v_span) ** 2
@@ -157,9 +186,9 @@ class PowerEstimator:
         ipv0 = p.prior_ipv_a if p.prior_ipv_a is not None else self.vehicle.solar_power_w / v_bus
         ipv0 = min(max(ipv0, 0.0), self._ipv_max)
         load0 = p.prior_load_a if p.prior_load_a is not None else self.vehicle.avionics_power_w / v_bus
-        self._x = np.array([ipv0, load0, 0.0, 1.0])
+        self._x = [ipv0, load0, 0.0, 1.0]
         self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
-                           p.prior_bias_std_a**2, p.prior_scale_std**2])
+                           p.prior_bias_std_a**2, p.prior_scale_std**2]).tolist()
 
     @property
     def stats(self) -> dict[str, int]:
@@ -219,14 +248,15 @@ class PowerEstimator:
 
         if self._x is None:
             self._init_state(v)
-        x = self._x
-        P = self._P
-        assert x is not None and P is not None
+        xl = list(self._x)  # type: ignore[arg-type]
+        Pl = [list(r) for r in self._P]  # type: ignore[union-attr]
 
         # --- predict (random walk, exact for any dt).  filterpy's predict with
-        # F = I is x' = x, P' = P + Q dt; done in place on the diagonal (3x cheaper).
-        pv_fresh = ch["pv_current_a"].seen and not ch["pv_current_a"].stale(t) and not ch["pv_current_a"].stuck
-        esc_fresh = ch["esc_current_a"].seen and not ch["esc_current_a"].stale(t)
+        # F = I is x' = x, P' = P + Q dt: one precomputed diagonal add.
+        c_pv = self._c_pv
+        c_esc = self._c_esc
+        pv_fresh = c_pv.seen and not c_pv.stuck and not t - c_pv.last_good_t > c_pv.stale_timeout_s
+        esc_fresh = c_esc.seen and not t - c_esc.last_good_t > c_esc.stale_timeout_s
         # Bias / scale are estimated only while observable (module docstring);
         # otherwise they are Schmidt "consider" states: held, variance kept.
         est_bias = pv_fresh
@@ -235,26 +265,30 @@ class PowerEstimator:
             if dt > p.max_dt_s:
                 self._counts["gap"] += 1
                 reasons.append(f"time gap {dt:.1f} s")
-            q = self._q if est_bias else (self._q_scale_only if est_scale else self._q_held)
-            P = P.copy()
-            P.flat[::5] += q * dt
-            if (P.diagonal() > self._var_cap).any():
-                P = _cap_variance(P, self._var_cap)
+            q = self._q_l if est_bias else (self._q_scale_only_l if est_scale else self._q_held_l)
+            cap = self._var_cap_l
+            capped = False
+            for i in range(4):
+                Pl[i][i] += q[i] * dt
+                capped = capped or Pl[i][i] > cap[i]
+            if capped:
+                Pl = _cap_variance(np.array(Pl), self._var_cap).tolist()
 
-        # --- build measurement rows: (name, z, h, r)
-        rows: list[tuple[str, float, tuple[float, float, float, float], float]] = []
-        i_av = self.vehicle.avionics_power_w / v
+        # --- build measurement rows: (name, z, h, r, nonzero indices of h)
+        rows: list[tuple] = []
+        i_av = self._avionics_w / v
         var_av = (p.avionics_power_std_w / v) ** 2 + (i_av / v) ** 2 * self._v_var
 
         ib = self._scalar("battery_current_a", sample, p.max_current_a, t, reasons)
         if ib is not None:
-            rows.append(("battery_current_a", ib, (-1.0, 1.0, 1.0, 0.0), p.battery_current_std_a**2))
+            rows.append(("battery_current_a", ib, _H_BAT, self._r_bat, _NZ_BAT))
 
         duty = self._tuple("motor_duty", sample, -1.0 - 1e-6, 1.0 + 1e-6, t, reasons)
         omega = self._tuple("rotor_speed_rad_s", sample, -self._w_lim, self._w_lim, t, reasons)
-        if duty is not None:
+        if duty is not None and (max(duty) > 1.0 or min(duty) < -1.0):
             duty = tuple(min(max(d_, -1.0), 1.0) for d_ in duty)
-        v_ok = st == OK or not ch["battery_voltage_v"].stale(t) and ch["battery_voltage_v"].seen
+        c_v = self._c_v
+        v_ok = st == OK or c_v.seen and not t - c_v.last_good_t > c_v.stale_timeout_s
         mres = None
         rf = self._rotor
         if duty is not None and v_ok and rf.enabled:
@@ -262,7 +296,10 @@ class PowerEstimator:
             # (Eq. 8 + 12) driven by the commanded armature voltage, then Eq. (12)
             # + (15) at the filtered speed: exact through transients.
             va = [d_ * v for d_ in duty]
-            if rf.step(t, va, omega, p.stale_timeout_s, (p.duty_std * v) ** 2 + self._v_var * max(duty) ** 2):
+            dmax = max(duty)
+            dmin = min(duty)
+            dm2 = dmax * dmax if dmax > -dmin else dmin * dmin
+            if rf.step(t, va, omega, p.stale_timeout_s, self._duty_var * v * v + self._v_var * dm2):
                 mres = self._motor.electrical_current_a(
                     va, rf.w, rf.p, rf.va_rate, v, self._v_var, duty_std=p.duty_std,  # type: ignore[arg-type]
                     rel_std=p.motor_model_rel_std)
@@ -286,17 +323,16 @@ class PowerEstimator:
                                          omega_rate_std=rate_std)
         if mres is not None:
             i_m, var_m = mres
-            s_ = x[SCALE]
+            s_ = xl[SCALE]
             # Input-driven prediction of the load (B u term of filterpy's predict):
             # the load moves with the modelled motor current, so rotor transients
             # are predicted rather than gated away as outliers.
             if self._i_m_prev is not None and dt > 0.0:
                 du = i_m - self._i_m_prev
-                x = x + self._b_load * (s_ * du)
-                P = P.copy() if P is self._P else P
-                P[LOAD, LOAD] += (p.motor_model_rel_std * du) ** 2 + var_m
+                xl[LOAD] += s_ * du
+                Pl[LOAD][LOAD] += (p.motor_model_rel_std * du) ** 2 + var_m
             self._i_m_prev = i_m
-            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m), s_ * s_ * var_m + var_av))
+            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m), s_ * s_ * var_m + var_av, _NZ_MOTOR))
         else:
             self._i_m_prev = None
             if self._n > 0 and self._counts["samples"] > 1:
@@ -304,73 +340,90 @@ class PowerEstimator:
 
         esc = self._tuple("esc_current_a", sample, -p.max_current_a, p.max_current_a, t, reasons)
         if esc is not None:
-            rows.append(("esc_current_a", sum(esc) + i_av, (0.0, 1.0, 0.0, 0.0),
-                         self._n * p.esc_current_std_a**2 + var_av))
+            rows.append(("esc_current_a", sum(esc) + i_av, _H_LOAD, self._r_esc + var_av, _NZ_LOAD))
 
         ipv_m = self._scalar("pv_current_a", sample, p.max_current_a, t, reasons)
         if ipv_m is not None:
-            rows.append(("pv_current_a", ipv_m, (1.0, 0.0, 0.0, 0.0), p.pv_current_std_a**2))
+            rows.append(("pv_current_a", ipv_m, _H_IPV, self._r_pv, _NZ_IPV))
 
         g = self._scalar("irradiance_w_m2", sample, 5000.0, t, reasons)
         if g is not None and g >= 0.0:
-            i_g = self.vehicle.pv.efficiency * g * self.vehicle.pv.area_m2 / v
-            rows.append(("irradiance_w_m2", i_g, (1.0, 0.0, 0.0, 0.0),
-                         (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2))
+            i_g = self._eta_area * g / v
+            rows.append(("irradiance_w_m2", i_g, _H_IPV,
+                         (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2, _NZ_IPV))
 
         # --- gate each scalar innovation (plain floats: numpy is slower at 4x4),
         # then one filterpy update with the accepted rows.
         self.last_nis, self.last_nis_dof = 0.0, 0
         if rows:
-            Pl = P.tolist()
-            xl = x.tolist()
-            keep: list[int] = []
-            for k, (name, zk, h, rk) in enumerate(rows):
-                nzi = [i for i in range(4) if h[i] != 0.0]
+            acc = []
+            ys = []
+            for row in rows:
+                name, zk, h, rk, nzi = row
                 hph = 0.0
+                yk = zk
                 for i in nzi:
                     Pi = Pl[i]
                     hi = h[i]
+                    yk -= hi * xl[i]
                     for j in nzi:
                         hph += hi * h[j] * Pi[j]
-                yk = zk - sum(h[i] * xl[i] for i in nzi)
-                c = ch["motor_duty"] if name == "motor_model" else ch[name]
+                c = self._c_duty if name == "motor_model" else ch[name]
                 if yk * yk <= p.gate_chi2 * (hph + rk):
                     c.reject_run = 0
-                    keep.append(k)
+                    acc.append(row)
+                    ys.append(yk)
                     continue
                 c.reject_run += 1
                 if c.reject_run >= p.gate_reset_count and hph > 0.0:
                     # Persistent "outlier" = a real step: open the covariance along
                     # this measurement's direction so that S matches y^2, accept it.
                     alpha = max(0.0, (yk * yk - rk) / hph - 1.0)
+                    P = np.array(Pl)
                     ph = P @ np.asarray(h)
-                    P = P + (alpha / hph) * np.outer(ph, ph)
-                    Pl = P.tolist()
+                    Pl = (P + (alpha / hph) * np.outer(ph, ph)).tolist()
                     c.reject_run = 0
-                    keep.append(k)
+                    acc.append(row)
+                    ys.append(yk)
                     reasons.append(f"step accepted on {name}")
                 else:
                     c.n_rejected += 1
                     reasons.append(f"outlier rejected: {name}")
-            if keep:
-                acc = [rows[k] for k in keep]
+            if acc:
+                nacc = len(acc)
                 H = np.array([r[2] for r in acc])
-                z = np.array([r[1] for r in acc])
-                R = np.array([r[3] for r in acc])
-                x_new, P_new = kf_update(x, P, z, np.diag(R), H)
-                # NIS = y' S^-1 y without a second solve: the optimal update's
-                # posterior residual is z - H x+ = R S^-1 y (R diagonal).
-                self.last_nis = float((z - H @ x) @ ((z - H @ x_new) / R))
-                self.last_nis_dof = len(acc)
+                R = np.diag([r[3] for r in acc])
+                x_new, P_new = kf_update(np.array(xl), np.array(Pl), np.array([r[1] for r in acc]), R, H)
+                xo = x_new.tolist()
+                xn = list(xo)
+                Pn = P_new.tolist()
                 if not (est_bias and est_scale):
                     # Schmidt consider update: the optimal update with the
                     # consider states' mean and variance block put back
                     # (cross-covariances keep the optimal update's values).
-                    blk = _CONSIDER[(est_bias, est_scale)]
-                    x_new[blk] = x[blk]
-                    P_new[blk, blk] = P[blk, blk]
-                if math.isfinite(float(x_new.sum()) + float(P_new.sum())):
-                    x, P = x_new, P_new
+                    if not est_bias:
+                        xn[BIAS] = xl[BIAS]
+                        Pn[BIAS][BIAS] = Pl[BIAS][BIAS]
+                    if not est_scale:
+                        xn[SCALE] = xl[SCALE]
+                        Pn[SCALE][SCALE] = Pl[SCALE][SCALE]
+                        if not est_bias:
+                            Pn[BIAS][SCALE] = Pl[BIAS][SCALE]
+                            Pn[SCALE][BIAS] = Pl[SCALE][BIAS]
+                if math.isfinite(sum(xn) + sum(map(sum, Pn))):
+                    # NIS = y' S^-1 y without a second solve: the optimal update's
+                    # posterior residual is z - H x+ = R S^-1 y (R diagonal).
+                    # (x+ before the consider reset: that is the optimal one.)
+                    nis = 0.0
+                    for k in range(nacc):
+                        name, zk, h, rk, nzi = acc[k]
+                        res = zk
+                        for i in nzi:
+                            res -= h[i] * xo[i]
+                        nis += ys[k] * res / rk
+                    self.last_nis = nis
+                    self.last_nis_dof = nacc
+                    xl, Pl = xn, Pn
                     for r in acc:
                         nm = r[0]
                         if nm == "motor_model":
@@ -382,27 +435,25 @@ class PowerEstimator:
                             used.append(nm)
                 else:
                     self._counts["numeric_reset"] += 1
-                    self.last_nis, self.last_nis_dof = 0.0, 0
                     reasons.append("numerical failure: update skipped")
 
         # --- keep the state physical (projection of the mean onto the limits).
         # filterpy's Joseph-form update keeps P symmetric to rounding.
-        xl = x.tolist()
-        Pl = P.tolist()
         if not math.isfinite(sum(xl) + sum(map(sum, Pl))):
             self._counts["numeric_reset"] += 1
             reasons.append("numerical failure: reset to prior")
             self._init_state(v)
-            x, P = self._x, self._P
-            xl, Pl = x.tolist(), P.tolist()
-        c0 = min(max(xl[IPV], 0.0), self._ipv_max)
-        c1 = min(max(xl[LOAD], -self._load_max), self._load_max)  # < 0: regeneration
-        c3 = min(max(xl[SCALE], 0.5), 1.5)
-        if c0 != xl[IPV] or c1 != xl[LOAD] or c3 != xl[SCALE]:
-            xl[IPV], xl[LOAD], xl[SCALE] = c0, c1, c3
-            x = np.array(xl)
-        self._x, self._P = x, P
-        if not (ch["battery_current_a"].seen or ch["pv_current_a"].seen or ch["irradiance_w_m2"].seen):
+            xl, Pl = list(self._x), [list(r) for r in self._P]  # type: ignore[arg-type, union-attr]
+        c0 = xl[IPV]
+        c0 = 0.0 if c0 < 0.0 else (self._ipv_max if c0 > self._ipv_max else c0)
+        c1 = xl[LOAD]  # < 0: regeneration
+        lm = self._load_max
+        c1 = -lm if c1 < -lm else (lm if c1 > lm else c1)
+        c3 = xl[SCALE]
+        c3 = 0.5 if c3 < 0.5 else (1.5 if c3 > 1.5 else c3)
+        xl[IPV], xl[LOAD], xl[SCALE] = c0, c1, c3
+        self._x, self._P = xl, Pl
+        if not (ch["battery_current_a"].seen or c_pv.seen or ch["irradiance_w_m2"].seen):
             reasons.append("no I_PV information yet (prior only)")
         est = self._make_estimate(t, tuple(used), reasons, xl, Pl)
         self._last = est
@@ -464,7 +515,7 @@ class PowerEstimator:
         p = self.params
         if xl is None or Pl is None:
             assert self._x is not None and self._P is not None
-            xl, Pl = self._x.tolist(), self._P.tolist()
+            xl, Pl = self._x, self._P
         ipv = xl[IPV]
         load = xl[LOAD]
         var_i = max(Pl[IPV][IPV], 0.0)

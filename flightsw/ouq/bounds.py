@@ -588,7 +588,7 @@ def pnon_sup(problem: OUQProblem, *, grid_points: int = 9, max_points: int = 200
         box.append((i.name, lo, hi))
 
     def f(vals: Mapping[str, Any]) -> np.ndarray:
-        return np.nan_to_num(problem.evaluate(**vals), nan=np.inf)
+        return np.nan_to_num(problem.evaluate(**vals), nan=np.inf, posinf=np.inf)
 
     if all(signs.get(n, 0) != 0 for n, _, _ in box):
         at = {n: (hi if signs[n] > 0 else lo) for n, lo, hi in box}

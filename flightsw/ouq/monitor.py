@@ -22,10 +22,14 @@ import math
 from dataclasses import dataclass
 
 from flightsw.ouq.bounds import BoundResult, Scenario, lower_bound, pnon_sup, upper_bound
+from flightsw.ouq.fast import balance_bounds, balance_pnon_sup, balance_upper
 from flightsw.ouq.problems import Input, OUQProblem
 from flightsw.ouq.responses import RESPONSES, drag_power_w
 from flightsw.records import Estimate, Margin
 from flightsw.vehicle import Vehicle
+
+# resolution of the certified speed on the fast path (each U there costs a few microseconds)
+FAST_SPEED_TOL_M_S = 1e-3
 
 
 @dataclass(frozen=True)
@@ -94,22 +98,34 @@ class MarginMonitor:
         return {"v_m_s": float(v_m_s), "rho_kg_m3": veh.air_density_kg_m3, "cd": veh.hull.drag_coefficient,
                 "area_m2": veh.hull.frontal_area_m2, "mass_kg": veh.mass_kg, "accel_m_s2": float(accel_m_s2)}
 
+    def _speed_accel(self, speed_m_s: float | None, accel_m_s2: float) -> tuple[float, float]:
+        v_now = float(speed_m_s) if speed_m_s is not None and _finite(speed_m_s) else 0.0
+        accel = float(accel_m_s2) if _finite(accel_m_s2) else 0.0
+        return max(v_now, 0.0), accel
+
+    def _pc_other(self, estimate: Estimate, v_now: float, accel: float) -> tuple[float, float, float] | None:
+        """(lower, upper, mean) of P_other = P_c - 1/2 rho Cd A v^3 - m a v at the present speed [W]."""
+        p = self.params
+        pc = _interval(estimate.pc_w, estimate.pc_std_w, estimate.pc_bounds_w, p.sigma_multiple)
+        if pc is None:
+            return None
+        veh = self.vehicle
+        # the speed-dependent part of P_c at the present speed, so that P_non(v) can be predicted
+        moving = float(drag_power_w(v_now, rho_kg_m3=veh.air_density_kg_m3, cd=veh.hull.drag_coefficient,
+                                    area_m2=veh.hull.frontal_area_m2)) + veh.mass_kg * accel * v_now
+        lo, hi, m = (max(x - moving, 0.0) for x in pc)
+        return lo, hi, min(max(m, lo), hi)
+
     def problem(self, estimate: Estimate, *, speed_m_s: float | None = None, accel_m_s2: float = 0.0
                 ) -> tuple[OUQProblem | None, str]:
         """The OUQ problem for this estimate, or (None, reason) when it is unusable."""
         p = self.params
-        v_now = float(speed_m_s) if speed_m_s is not None and _finite(speed_m_s) else 0.0
-        v_now = max(v_now, 0.0)
-        accel = float(accel_m_s2) if _finite(accel_m_s2) else 0.0
+        v_now, accel = self._speed_accel(speed_m_s, accel_m_s2)
         c = self._constants(v_now, accel)
-        pc = _interval(estimate.pc_w, estimate.pc_std_w, estimate.pc_bounds_w, p.sigma_multiple)
-        if pc is None:
+        pco = self._pc_other(estimate, v_now, accel)
+        if pco is None:
             return None, "consumed power estimate unusable"
-        # the speed-dependent part of P_c at the present speed, so that P_non(v) can be predicted
-        moving = float(drag_power_w(v_now, rho_kg_m3=c["rho_kg_m3"], cd=c["cd"], area_m2=c["area_m2"])) \
-            + c["mass_kg"] * accel * v_now
-        lo, hi, m = (max(x - moving, 0.0) for x in pc)
-        other = Input("pc_other_w", lo, hi, min(max(m, lo), hi))
+        other = Input("pc_other_w", *pco)
         if p.pg_source == "model":
             veh = self.vehicle
             eta = veh.pv.efficiency
@@ -123,26 +139,38 @@ class MarginMonitor:
             consts = dict(c, pv_area_m2=veh.pv.area_m2)
             return OUQProblem(inputs=inputs, response=RESPONSES["steady_flight"], constants=consts,
                               threshold=1.0, epsilon=p.epsilon), ""
-        pg = _interval(estimate.pg_w, estimate.pg_std_w, estimate.pg_bounds_w, p.sigma_multiple)
-        if pg is None:
-            return None, "generated power estimate unusable"
-        if pg[1] < p.min_pg_w:
-            return None, f"no solar power (P_g <= {pg[1]:.3g} W)"
+        pg = self._pg(estimate)
+        if isinstance(pg, str):
+            return None, pg
         inputs = (other, Input("pg_w", pg[0], pg[1], pg[2]))
         return OUQProblem(inputs=inputs, response=RESPONSES["power_balance"], constants=c,
                           threshold=1.0, epsilon=p.epsilon), ""
 
+    def _pg(self, estimate: Estimate) -> tuple[float, float, float] | str:
+        """(lower, upper, mean) of P_g from the estimate [W], or the reason it is unusable."""
+        p = self.params
+        pg = _interval(estimate.pg_w, estimate.pg_std_w, estimate.pg_bounds_w, p.sigma_multiple)
+        if pg is None:
+            return "generated power estimate unusable"
+        if pg[1] < p.min_pg_w:
+            return f"no solar power (P_g <= {pg[1]:.3g} W)"
+        return pg
+
     # -- evaluation
     def evaluate(self, estimate: Estimate, *, speed_m_s: float | None = None, accel_m_s2: float = 0.0) -> Margin:
-        """U, L of P[P_non > 1], pnon_sup and the certified speed at this estimate (never raises)."""
+        """U, L of P[P_non > 1], pnon_sup and the certified speed at this estimate (never raises).
+
+        pnon_sup is ``math.inf`` when the sup is unbounded (the P_g interval reaches 0).
+        """
         t_s = getattr(estimate, "t_s", float("nan"))
         eps = self.params.epsilon
         try:
+            fast = self._evaluate_fast(estimate, speed_m_s, accel_m_s2)
+            if fast is not None:
+                return fast
             prob, why = self.problem(estimate, speed_m_s=speed_m_s, accel_m_s2=accel_m_s2)
             if prob is None:
-                return Margin(t_s=t_s, upper_bound=1.0, lower_bound=1.0 if why.startswith("no solar") else 0.0,
-                              epsilon=eps, pnon_sup=float("inf"), ok=False, certified_speed_m_s=None,
-                              certified=why.startswith("no solar"), note=why)
+                return self._unusable(t_s, why)
             u = upper_bound(prob, warm_start=self._warm_u)
             low = lower_bound(prob, warm_start=self._warm_l)
             self._warm_u, self._warm_l = u.scenario, low.scenario
@@ -154,30 +182,90 @@ class MarginMonitor:
             if not u.certified:
                 notes.append(f"U numerical, rigorous <= {u.rigorous:.4g}")
             return Margin(t_s=t_s, upper_bound=u.value, lower_bound=low.value, epsilon=eps,
-                          pnon_sup=float(sup), ok=u.value <= eps, certified_speed_m_s=speed,
+                          pnon_sup=_sup_value(sup), ok=u.value <= eps, certified_speed_m_s=speed,
                           certified=u.certified and low.certified, note="; ".join(notes))
         except Exception as exc:  # noqa: BLE001 - the onboard loop must keep running
             self.reset()
-            return Margin(t_s=t_s, upper_bound=1.0, lower_bound=0.0, epsilon=eps, pnon_sup=float("inf"),
+            return Margin(t_s=t_s, upper_bound=1.0, lower_bound=0.0, epsilon=eps, pnon_sup=math.inf,
                           ok=False, certified_speed_m_s=None, certified=False,
                           note=f"OUQ failed: {type(exc).__name__}: {exc}")
 
+    def _unusable(self, t_s: float, why: str) -> Margin:
+        nosun = why.startswith("no solar")
+        return Margin(t_s=t_s, upper_bound=1.0, lower_bound=1.0 if nosun else 0.0, epsilon=self.params.epsilon,
+                      pnon_sup=math.inf, ok=False, certified_speed_m_s=None, certified=nosun, note=why)
+
+    # -- the exact fast path (flightsw.ouq.fast): P_g from the estimate, accel >= 0
+    def fast_path_applies(self, speed_m_s: float | None = None, accel_m_s2: float = 0.0) -> bool:
+        """True when :meth:`evaluate` uses the closed form of :mod:`flightsw.ouq.fast` for these arguments."""
+        p = self.params
+        _, accel = self._speed_accel(speed_m_s, accel_m_s2)
+        veh = self.vehicle
+        return (p.pg_source == "estimate" and accel >= 0.0 and p.speed_bracket_m_s[0] >= 0.0
+                and veh.mass_kg >= 0.0 and veh.air_density_kg_m3 * veh.hull.drag_coefficient
+                * veh.hull.frontal_area_m2 >= 0.0)
+
+    def _evaluate_fast(self, estimate: Estimate, speed_m_s: float | None, accel_m_s2: float) -> Margin | None:
+        """The same Margin as the general solver, from the exact two-input closed form; None: not applicable.
+
+        Applies to pg_source "estimate" with accel >= 0 (then D(v) = 1/2 rho Cd A v^3 + m a v >= 0
+        and the failure set is the half-plane of :mod:`flightsw.ouq.fast`).
+        """
+        if not self.fast_path_applies(speed_m_s, accel_m_s2):
+            return None
+        t_s = getattr(estimate, "t_s", float("nan"))
+        p = self.params
+        v_now, accel = self._speed_accel(speed_m_s, accel_m_s2)
+        pco = self._pc_other(estimate, v_now, accel)
+        if pco is None:
+            return self._unusable(t_s, "consumed power estimate unusable")
+        pg = self._pg(estimate)
+        if isinstance(pg, str):
+            return self._unusable(t_s, pg)
+        a1, b1, m1 = pco
+        a2, b2, m2 = pg
+        veh = self.vehicle
+        k = 0.5 * veh.air_density_kg_m3 * veh.hull.drag_coefficient * veh.hull.frontal_area_m2
+        ma = veh.mass_kg * accel
+        d_now = k * v_now ** 3 + ma * v_now
+        u, low = balance_bounds(a1, m1, b1, a2, m2, b2, d_now)
+        speed = None
+        if p.compute_certified_speed:
+            eps = p.epsilon
+
+            def good(v: float) -> bool:
+                return balance_upper(a1, m1, b1, a2, m2, b2, k * v ** 3 + ma * v) <= eps
+
+            speed = self._search_speed(good, min(max(p.speed_tol_m_s, 1e-6), FAST_SPEED_TOL_M_S))
+        note = f"estimate degraded: {estimate.degraded_reason}" if estimate.degraded else ""
+        return Margin(t_s=t_s, upper_bound=u, lower_bound=low, epsilon=p.epsilon,
+                      pnon_sup=balance_pnon_sup(a1, m1, b1, a2, m2, b2, d_now), ok=u <= p.epsilon, certified_speed_m_s=speed,
+                      certified=True, note=note)
+
+    # -- the general path
     def _u(self, prob: OUQProblem, v: float) -> BoundResult:
         r = upper_bound(prob.with_constant("v_m_s", v), warm_start=self._warm_speed)
         self._warm_speed = r.scenario
         return r
 
     def _certified_speed(self, prob: OUQProblem) -> float | None:
-        """Largest cruise speed with U <= epsilon, searched outward from the previous answer."""
-        lo, hi = self.params.speed_bracket_m_s
-        tol = max(self.params.speed_tol_m_s, 1e-6)
+        """Largest cruise speed with U <= epsilon (general solver), searched outward from the previous answer."""
         eps = self.params.epsilon
         self._warm_speed = self._warm_u
 
         def good(v: float) -> bool:
             return self._u(prob, v).value <= eps
 
-        start = self._last_speed if self._last_speed is not None else None
+        return self._search_speed(good, max(self.params.speed_tol_m_s, 1e-6))
+
+    def _search_speed(self, good, tol: float) -> float | None:
+        """Largest v in the speed bracket with good(v) (U nondecreasing in v), to ``tol``.
+
+        Starts from the previous answer: steps of tol, 2 tol, 4 tol, ... outward until the
+        answer is bracketed, then bisects; a cold start bisects the whole bracket.
+        """
+        lo, hi = self.params.speed_bracket_m_s
+        start = self._last_speed
         if start is None or not (lo <= start <= hi):
             if not good(lo):
                 self._last_speed = None
@@ -220,3 +308,9 @@ class MarginMonitor:
                 b = mid
         self._last_speed = g
         return g
+
+
+def _sup_value(sup: float) -> float:
+    """P_non,sup as a float; an unbounded sup (no P_g at the box corner) is math.inf, never float max."""
+    s = float(sup)
+    return math.inf if (math.isnan(s) or s >= 1.7976931348623157e308) else s
