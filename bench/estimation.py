@@ -12,9 +12,21 @@ take ``truth()`` and ``measure()``, feed ``state_to_sample(measure())`` to
 - ``nis_in_band_frac``: same for the NIS of the fused measurements (dof = rows);
 - ``converge_s``: time after which the I_PV error stays within 5 % of I_SC;
 - ``updates_per_s``: one estimator step (sample -> Estimate), compared with a
-  bare filterpy ``predict`` + ``update`` of the same size in the same run.
+  bare filterpy ``predict`` + ``update`` of the same size in the same run
+  (``ratio_to_filterpy`` = ours / bare).
 
-``python bench/estimation.py [--json] [--duration S] [--scenario NAME ...]``.
+Each scenario flies: those with an automatic reference fly their own mission
+(``[reference]``); the others (clear-sky, dusk: ground start, no reference,
+because the MAVLink and service tests use them that way) are armed, take off
+to 10 m and, from t = 15 s, fly :data:`BENCH_MISSION`, out-and-back legs
+along north (the sphere's only horizontal thrust axis) at 2-3 m/s with
+altitude changes, so P_c is a real flight load and not the hover avionics.
+
+``--seeds`` re-runs every scenario with other seeds (default: only the
+scenario's own seed); the per-seed figures are under ``seeds`` in the JSON and
+the worst case of each figure over all seeds under ``worst``.
+
+``python bench/estimation.py [--json] [--duration S] [--scenario NAME ...] [--seeds 11 12]``.
 """
 from __future__ import annotations
 
@@ -35,12 +47,15 @@ from flightsw.records import Sample  # noqa: E402
 from flightsw.vehicle import load_vehicle  # noqa: E402
 
 SCENARIOS = ("clear-sky", "passing-clouds", "gusty", "pv-sensor-absent", "pv-sensor-stuck")
+#: (north_m, alt_m, speed_m_s) legs flown by scenarios without their own reference.
+BENCH_MISSION = ((250.0, 12.0, 2.5), (0.0, 18.0, 3.0), (300.0, 10.0, 2.0), (0.0, 14.0, 2.8))
 #: Two-sided 95 % NEES band for the 2-dof (I_PV, I_L) error.
 NEES_BAND = tuple(chi2.ppf([0.025, 0.975], 2))
 
 
-def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: int):
-    """Yield (vehicle, scenario) then (measured Sample, truth Sample) pairs from sim_hil."""
+def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: int | None):
+    """Yield (vehicle, scenario, seed) then (measured Sample, truth Sample) pairs from sim_hil."""
+    from sim_hil.autopilot import MissionItem
     from sim_hil.samples import state_to_sample  # S's converter: what the pipeline sees
     from sim_hil.scenario import load_scenario
     from sim_hil.simulation import Simulation
@@ -48,22 +63,31 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
     sc = load_scenario(name)
     vehicle = load_vehicle(sc.vehicle)
     sim = Simulation(vehicle, sc, seed=seed, model=sc.model)
-    if not sc.reference.auto:  # fly it: arm, take off, hold
+    mission_at = math.inf
+    if not sc.reference.auto:  # fly it: arm, take off, then BENCH_MISSION
         sim.arm()
-        sim.takeoff()
-    yield vehicle, sc
+        sim.takeoff(10.0)
+        sim.set_mission([MissionItem(*sim.ned_to_global(n_m, 0.0, 0.0)[:2], alt, speed_m_s=v,
+                                     acceptance_radius_m=10.0, hold_s=8.0, seq=i)
+                         for i, (n_m, alt, v) in enumerate(BENCH_MISSION)])
+        mission_at = 15.0
+    yield vehicle, sc, sim.seed
     n = max(1, round(sample_dt_s / sim.dt_s))
     t_end = sc.duration_s if duration_s is None else min(duration_s, sc.duration_s)
     while sim.t_s < t_end:
         for _ in range(n):
             sim.step()
+        if sim.t_s >= mission_at:
+            sim.start_mission()
+            mission_at = math.inf
         yield state_to_sample(sim.measure(), source="sim"), state_to_sample(sim.truth(), source="truth")
 
 
-def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int = 0,
+def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int | None = None,
           warmup_s: float = 10.0, keep_samples: list | None = None) -> dict:
+    """Figures of one scenario run (``seed`` None = the scenario's own seed)."""
     gen = _sim_stream(name, duration_s, sample_dt_s, seed)
-    vehicle, sc = next(gen)
+    vehicle, sc, used_seed = next(gen)
     isc = vehicle.pv_isc_array_a
     est = PowerEstimator(vehicle, EstimatorParams(prior_ipv_a=0.0))
     rows = []
@@ -92,6 +116,7 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
     nis_ok = ~np.isnan(nis_p[late])
     out = {
         "vehicle": vehicle.name,
+        "seed": used_seed,
         "samples": int(t.size),
         "duration_s": float(t[-1] - t[0]),
         "isc_a": isc,
@@ -130,39 +155,61 @@ def synthetic_samples(n: int = 4000, seed: int = 0) -> list[Sample]:
     return out
 
 
-def time_updates(vehicle, samples: list[Sample], repeat: int = 3) -> dict:
+def time_updates(vehicle, samples: list[Sample], repeat: int = 5) -> dict:
+    """Best-of-``repeat`` time of one estimator step, and of bare filterpy in the same run.
+
+    The bare filterpy loop is ``predict`` + ``update`` on the same 4-state
+    filter, with 4 measurement rows (what one sim sample fuses: battery
+    current, motor model, ESC current, PV current) and, as the earlier figure
+    did, with 2 rows.  The three loops are interleaved so machine load hits
+    them alike.
+    """
     from filterpy.kalman import predict, update
 
-    best = math.inf
+    x, P, F, Q = np.zeros(4), np.eye(4), np.eye(4), np.eye(4) * 1e-3
+    H4 = np.array([[-1.0, 1, 1, 0], [0, 1, 0, -3.0], [0, 1, 0, 0], [1.0, 0, 0, 0]])
+    R4, z4 = np.diag([0.01, 0.02, 0.03, 0.04]), np.array([1.0, 0.5, 0.2, 0.1])
+    H2, R2, z2 = H4[:2].copy(), R4[:2, :2].copy(), z4[:2].copy()
+    n = len(samples)
+
+    def bare(z, R, H) -> float:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            x1, P1 = predict(x, P, F, Q)
+            update(x1, P1, z, R, H)
+        return time.perf_counter() - t0
+
+    best = base4 = base2 = math.inf
     for _ in range(repeat):
         est = PowerEstimator(vehicle)
         t0 = time.perf_counter()
         for s in samples:
             est.update(s)
         best = min(best, time.perf_counter() - t0)
-    x, P, F, Q = np.zeros(4), np.eye(4), np.eye(4), np.eye(4) * 1e-3
-    H = np.array([[-1.0, 1, 1, 0], [0, 1, 0, -3.0]])
-    R, z = np.diag([0.01, 0.02]), np.array([1.0, 0.5])
-    n = len(samples)
-    base = math.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            x1, P1 = predict(x, P, F, Q)
-            update(x1, P1, z, R, H)
-        base = min(base, time.perf_counter() - t0)
+        base4 = min(base4, bare(z4, R4, H4))
+        base2 = min(base2, bare(z2, R2, H2))
     return {"updates_per_s": n / best, "us_per_update": best / n * 1e6,
-            "baseline_filterpy_predict_update_per_s": n / base,
-            "baseline_us": base / n * 1e6, "timed_samples": n}
+            "baseline_filterpy_predict_update_per_s": n / base4, "baseline_us": base4 / n * 1e6,
+            "baseline_rows": 4,
+            "baseline_2row_filterpy_predict_update_per_s": n / base2, "baseline_2row_us": base2 / n * 1e6,
+            "timed_samples": n}
+
+
+#: Figures summarized over seeds (worst case: max for errors, min for fractions).
+_WORST_MAX = ("ipv_rmse_pct_isc", "pc_rmse_pct", "converge_s")
+_WORST_MIN = ("nees_in_band_frac", "nis_in_band_frac")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--duration", type=float, default=120.0, help="seconds of each scenario [s]")
+    ap.add_argument("--duration", type=float, default=240.0, help="seconds of each scenario [s]")
     ap.add_argument("--sample-dt", type=float, default=0.05, help="telemetry period fed to the estimator [s]")
     ap.add_argument("--scenario", action="append", help="scenario name (repeatable); default: the five")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=None,
+                    help="seed of the main run (default: each scenario's own seed)")
+    ap.add_argument("--seeds", type=int, nargs="*", default=[],
+                    help="extra seeds: every scenario is re-run with each and reported under 'seeds'")
     a = ap.parse_args(argv)
     result: dict = {"scenarios": {}}
     kept: list[Sample] = []
@@ -174,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         have_sim = False
         result["sim_missing"] = str(exc)
     if have_sim:
-        for name in a.scenario or SCENARIOS:
+        names = a.scenario or SCENARIOS
+        for name in names:
             keep = kept if not kept else None
             try:
                 result["scenarios"][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
@@ -184,6 +232,27 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             if vehicle is None:
                 vehicle = load_vehicle(result["scenarios"][name]["vehicle"])
+        if a.seeds:
+            per: dict = {}
+            for seed in a.seeds:
+                per[str(seed)] = {}
+                for name in names:
+                    try:
+                        per[str(seed)][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
+                                                     seed=seed)
+                    except Exception as exc:
+                        per[str(seed)][name] = {"error": f"{type(exc).__name__}: {exc}"}
+            result["seeds"] = per
+            worst: dict = {}
+            for name in names:
+                runs = [r for r in [result["scenarios"].get(name, {})] + [per[k][name] for k in per]
+                        if "error" not in r]
+                if runs:
+                    w = {k: max(r[k] for r in runs) for k in _WORST_MAX}
+                    w.update({k: min(r[k] for r in runs) for k in _WORST_MIN})
+                    w["seeds"] = [r["seed"] for r in runs]
+                    worst[name] = w
+            result["worst"] = worst
     if not kept:
         kept = synthetic_samples()
         vehicle = load_vehicle("brunel-quadrotor")
@@ -191,21 +260,32 @@ def main(argv: list[str] | None = None) -> int:
     else:
         result["timing_source"] = "sim"
     result.update(time_updates(vehicle, kept[:4000]))
+    result["ratio_to_filterpy"] = result["updates_per_s"] / result["baseline_filterpy_predict_update_per_s"]
+    result["ratio_to_filterpy_2row"] = result["updates_per_s"] / result["baseline_2row_filterpy_predict_update_per_s"]
     result["command"] = "python bench/estimation.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if a.json:
         print(json.dumps(result, indent=2, default=float))
     else:
-        for name, r in result["scenarios"].items():
+        def line(label: str, r: dict) -> None:
             if "error" in r:
-                print(f"{name:18s} ERROR {r['error']}")
-                continue
-            print(f"{name:18s} I_PV RMSE {r['ipv_rmse_pct_isc']:5.2f} % Isc  P_c RMSE {r['pc_rmse_pct']:5.2f} %"
-                  f"  NEES in band {r['nees_in_band_frac']:.2f}  NIS in band {r['nis_in_band_frac']:.2f}"
-                  f"  converge {r['converge_s']:.2f} s  (pv sensor: {r['pv_sensor']})")
+                print(f"{label:24s} ERROR {r['error']}")
+                return
+            print(f"{label:24s} I_PV RMSE {r['ipv_rmse_pct_isc']:5.2f} % Isc  P_c RMSE {r['pc_rmse_pct']:5.2f} %"
+                  f" (mean P_c {r['mean_pc_w']:6.1f} W)  NEES in band {r['nees_in_band_frac']:.2f}"
+                  f"  NIS in band {r['nis_in_band_frac']:.2f}  converge {r['converge_s']:.2f} s"
+                  f"  (pv sensor: {r['pv_sensor']})")
+
+        for name, r in result["scenarios"].items():
+            line(f"{name} [{r.get('seed', '?')}]", r)
+        for seed, rs in result.get("seeds", {}).items():
+            for name, r in rs.items():
+                line(f"{name} [{seed}]", r)
         if "sim_missing" in result:
             print(f"sim_hil.simulation not available ({result['sim_missing']}): timing only")
         print(f"updates_per_s {result['updates_per_s']:.0f} ({result['us_per_update']:.1f} us); "
-              f"bare filterpy predict+update {result['baseline_filterpy_predict_update_per_s']:.0f}/s")
+              f"bare filterpy predict+update {result['baseline_filterpy_predict_update_per_s']:.0f}/s (4 rows),"
+              f" {result['baseline_2row_filterpy_predict_update_per_s']:.0f}/s (2 rows); "
+              f"ratio {result['ratio_to_filterpy']:.2f} / {result['ratio_to_filterpy_2row']:.2f}")
     return 0
 
 

@@ -453,3 +453,46 @@ def test_finite_tuple_fast_path_rejects_nan_inf_and_non_floats():
     assert finite_tuple((1.0, 2.0), 2, -5.0, 5.0) == (1.0, 2.0)
     for bad in ((1.0, nan), (nan, 1.0), (1.0, inf), (-inf, 1.0), (1.0, 9.0), (1.0, "a"), (True, 1.0), (1.0,)):
         assert finite_tuple(bad, 2, -5.0, 5.0) is None, bad
+
+
+@pytest.mark.parametrize("name", ["passing-clouds", "pv-sensor-absent", "pv-sensor-stuck"])
+def test_cloud_and_pv_sensor_scenarios_fly_a_real_load(name):
+    """The scored scenarios fly mission legs at 2-3 m/s: P_c is far above the hover avionics load."""
+    from sim_hil.scenario import load_scenario
+
+    sc = load_scenario(name)
+    assert sc.reference.auto and len(sc.reference.waypoints) >= 3
+    assert all(2.0 <= w.speed_m_s <= 3.0 for w in sc.reference.waypoints)
+    alts = {w.alt_m for w in sc.reference.waypoints}
+    assert len(alts) >= 2  # altitude changes
+    norths = [w.north_m for w in sc.reference.waypoints]
+    assert any((b - a) * (c - b) < 0 for a, b, c in zip(norths, norths[1:], norths[2:]))  # turns
+
+
+def test_pv_sensor_absent_flight_end_to_end():
+    """No PV sensor, real mission leg: I_PV and P_c errors within 5 % (short run of the bench case)."""
+    from sim_hil.samples import state_to_sample
+    from sim_hil.scenario import load_scenario
+    from sim_hil.simulation import Simulation
+
+    sc = load_scenario("pv-sensor-absent")
+    sim = Simulation(SPHERE, sc)
+    est = PowerEstimator(SPHERE, EstimatorParams(prior_ipv_a=0.0))
+    isc = SPHERE.pv_isc_array_a
+    e_i, e_p, pcs = [], [], []
+    while sim.t_s < 40.0:
+        for _ in range(10):
+            sim.step()
+        m, tr = sim.measure(), sim.truth()
+        assert m.pv_current_a is None
+        e = est.update(state_to_sample(m))
+        assert_finite(e)
+        if sim.t_s > 10.0:
+            pc_true = tr.battery_voltage_v * (tr.battery_current_a + tr.pv_current_a)
+            e_i.append(e.ipv_a - tr.pv_current_a)
+            e_p.append(e.pc_w - pc_true)
+            pcs.append(pc_true)
+    mean_pc = float(np.mean(pcs))
+    assert mean_pc > 10.0 * SPHERE.avionics_power_w  # flying, not hovering on the avionics load
+    assert rmse(e_i, 0.0) <= 0.05 * isc
+    assert rmse(e_p, 0.0) <= 0.05 * mean_pc

@@ -211,7 +211,8 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
     mv.start()
     try:
         svc = Service(settings, sim.vehicle, out=io.StringIO(), install_signal_handlers=False)
-        summary = asyncio.run(svc.run(duration_s=until / 10.0 * 2 + 20, until_t_s=until))
+        # the service stops itself at the vehicle's t = until; a hang fails the test instead of blocking it
+        summary = asyncio.run(asyncio.wait_for(svc.run(duration_s=until / 10.0 * 2 + 20, until_t_s=until), 150))
     finally:
         mv.close()
         feed.close()

@@ -247,7 +247,8 @@ class RotorSpeedFilter:
     """
 
     __slots__ = ("model", "n", "omega_var", "accel_psd", "path_frac", "gate", "reset_count",
-                 "h_max", "fast_ratio", "_lam0", "w", "p", "va", "va_rate", "t", "reject_run", "_kk", "n_rejected")
+                 "h_max", "fast_ratio", "_lam0", "w", "p", "va", "va_rate", "t", "reject_run", "_kk", "n_rejected",
+                 "_consts")
 
     def __init__(self, model: MotorLoadModel, *, omega_std: float, accel_psd: float,
                  path_frac: float, gate_chi2: float, reset_count: int, h_max_s: float = 0.1,
@@ -266,6 +267,13 @@ class RotorSpeedFilter:
         self._lam0 = (model.kt * model.ke / model.r + model.b) / model.j if model.j > 0 else math.inf
         self.fast_ratio = fast_ratio
         self.n_rejected = 0
+        # per-step constants: K_e, b_p, c, J, (K_t K_e / R_a + b_p) / J, 2 c / J, K_t / (R_a J)
+        m = model
+        if m.j > 0:
+            kt_r = m.kt / m.r
+            self._consts = (m.ke, m.b, m.c, m.j, (kt_r * m.ke + m.b) / m.j, 2.0 * m.c / m.j, kt_r / m.j)
+        else:
+            self._consts = None
         self.reset()
 
     def reset(self) -> None:
@@ -308,11 +316,7 @@ class RotorSpeedFilter:
             self.va_rate = [0.0] * self.n
             self.t = t_s
             return True
-        m = self.model
-        kt_r, ke, b, c, j = m.kt / m.r, m.ke, m.b, m.c, m.j
-        a0 = (kt_r * ke + b) / j
-        c2 = 2.0 * c / j
-        bu = kt_r / j  # df/dv_a [rad/s^2 per V]
+        ke, b, c, j, a0, c2, bu = self._consts  # bu = df/dv_a [rad/s^2 per V]
         nsub = 1 if dt <= self.h_max else int(math.ceil(dt / self.h_max))
         h = dt / nsub
         q0 = self.accel_psd * dt

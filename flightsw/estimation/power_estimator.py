@@ -110,6 +110,7 @@ class PowerEstimator:
                                        accel_psd=p.rotor_accel_psd_rad2_s3, path_frac=p.duty_path_frac,
                                        gate_chi2=p.gate_chi2, reset_count=int(p.gate_reset_count))
         self._isc = vehicle.pv_isc_array_a
+        self._ip_floor = max(1.0e-6 * self._isc, 1.0e-9)  # P_non denominator floor [A]
         bat = vehicle.battery
         self._v_nom = vehicle.battery_nominal_v
         self._v_span = bat.cells_series * (bat.cell_voltage_full_v - bat.cell_voltage_empty_v)
@@ -137,6 +138,9 @@ class PowerEstimator:
         self._qm_held = np.diag(self._q_held)
         self._qm_scale_only = np.diag(self._q_scale_only)
         self._r_bat = p.battery_current_std_a**2
+        self._r_v = p.battery_voltage_std_v**2
+        self._v_var_max = (0.5 * self._v_span) ** 2 + self._r_v  # voltage unknown: half the span
+        self._rotor_on = self._rotor.enabled
         self._r_pv = p.pv_current_std_a**2
         self._r_esc = self._n * p.esc_current_std_a**2
         self._duty_var = p.duty_std**2
@@ -235,11 +239,11 @@ class PowerEstimator:
             "battery_voltage_v", getattr(sample, "battery_voltage_v", None))
         if st == OK:
             self._v = v_raw  # type: ignore[assignment]
-            self._v_var = p.battery_voltage_std_v**2
+            self._v_var = self._r_v
             self._v_t = t
             used.append("battery_voltage_v")
         else:
-            self._v_var = min(self._v_var + p.voltage_drift_v2_s * dt, (0.5 * self._v_span) ** 2 + p.battery_voltage_std_v**2)
+            self._v_var = min(self._v_var + p.voltage_drift_v2_s * dt, self._v_var_max)
             if st != ABSENT:
                 reasons.append(f"battery_voltage_v {_STATUS_WORD[st]}")
             elif ch["battery_voltage_v"].stale(t) or not ch["battery_voltage_v"].seen:
@@ -291,7 +295,7 @@ class PowerEstimator:
         v_ok = st == OK or c_v.seen and not t - c_v.last_good_t > c_v.stale_timeout_s
         mres = None
         rf = self._rotor
-        if duty is not None and v_ok and rf.enabled:
+        if duty is not None and v_ok and self._rotor_on:
             # Preferred route: rotor speeds filtered through the motor dynamics
             # (Eq. 8 + 12) driven by the commanded armature voltage, then Eq. (12)
             # + (15) at the filtered speed: exact through transients.
@@ -360,14 +364,21 @@ class PowerEstimator:
             ys = []
             for row in rows:
                 name, zk, h, rk, nzi = row
-                hph = 0.0
-                yk = zk
-                for i in nzi:
-                    Pi = Pl[i]
-                    hi = h[i]
-                    yk -= hi * xl[i]
-                    for j in nzi:
-                        hph += hi * h[j] * Pi[j]
+                # H P H' and z - H x in closed form for the row's few nonzeros
+                # (hot path: a generic double loop costs more than the maths).
+                if nzi is _NZ_BAT:
+                    P0, P1, P2 = Pl[0], Pl[1], Pl[2]
+                    yk = zk + xl[0] - xl[1] - xl[2]
+                    hph = P0[0] + P1[1] + P2[2] + 2.0 * (P1[2] - P0[1] - P0[2])
+                elif nzi is _NZ_MOTOR:
+                    h3 = h[3]
+                    P1 = Pl[1]
+                    yk = zk - xl[1] - h3 * xl[3]
+                    hph = P1[1] + h3 * (2.0 * P1[3] + h3 * Pl[3][3])
+                else:
+                    i = nzi[0]
+                    yk = zk - xl[i]
+                    hph = Pl[i][i]
                 c = self._c_duty if name == "motor_model" else ch[name]
                 if yk * yk <= p.gate_chi2 * (hph + rk):
                     c.reject_run = 0
@@ -393,7 +404,7 @@ class PowerEstimator:
                 nacc = len(acc)
                 H = np.array([r[2] for r in acc])
                 R = np.diag([r[3] for r in acc])
-                x_new, P_new = kf_update(np.array(xl), np.array(Pl), np.array([r[1] for r in acc]), R, H)
+                x_new, P_new = kf_update(np.array(xl), np.array(Pl), [r[1] for r in acc], R, H)
                 xo = x_new.tolist()
                 xn = list(xo)
                 Pn = P_new.tolist()
@@ -467,17 +478,18 @@ class PowerEstimator:
 
     def _scalar(self, name: str, sample: Sample, limit: float, t: float, reasons: list[str]) -> float | None:
         raw = getattr(sample, name, None)
-        val = finite_scalar(raw, limit)
         c = self._ch[name]
-        if val is None:
-            if raw is not None:
-                c.bad()
-                reasons.append(f"{name} bad")
-            elif c.stale(t):
+        if raw is None:
+            if c.seen and t - c.last_good_t > c.stale_timeout_s:
                 reasons.append(f"{name} stale")
             return None
-        st = c.observe(val, t)
-        if st == STUCK:
+        # fast path: a plain float in range (false for NaN, inf is out of range)
+        val = raw if type(raw) is float and -limit <= raw <= limit else finite_scalar(raw, limit)
+        if val is None:
+            c.bad()
+            reasons.append(f"{name} bad")
+            return None
+        if c.observe(val, t) == STUCK:
             reasons.append(f"{name} stuck")
             return None
         return val
@@ -485,13 +497,12 @@ class PowerEstimator:
     def _tuple(self, name: str, sample: Sample, lo: float, hi: float, t: float,
                reasons: list[str]) -> tuple[float, ...] | None:
         raw = getattr(sample, name, None)
+        c = self._ch[name]
         if raw is None or self._n == 0:
-            c = self._ch[name]
-            if c.stale(t):
+            if c.seen and t - c.last_good_t > c.stale_timeout_s:
                 reasons.append(f"{name} stale")
             return None
         val = finite_tuple(raw, self._n, lo, hi)
-        c = self._ch[name]
         if val is None:
             c.bad()
             reasons.append(f"{name} bad")
@@ -512,15 +523,22 @@ class PowerEstimator:
 
     def _make_estimate(self, t: float, used: tuple[str, ...], reasons: list[str],
                        xl: list[float] | None = None, Pl: list[list[float]] | None = None) -> Estimate:
+        # Hot path (every sample): conditional expressions instead of min/max
+        # calls, one Estimate construction.
         p = self.params
         if xl is None or Pl is None:
             assert self._x is not None and self._P is not None
             xl, Pl = self._x, self._P
         ipv = xl[IPV]
         load = xl[LOAD]
-        var_i = max(Pl[IPV][IPV], 0.0)
-        var_l = max(Pl[LOAD][LOAD], 0.0)
-        cov_il = Pl[IPV][LOAD]
+        P0 = Pl[IPV]
+        var_i = P0[IPV]
+        var_l = Pl[LOAD][LOAD]
+        if var_i < 0.0:
+            var_i = 0.0
+        if var_l < 0.0:
+            var_l = 0.0
+        cov_il = P0[LOAD]
         v = self._v
         vv = self._v_var
         sd_i = math.sqrt(var_i)
@@ -528,33 +546,44 @@ class PowerEstimator:
         sd_pg = math.sqrt(v * v * var_i + ipv * ipv * vv)
         pc = v * load
         sd_pc = math.sqrt(v * v * var_l + load * load * vv)
-        ip = max(ipv, 1.0e-6 * self._isc, 1.0e-9)
+        ip = ipv if ipv > self._ip_floor else self._ip_floor
         pnon = load / ip
-        var_pn = var_l / (ip * ip) + (load * load / ip**4) * var_i - 2.0 * load / ip**3 * cov_il
-        sd_pn = math.sqrt(max(var_pn, 0.0))
-        if not pnon <= p.pnon_max:
-            pnon = p.pnon_max
-        if not sd_pn <= p.pnon_max:
-            sd_pn = p.pnon_max
+        r_ = load / ip
+        var_pn = (var_l + r_ * r_ * var_i - 2.0 * r_ * cov_il) / (ip * ip)
+        sd_pn = math.sqrt(var_pn) if var_pn > 0.0 else 0.0
+        pmax = p.pnon_max
+        if not pnon <= pmax:
+            pnon = pmax
+        if not sd_pn <= pmax:
+            sd_pn = pmax
         k = p.bounds_k_sigma
-        ipv_max = max(self._isc, self._pv_pmax_w / v)
-        ipv_b = (max(0.0, ipv - k * sd_i), min(ipv_max, ipv + k * sd_i))
-        if ipv_b[0] > ipv_b[1]:
-            ipv_b = (ipv_max, ipv_max)
+        ipv_max = self._pv_pmax_w / v
+        if ipv_max < self._isc:
+            ipv_max = self._isc
+        lo = ipv - k * sd_i
+        hi = ipv + k * sd_i
+        lo = lo if lo > 0.0 else 0.0
+        hi = hi if hi < ipv_max else ipv_max
+        ipv_b = (lo, hi) if lo <= hi else (ipv_max, ipv_max)
         pg_max = ipv_max * v
-        pg_b = (max(0.0, pg - k * sd_pg), min(pg_max, pg + k * sd_pg))
+        lo = pg - k * sd_pg
+        hi = pg + k * sd_pg
+        lo = lo if lo > 0.0 else 0.0
+        hi = hi if hi < pg_max else pg_max
+        pg_b = (lo, hi) if lo <= hi else (pg_max, pg_max)
         pc_max = self._load_max * v
-        pc_b = (max(-pc_max, pc - k * sd_pc), min(pc_max, pc + k * sd_pc))
-        if pg_b[0] > pg_b[1]:
-            pg_b = (pg_max, pg_max)
+        lo = pc - k * sd_pc
+        hi = pc + k * sd_pc
+        pc_b = (lo if lo > -pc_max else -pc_max, hi if hi < pc_max else pc_max)
         if sd_i > 0.1 * self._isc:
             reasons.append(f"I_PV uncertain (1-sigma {sd_i:.2f} A)")
-        reason = "; ".join(dict.fromkeys(reasons))
+        if reasons:
+            reason = "; ".join(dict.fromkeys(reasons)) if len(reasons) > 1 else reasons[0]
+        else:
+            reason = ""
         return Estimate(
-            t_s=t, ipv_a=ipv, ipv_std_a=sd_i, pg_w=pg, pg_std_w=sd_pg, pc_w=pc, pc_std_w=sd_pc,
-            pnon=pnon, pnon_std=sd_pn, bus_voltage_v=v, ipv_bounds_a=ipv_b, pg_bounds_w=pg_b,
-            pc_bounds_w=pc_b, inputs_used=used, degraded=bool(reason), degraded_reason=reason,
-            covariance=tuple(map(tuple, Pl)), state_names=STATE_NAMES,
+            t, ipv, sd_i, pg, sd_pg, pc, sd_pc, pnon, sd_pn, v, ipv_b, pg_b, pc_b, used, bool(reason),
+            reason, (tuple(P0), tuple(Pl[1]), tuple(Pl[2]), tuple(Pl[3])), STATE_NAMES,
         )
 
 

@@ -47,19 +47,18 @@ def sup_p_diff_ge(a1: float, m1: float, b1: float, a2: float, m2: float, b2: flo
         return 1.0
     best = 0.0
     dy = b2 - m2
-    # x = y + c recomputed in floating point can land a rounding error outside [a1, b1]
-    tol = 1e-13 * (1.0 + abs(a1) + abs(b1) + abs(a2) + abs(b2) + abs(c))
-    # pattern 4 (and its ends 2, 3): the single cell (x2, y1) fails
-    for y1 in (a2, m2, m1 - c, b1 - c):
-        if y1 < a2:
-            y1 = a2
-        elif y1 > m2:
-            y1 = m2
-        x2 = c + y1
+    # pattern 4 (and its ends 2, 3): the single cell (x2, y1) fails, x2 = max(m1, c + y1); the
+    # candidates carry their x2 explicitly, so that no point is recomputed (c + (b1 - c) may exceed b1)
+    cands = [(a2, max(m1, c + a2)), (m2, max(m1, c + m2))]
+    y1 = m1 - c
+    if a2 <= y1 <= m2:
+        cands.append((y1, m1))
+    y1 = b1 - c
+    if a2 <= y1 <= m2:
+        cands.append((y1, max(m1, b1)))
+    for y1, x2 in cands:
         if x2 > b1:
-            if x2 > b1 + tol:
-                continue
-            x2 = b1
+            continue
         p = 1.0 if x2 <= m1 else (m1 - a1) / (x2 - a1)
         q = 1.0 if y1 >= m2 else dy / (b2 - y1)
         v = p * q
@@ -67,28 +66,34 @@ def sup_p_diff_ge(a1: float, m1: float, b1: float, a2: float, m2: float, b2: flo
             best = v
     # pattern 5: (x1, y1) and (x2, y2) fail on the curve x - y = c; here c + m2 > m1
     pairs_hi = []
-    for x2, y2 in ((c + m2, m2), (b1, b1 - c), (c + b2, b2)):
-        if m1 < x2 <= b1 + tol and m2 - tol <= y2 <= b2 + tol:
-            pairs_hi.append((min(x2, b1), min(max(y2, m2), b2)))
-    if pairs_hi:
-        pairs_lo = []
-        y1 = a2
-        x1 = c + a2 if c + a2 > a1 else a1
-        if x1 <= m1 + tol:
-            pairs_lo.append((min(x1, m1), y1))
-        y1 = a1 - c
-        if a2 - tol <= y1 <= m2:
-            pairs_lo.append((a1, max(y1, a2)))
-        y1 = m1 - c
-        if a2 - tol <= y1 <= m2:
-            pairs_lo.append((m1, max(y1, a2)))
-        for x2, y2 in pairs_hi:
-            for x1, y1 in pairs_lo:
-                if y1 >= m2:          # would need x1 = c + m2 > m1: infeasible
-                    continue
-                v = 1.0 - (x2 - m1) / (x2 - x1) * (m2 - y1) / (y2 - y1)
-                if v > best:
-                    best = v
+    x2 = c + m2
+    if m1 < x2 <= b1:
+        pairs_hi.append((x2, m2))
+    y2 = b1 - c
+    if m2 <= y2 <= b2 and b1 > m1:
+        pairs_hi.append((b1, y2))
+    x2 = c + b2
+    if m1 < x2 <= b1:
+        pairs_hi.append((x2, b2))
+    if not pairs_hi:
+        return best
+    pairs_lo = []
+    x1 = max(a1, c + a2)
+    if x1 <= m1:
+        pairs_lo.append((x1, a2))
+    y1 = a1 - c
+    if a2 <= y1 < m2:
+        pairs_lo.append((a1, y1))
+    y1 = m1 - c
+    if a2 <= y1 < m2:
+        pairs_lo.append((m1, y1))
+    for x2, y2 in pairs_hi:
+        for x1, y1 in pairs_lo:
+            if y1 >= m2:          # would need x1 = c + m2 > m1: infeasible
+                continue
+            v = 1.0 - (x2 - m1) / (x2 - x1) * (m2 - y1) / (y2 - y1)
+            if v > best:
+                best = v
     return best
 
 

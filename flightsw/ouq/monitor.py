@@ -103,17 +103,14 @@ class MarginMonitor:
         accel = float(accel_m_s2) if _finite(accel_m_s2) else 0.0
         return max(v_now, 0.0), accel
 
-    def _pc_other(self, estimate: Estimate, v_now: float, accel: float) -> tuple[float, float, float] | None:
-        """(lower, upper, mean) of P_other = P_c - 1/2 rho Cd A v^3 - m a v at the present speed [W]."""
-        p = self.params
-        pc = _interval(estimate.pc_w, estimate.pc_std_w, estimate.pc_bounds_w, p.sigma_multiple)
+    def _pc_other(self, estimate: Estimate, moving_w: float) -> tuple[float, float, float] | None:
+        """(lower, upper, mean) of P_other = P_c - moving_w [W], moving_w = 1/2 rho Cd A v^3 + m a v at
+        the present speed: the speed-dependent part of P_c, so that P_non(v) can be predicted."""
+        pc = _interval(estimate.pc_w, estimate.pc_std_w, estimate.pc_bounds_w, self.params.sigma_multiple)
         if pc is None:
             return None
-        veh = self.vehicle
-        # the speed-dependent part of P_c at the present speed, so that P_non(v) can be predicted
-        moving = float(drag_power_w(v_now, rho_kg_m3=veh.air_density_kg_m3, cd=veh.hull.drag_coefficient,
-                                    area_m2=veh.hull.frontal_area_m2)) + veh.mass_kg * accel * v_now
-        lo, hi, m = (max(x - moving, 0.0) for x in pc)
+        lo, hi, m = pc
+        lo, hi, m = max(lo - moving_w, 0.0), max(hi - moving_w, 0.0), max(m - moving_w, 0.0)
         return lo, hi, min(max(m, lo), hi)
 
     def problem(self, estimate: Estimate, *, speed_m_s: float | None = None, accel_m_s2: float = 0.0
@@ -122,7 +119,9 @@ class MarginMonitor:
         p = self.params
         v_now, accel = self._speed_accel(speed_m_s, accel_m_s2)
         c = self._constants(v_now, accel)
-        pco = self._pc_other(estimate, v_now, accel)
+        moving = float(drag_power_w(v_now, rho_kg_m3=c["rho_kg_m3"], cd=c["cd"], area_m2=c["area_m2"])) \
+            + c["mass_kg"] * accel * v_now
+        pco = self._pc_other(estimate, moving)
         if pco is None:
             return None, "consumed power estimate unusable"
         other = Input("pc_other_w", *pco)
@@ -216,7 +215,11 @@ class MarginMonitor:
         t_s = getattr(estimate, "t_s", float("nan"))
         p = self.params
         v_now, accel = self._speed_accel(speed_m_s, accel_m_s2)
-        pco = self._pc_other(estimate, v_now, accel)
+        veh = self.vehicle
+        k = 0.5 * veh.air_density_kg_m3 * veh.hull.drag_coefficient * veh.hull.frontal_area_m2
+        ma = veh.mass_kg * accel
+        d_now = k * v_now ** 3 + ma * v_now
+        pco = self._pc_other(estimate, d_now)
         if pco is None:
             return self._unusable(t_s, "consumed power estimate unusable")
         pg = self._pg(estimate)
@@ -224,10 +227,6 @@ class MarginMonitor:
             return self._unusable(t_s, pg)
         a1, b1, m1 = pco
         a2, b2, m2 = pg
-        veh = self.vehicle
-        k = 0.5 * veh.air_density_kg_m3 * veh.hull.drag_coefficient * veh.hull.frontal_area_m2
-        ma = veh.mass_kg * accel
-        d_now = k * v_now ** 3 + ma * v_now
         u, low = balance_bounds(a1, m1, b1, a2, m2, b2, d_now)
         speed = None
         if p.compute_certified_speed:
