@@ -26,11 +26,14 @@ altitude changes, so P_c is a real flight load and not the hover avionics.
 scenario's own seed); the per-seed figures are under ``seeds`` in the JSON and
 the worst case of each figure over all seeds under ``worst``.
 
-``python bench/estimation.py [--json] [--duration S] [--scenario NAME ...] [--seeds 11 12]``.
+``--drop esc_current_a`` withholds ESC current telemetry (motor model only).
+
+``python bench/estimation.py [--json] [--duration S] [--scenario NAME ...] [--seeds 11 12] [--drop FIELD]``.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -84,14 +87,20 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
 
 
 def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int | None = None,
-          warmup_s: float = 10.0, keep_samples: list | None = None) -> dict:
-    """Figures of one scenario run (``seed`` None = the scenario's own seed)."""
+          warmup_s: float = 10.0, keep_samples: list | None = None, drop: tuple[str, ...] = ()) -> dict:
+    """Figures of one scenario run (``seed`` None = the scenario's own seed).
+
+    ``drop``: Sample fields withheld from the estimator (e.g. ``esc_current_a``:
+    an autopilot without ESC current telemetry, motor model only).
+    """
     gen = _sim_stream(name, duration_s, sample_dt_s, seed)
     vehicle, sc, used_seed = next(gen)
     isc = vehicle.pv_isc_array_a
     est = PowerEstimator(vehicle, EstimatorParams(prior_ipv_a=0.0))
     rows = []
     for meas, truth in gen:
+        if drop:
+            meas = dataclasses.replace(meas, **{f: None for f in drop})
         e = est.update(meas)
         if keep_samples is not None:
             keep_samples.append(meas)
@@ -132,6 +141,7 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
         "pv_sensor": bool(sc.sensors.pv),
         "pv_sensor_noise_pct_isc": float(sc.sensors.noise.get("pv_current_a", 0.0)) / isc * 100,
         "stats": {k: v for k, v in est.stats.items() if v},
+        "withheld": list(drop),
     }
     return out
 
@@ -208,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", action="append", help="scenario name (repeatable); default: the five")
     ap.add_argument("--seed", type=int, default=None,
                     help="seed of the main run (default: each scenario's own seed)")
+    ap.add_argument("--drop", action="append", default=[],
+                    help="withhold a Sample field from the estimator (repeatable), e.g. esc_current_a")
     ap.add_argument("--seeds", type=int, nargs="*", default=[],
                     help="extra seeds: every scenario is re-run with each and reported under 'seeds'")
     a = ap.parse_args(argv)
@@ -226,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
             keep = kept if not kept else None
             try:
                 result["scenarios"][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
-                                                  seed=a.seed, keep_samples=keep)
+                                                  seed=a.seed, keep_samples=keep,
+                                                  drop=tuple(a.drop))
             except Exception as exc:  # a missing scenario must not hide the others
                 result["scenarios"][name] = {"error": f"{type(exc).__name__}: {exc}"}
                 continue
@@ -239,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
                 for name in names:
                     try:
                         per[str(seed)][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
-                                                     seed=seed)
+                                                     seed=seed, drop=tuple(a.drop))
                     except Exception as exc:
                         per[str(seed)][name] = {"error": f"{type(exc).__name__}: {exc}"}
             result["seeds"] = per

@@ -96,7 +96,9 @@ def effective_bounds(settings: Settings, autopilot: str) -> dict[str, Bound]:
         lo, hi = max(b.min, s.lo), min(b.max, s.hi)
         if lo > hi:
             raise ValueError(f"bounds.{name}: [{b.min}, {b.max}] does not overlap {autopilot}'s [{s.lo}, {s.hi}]")
-        out[name] = dataclasses.replace(b, min=lo, max=hi, max_step=min(b.max_step, s.max_step))
+        out[name] = dataclasses.replace(b, min=lo, max=hi, max_step=min(b.max_step, s.max_step),
+                                        step_limits_raise_only=b.step_limits_raise_only
+                                        or name in pm.speed_names())
     return out
 
 

@@ -58,10 +58,14 @@ def test_policy_invariants_over_random_margin_sequences(raw, autopilot):
     action_times = []
     for i, (t, u, soc, d, before) in enumerate(hist):
         assert d.reason
-        for w in d.writes:  # never out of bounds, never more than one step
+        for w in d.writes:  # never out of bounds, never more than one step up
             lo, hi = eff.bounds(w.name)
             assert lo <= w.value <= hi
-            assert abs(w.value - before[w.name]) <= eff.spec(w.name).max_step * (1 + 1e-9)
+            lowering_a_speed_cap = w.name in eff.speed_names() and w.value < before[w.name]
+            if not lowering_a_speed_cap:  # the safe direction is not rate-limited (policy._writes)
+                assert abs(w.value - before[w.name]) <= eff.spec(w.name).max_step * (1 + 1e-9)
+            if d.action in (Action.LIMIT_SPEED, Action.RETUNE_GAINS) and w.name in eff.speed_names():
+                assert w.value <= before[w.name]  # limiting never speeds the vehicle up
         if d.action in (Action.LIMIT_SPEED, Action.RETUNE_GAINS):
             assert u > params.epsilon_fail * params.low_soc_epsilon_scale
             if soc is None or soc >= params.low_soc_frac:
@@ -88,7 +92,7 @@ def test_hysteresis_band_does_nothing_and_fail_then_restore_returns_originals():
     band = run(pol, [(t, 0.03, 0.9, None) for t in range(0, 100)], cur)
     assert all(not h[3].acts for h in band) and cur == PX4_START
     assert "hysteresis band" in band[-1][3].reason
-    seq = [(100 + t, 0.3, 0.9, 3.5) for t in range(0, 60)] + [(160 + t, 0.001, 0.9, 6.0) for t in range(0, 200)]
+    seq = [(100 + t, 0.3, 0.9, 3.5) for t in range(0, 60)] + [(160 + t, 0.001, 0.9, 10.0) for t in range(0, 200)]
     hist = run(pol, seq, cur)
     acts = [h[3] for h in hist if h[3].acts]
     assert acts[0].action is Action.LIMIT_SPEED
@@ -98,6 +102,17 @@ def test_hysteresis_band_does_nothing_and_fail_then_restore_returns_originals():
     assert acts[-1].action is Action.RESTORE
     assert cur == pytest.approx(PX4_START)
     assert not pol.degraded
+
+
+def test_restore_stops_at_what_the_certified_speed_allows():
+    pol = RetunePolicy(PolicyParams(), ParamMap("px4"), MASS)
+    cur = dict(PX4_START)
+    seq = [(t, 0.3, 0.9, 3.5) for t in range(0, 60)] + [(60 + t, 0.001, 0.9, 6.0) for t in range(0, 300)]
+    hist = run(pol, seq, cur)
+    assert any(h[3].action is Action.RESTORE for h in hist)
+    assert cur["MPC_XY_VEL_MAX"] == pytest.approx(0.9 * 6.0)  # not back to the original 8 m/s
+    assert pol.degraded  # still below the originals: a later, sunnier margin restores the rest
+    assert "certified speed" in hist[-1][3].reason
 
 
 def test_confirmation_and_dwell():

@@ -115,9 +115,10 @@ def test_bad_config_is_refused_with_the_key():
 
 
 def test_assumed_writes_step_the_speed_cap_down_instead_of_repeating(cloud_samples):
-    _, live = _run(cloud_samples)  # nothing confirms the writes: the same first step repeats
+    _, live = _run(cloud_samples)  # nothing confirms the writes: every write starts from the same value
     _, replay = _run(cloud_samples, PipelineConfig(assume_writes_applied=True))
-    caps_live = [w.value for st in live for w in st.decision.writes if w.name == "MPC_XY_VEL_MAX"]
-    caps_replay = [w.value for st in replay for w in st.decision.writes if w.name == "MPC_XY_VEL_MAX"]
-    assert len(set(caps_live)) == 1
-    assert caps_replay == sorted(caps_replay, reverse=True) and len(set(caps_replay)) > 1
+    w_live = [w for st in live for w in st.decision.writes if w.name == "MPC_XY_VEL_MAX"]
+    w_replay = [w for st in replay for w in st.decision.writes if w.name == "MPC_XY_VEL_MAX"]
+    assert len(w_live) > 1 and {w.previous for w in w_live} == {PARAMS["MPC_XY_VEL_MAX"]}
+    assert w_replay[0].previous == PARAMS["MPC_XY_VEL_MAX"]
+    assert all(b.previous == a.value for a, b in zip(w_replay, w_replay[1:]))  # each builds on the last

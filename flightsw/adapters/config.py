@@ -100,11 +100,15 @@ class Bound:
     max: float
     max_step: float = math.inf          # largest change of one write
     max_frac: float = math.inf          # largest change relative to the saved original, |v/orig - 1|
+    # Speed caps: lowering one is the safe direction, so max_step limits raises only
+    # (set by the service for the autopilot's speed parameters; see control.policy).
+    step_limits_raise_only: bool = False
 
     def clamp(self, value: float, *, current: float | None = None, original: float | None = None) -> float:
         v = min(max(float(value), self.min), self.max)
         if current is not None and math.isfinite(self.max_step):
-            v = min(max(v, current - self.max_step), current + self.max_step)
+            lo = -math.inf if self.step_limits_raise_only else current - self.max_step
+            v = min(max(v, lo), current + self.max_step)
         if original is not None and math.isfinite(self.max_frac) and original != 0.0:
             lo, hi = sorted((original * (1 - self.max_frac), original * (1 + self.max_frac)))
             v = min(max(v, lo), hi)

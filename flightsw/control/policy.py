@@ -175,7 +175,7 @@ class RetunePolicy:
             if not can_act:
                 return Decision(t, Action.NONE, f"recovered (U = {u:.4f} < {eps_rec:.4f}) but waiting for the "
                                 f"action interval until t = {next_ok:.1f} s", (), numbers)
-            return self._restore(t, current, numbers, u, eps_rec, dwell)
+            return self._restore(t, margin, current, numbers, u, eps_rec, dwell)
         if self._fail_since is not None:
             return Decision(t, Action.NONE, f"U = {u:.4f} > {eps_fail:.4f} for {t - self._fail_since:.1f} s; "
                             f"confirming ({confirm:.1f} s needed)", (), numbers)
@@ -229,12 +229,27 @@ class RetunePolicy:
         except (KeyError, ParamError, TypeError, ValueError):
             return None
 
-    def _writes(self, targets: Mapping[str, float], current: Mapping[str, float]) -> tuple[ParamWrite, ...]:
+    def _writes(self, targets: Mapping[str, float], current: Mapping[str, float], *,
+                lower_only: bool = False) -> tuple[ParamWrite, ...]:
+        """Bounded, change-limited writes toward ``targets``.
+
+        lower_only: drop a write that would raise its parameter (a hard lower
+        bound such as PX4's MPC_XY_CRUISE >= 3 m/s must never turn "limit the
+        speed" into a speed-up).  Lowering a speed cap is the safe direction,
+        so speed caps step down to their target at once; their per-step change
+        limit applies to raises (RESTORE) only.
+        """
+        speed_names = set(self.map.speed_names())
         out = []
         for name, target in targets.items():
             prev = current.get(name)
             prev = float(prev) if is_finite(prev) else None
             w = self.map.clamp_write(name, target, prev)
+            if name in speed_names and prev is not None and target < prev:
+                w = self.map.clamp_write(name, target, None)
+                w = ParamWrite(name=w.name, value=w.value, previous=prev, unit=w.unit, is_int=w.is_int)
+            if lower_only and prev is not None and w.value > prev:
+                continue
             if prev is None or abs(w.value - prev) > 1e-9 * max(1.0, abs(prev)):
                 out.append(w)
         return tuple(out)
@@ -260,6 +275,8 @@ class RetunePolicy:
         elif is_finite(margin.pnon_sup) and margin.pnon_sup > 1:
             gs = sample.ground_speed_m_s if sample is not None else None
             v_ref = gs if gs is not None and gs > 0.5 else v_lim
+            if v_ref is not None and v_lim is not None:
+                v_ref = min(v_ref, v_lim)
             if v_ref is not None:
                 v_t = p.speed_margin * v_ref * (1.0 / float(margin.pnon_sup)) ** (1.0 / 3.0)
                 basis = f"{v_ref:.2f} m/s x (1/P_non,sup = 1/{margin.pnon_sup:.3g})^(1/3) x {p.speed_margin:g}"
@@ -269,7 +286,7 @@ class RetunePolicy:
         if v_t is not None and v_lim is not None and v_lim > v_t * 1.001:
             targets = {nm: self.map.to_autopilot_units(nm, v_t) for nm in self.map.speed_names()
                        if nm in current}
-            writes = self._writes(targets, current)
+            writes = self._writes(targets, current, lower_only=True)
             if writes:
                 self._save_originals(current)
                 self.degraded = True
@@ -300,7 +317,7 @@ class RetunePolicy:
             targets = self.map.gains_to_params(kp_t, ki_t, max(kd_t, 1e-9), self.mass_kg, p.axis)
         except ParamError as exc:
             return Decision(t, Action.NONE, f"{why_fail}, but the retune target is unusable: {exc}", (), numbers)
-        writes = self._writes(targets, current)
+        writes = self._writes(targets, current, lower_only=True)
         numbers.update({"target_kp_f": kp_t, "target_ki_f": ki_t, "target_kd_f": kd_t})
         if not writes:
             return Decision(t, Action.NONE, f"{why_fail}, but speed and gains are already at their bounds; "
@@ -317,13 +334,27 @@ class RetunePolicy:
                         f"{why_fail}: retune {how}; k_P,F {kp:.1f} -> {numbers.get('new_kp_f', kp_t):.1f} N/m "
                         f"(change-limited, within bounds)", writes, numbers)
 
-    def _restore(self, t, current, numbers, u, eps_rec, dwell) -> Decision:
+    def _restore(self, t, margin, current, numbers, u, eps_rec, dwell) -> Decision:
         orig = self._originals or {}
         if not orig:
             self.degraded = False
             return Decision(t, Action.NONE, "recovered, but no original values were saved; nothing to restore",
                             (), numbers)
-        writes = self._writes(orig, current)
+        # The margin was measured at the reduced speed: go back up only as far as
+        # the OUQ-certified speed at the present estimate allows (else a restore
+        # under a lasting cloud re-fails at once and the policy oscillates).
+        targets = dict(orig)
+        cap_note = ""
+        if is_finite(margin.certified_speed_m_s):
+            v_ok = self.params.speed_margin * float(margin.certified_speed_m_s)
+            numbers["restore_speed_cap_m_s"] = v_ok
+            for nm in self.map.speed_names():
+                if nm in targets and self.map.to_si(nm, targets[nm]) > v_ok:
+                    targets[nm] = self.map.to_autopilot_units(nm, v_ok)
+                    cap_note = f"; speed held at {v_ok:.2f} m/s ({self.params.speed_margin:g} x certified speed)"
+        writes = self._writes(targets, current)
+        writes = tuple(w for w in writes if not (w.name in self.map.speed_names() and w.previous is not None
+                                                 and w.value < w.previous))
         after = dict(current)
         after.update({w.name: w.value for w in writes})
         done = all(abs(after.get(n, math.inf) - self.map.clamp(n, v)) <= 1e-9 * max(1.0, abs(v))
@@ -334,9 +365,10 @@ class RetunePolicy:
             if not self._given_originals:
                 self._originals = None
         if not writes:
-            return Decision(t, Action.NONE, "recovered and already at the original values", (), numbers)
+            return Decision(t, Action.NONE, "recovered; " + ("already at the original values" if done else
+                            f"holding below the original values{cap_note}"), (), numbers)
         self._acted(t)
         return Decision(t, Action.RESTORE,
                         f"recovered: U = {u:.4f} < epsilon_recover {eps_rec:.4f} for >= {dwell:.1f} s; "
                         f"{'restored' if done else 'stepping back toward'} the saved original values "
-                        f"({', '.join(f'{w.name}={w.value:g}' for w in writes)})", writes, numbers)
+                        f"({', '.join(f'{w.name}={w.value:g}' for w in writes)}){cap_note}", writes, numbers)

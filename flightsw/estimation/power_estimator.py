@@ -141,6 +141,7 @@ class PowerEstimator:
         self._r_v = p.battery_voltage_std_v**2
         self._v_var_max = (0.5 * self._v_span) ** 2 + self._r_v  # voltage unknown: half the span
         self._rotor_on = self._rotor.enabled
+        self._h_cache: dict[tuple[str, ...], np.ndarray] = {}
         self._r_pv = p.pv_current_std_a**2
         self._r_esc = self._n * p.esc_current_std_a**2
         self._duty_var = p.duty_std**2
@@ -191,6 +192,10 @@ class PowerEstimator:
         ipv0 = min(max(ipv0, 0.0), self._ipv_max)
         load0 = p.prior_load_a if p.prior_load_a is not None else self.vehicle.avionics_power_w / v_bus
         self._x = [ipv0, load0, 0.0, 1.0]
+        # The load prior is a guess (avionics only); the first motor-model
+        # result replaces it (initialization from the first measurement), so a
+        # vehicle already drawing tens of amperes is not gated as an outlier.
+        self._load_from_motor = p.prior_load_a is None
         self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
                            p.prior_bias_std_a**2, p.prior_scale_std**2]).tolist()
 
@@ -331,7 +336,16 @@ class PowerEstimator:
             # Input-driven prediction of the load (B u term of filterpy's predict):
             # the load moves with the modelled motor current, so rotor transients
             # are predicted rather than gated away as outliers.
-            if self._i_m_prev is not None and dt > 0.0:
+            if self._load_from_motor:
+                self._load_from_motor = False
+                xl[LOAD] = s_ * i_m + i_av
+                var0 = s_ * s_ * var_m + var_av + i_m * i_m * Pl[SCALE][SCALE]
+                for j in range(4):
+                    Pl[LOAD][j] = Pl[j][LOAD] = 0.0
+                Pl[LOAD][LOAD] = var0
+                # keep the I_m - s correlation the pseudo-measurement implies
+                Pl[LOAD][SCALE] = Pl[SCALE][LOAD] = i_m * Pl[SCALE][SCALE]
+            elif self._i_m_prev is not None and dt > 0.0:
                 du = i_m - self._i_m_prev
                 xl[LOAD] += s_ * du
                 Pl[LOAD][LOAD] += (p.motor_model_rel_std * du) ** 2 + var_m
@@ -402,8 +416,21 @@ class PowerEstimator:
                     reasons.append(f"outlier rejected: {name}")
             if acc:
                 nacc = len(acc)
-                H = np.array([r[2] for r in acc])
-                R = np.diag([r[3] for r in acc])
+                # H from a cached template of this row set (only the motor row's
+                # -I_m entry changes), R diagonal filled in place: both cost
+                # less than building them from lists every sample.
+                key = tuple(r[0] for r in acc)
+                H = self._h_cache.get(key)
+                if H is None:
+                    H = self._h_cache[key] = np.array([r[2] for r in acc])
+                    if len(self._h_cache) > 64:  # bounded: at most 2^5 row sets exist
+                        self._h_cache.clear()
+                H = H.copy()
+                if "motor_model" in key:
+                    k_m = key.index("motor_model")
+                    H[k_m, SCALE] = acc[k_m][2][SCALE]
+                R = np.zeros((nacc, nacc))
+                R.flat[:: nacc + 1] = [r[3] for r in acc]
                 x_new, P_new = kf_update(np.array(xl), np.array(Pl), [r[1] for r in acc], R, H)
                 xo = x_new.tolist()
                 xn = list(xo)

@@ -11,8 +11,14 @@ OUQ problem and returns a :class:`~flightsw.records.Margin`:
 * U, L of P[P_non > 1], epsilon from the params, pnon_sup (the epsilon = 0 sup over the box),
   and the certified speed: the largest v with U <= epsilon.
 
-Each solve is warm-started from the previous call's extremal scenarios (and the
-certified speed search from the previous speed).  The monitor never raises: a degenerate
+Fast path (the default ``pg_source="estimate"`` with accel >= 0, i.e. every pipeline call):
+U, L and pnon_sup come from the exact closed form of :mod:`flightsw.ouq.fast` (two inputs with
+a mean each, a half-plane failure set; about 5 us per U), and the certified speed is searched
+outward from the previous answer with that U to FAST_SPEED_TOL_M_S (1e-3 m/s; or
+``speed_tol_m_s`` when finer), about 10 U evaluations per call.  Other problems (``pg_source=
+"model"``, accel < 0) use the general solver of :mod:`flightsw.ouq.bounds`, warm-started from
+the previous call's extremal scenarios, and the speed search to ``speed_tol_m_s``.
+pnon_sup is ``math.inf`` (never float max) when the P_g interval reaches 0.  The monitor never raises: a degenerate
 or unusable estimate (NaN, P_g ~ 0, inverted bounds) gives U = 1 with a note.
 The core never reads a clock, so ``Margin.solve_ms`` is left 0 for the caller to fill.
 """
@@ -237,9 +243,9 @@ class MarginMonitor:
 
             speed = self._search_speed(good, min(max(p.speed_tol_m_s, 1e-6), FAST_SPEED_TOL_M_S))
         note = f"estimate degraded: {estimate.degraded_reason}" if estimate.degraded else ""
-        return Margin(t_s=t_s, upper_bound=u, lower_bound=low, epsilon=p.epsilon,
-                      pnon_sup=balance_pnon_sup(a1, m1, b1, a2, m2, b2, d_now), ok=u <= p.epsilon, certified_speed_m_s=speed,
-                      certified=True, note=note)
+        sup = balance_pnon_sup(a1, m1, b1, a2, m2, b2, d_now)
+        return Margin(t_s=t_s, upper_bound=u, lower_bound=low, epsilon=p.epsilon, pnon_sup=sup,
+                      ok=u <= p.epsilon, certified_speed_m_s=speed, certified=True, note=note)
 
     # -- the general path
     def _u(self, prob: OUQProblem, v: float) -> BoundResult:
