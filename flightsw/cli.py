@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "journal": "journal",     # read the decision journal
     "config": "config",       # print / check the service config
     "replay": "replay",       # the pipeline over flight logs
+    "retime": "retime",       # re-time the vehicle's mission under the solar power budget
 }
 
 

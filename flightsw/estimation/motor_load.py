@@ -30,10 +30,6 @@ import math
 from flightsw.vehicle import Motor
 
 
-#: One-sigma of an unknown rotor acceleration, as a fraction of max speed per second [1/s].
-_UNKNOWN_RATE_FRAC = 0.2
-
-
 class MotorLoadModel:
     """Bus current of all motors from duty, rotor speed and bus voltage.
 
@@ -105,12 +101,7 @@ class MotorLoadModel:
                 # J dw/dt of Eq. (8): its noise (or its neglect) -> power error.
                 # P is quadratic in I_a: keep the second-order term R sig_I^2 so a
                 # linearization at I_a ~ 0 (rotor reversal) does not look exact.
-                # No rate (first sample, or a gap): the neglected J dw/dt is
-                # unknown, not zero; take its one-sigma as the rotor spinning up
-                # to w_max in 1 / _UNKNOWN_RATE_FRAC s, so the quasi-steady torque
-                # route is not trusted over the electrical one through a transient.
-                sig_ia = self.j / self.kt * (omega_rate_std if omega_rate is not None
-                                             else _UNKNOWN_RATE_FRAC * self.w_max)
+                sig_ia = self.j / self.kt * (omega_rate_std if omega_rate is not None else 0.0)
                 dpe = (2.0 * self.r * abs(ia_m) + self.ke * abs(w)) * sig_ia
                 var_m += dpe * dpe + 2.0 * (self.r * sig_ia * sig_ia) ** 2
                 if duty is not None:

@@ -192,10 +192,6 @@ class PowerEstimator:
         ipv0 = min(max(ipv0, 0.0), self._ipv_max)
         load0 = p.prior_load_a if p.prior_load_a is not None else self.vehicle.avionics_power_w / v_bus
         self._x = [ipv0, load0, 0.0, 1.0]
-        # The load prior is a guess (avionics only); the first motor-model
-        # result replaces it (initialization from the first measurement), so a
-        # vehicle already drawing tens of amperes is not gated as an outlier.
-        self._load_from_motor = p.prior_load_a is None
         self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
                            p.prior_bias_std_a**2, p.prior_scale_std**2]).tolist()
 
@@ -336,16 +332,7 @@ class PowerEstimator:
             # Input-driven prediction of the load (B u term of filterpy's predict):
             # the load moves with the modelled motor current, so rotor transients
             # are predicted rather than gated away as outliers.
-            if self._load_from_motor:
-                self._load_from_motor = False
-                xl[LOAD] = s_ * i_m + i_av
-                var0 = s_ * s_ * var_m + var_av + i_m * i_m * Pl[SCALE][SCALE]
-                for j in range(4):
-                    Pl[LOAD][j] = Pl[j][LOAD] = 0.0
-                Pl[LOAD][LOAD] = var0
-                # keep the I_m - s correlation the pseudo-measurement implies
-                Pl[LOAD][SCALE] = Pl[SCALE][LOAD] = i_m * Pl[SCALE][SCALE]
-            elif self._i_m_prev is not None and dt > 0.0:
+            if self._i_m_prev is not None and dt > 0.0:
                 du = i_m - self._i_m_prev
                 xl[LOAD] += s_ * du
                 Pl[LOAD][LOAD] += (p.motor_model_rel_std * du) ** 2 + var_m
