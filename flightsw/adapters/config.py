@@ -53,6 +53,7 @@ class ConnectionConfig:
     pv_battery_id: int = -1             # BATTERY_STATUS id reporting the PV/MPPT output (-1: none)
     pv_current_sign: float = 1.0        # multiply that instance's current to get "positive into the bus"
     n_motors: int = 0                   # 0: take the vehicle's rotor count
+    mission_timeout_s: float = 20.0     # one whole mission upload or download (MAVSDK retries included)
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,9 @@ class ServiceConfig:
     ground_reports: bool = True
     min_write_interval_s: float = 2.0   # never two retune transactions closer than this
     margin_period_s: float = 1.0        # OUQ margin at most this often (vehicle time); carried forward between
+    command_speed: bool = True          # active: MAV_CMD_DO_CHANGE_SPEED to the new cap after verified speed writes
+    speed_floor_m_s: float = 1.0        # never command a live speed below this [m/s]
+    retime_mission: bool = False        # active: also re-time the vehicle's mission on LIMIT_SPEED
 
 
 @dataclass(frozen=True)
@@ -315,7 +319,7 @@ def _validate(s: Settings) -> None:
     if c.autopilot not in ("auto", "px4", "ardupilot"):
         raise ConfigError("connection.autopilot", f"must be auto, px4 or ardupilot, not {c.autopilot!r}")
     for k in ("system_wait_s", "telemetry_rate_hz", "param_timeout_s", "command_timeout_s",
-              "heartbeat_timeout_s"):
+              "heartbeat_timeout_s", "mission_timeout_s"):
         if not getattr(c, k) > 0:
             raise ConfigError(f"connection.{k}", f"must be > 0, got {getattr(c, k)}")
     if c.max_concurrent_calls < 1:
@@ -341,6 +345,8 @@ def _validate(s: Settings) -> None:
     for k in ("status_interval_s", "ground_report_interval_s"):
         if not getattr(s.service, k) > 0:
             raise ConfigError(f"service.{k}", "must be > 0")
+    if not (math.isfinite(s.service.speed_floor_m_s) and s.service.speed_floor_m_s > 0):
+        raise ConfigError("service.speed_floor_m_s", f"must be a finite number > 0, got {s.service.speed_floor_m_s}")
     if s.journal.synchronous.upper() not in ("FULL", "NORMAL", "EXTRA"):
         raise ConfigError("journal.synchronous", f"must be FULL or NORMAL, not {s.journal.synchronous!r}")
     if not s.journal.path:

@@ -19,7 +19,10 @@ What it does:
   the vehicle it talked to may have changed under it;
 * parameter get/set with read-back verification, per-call timeouts and a
   bound on concurrent calls;
-* NAMED_VALUE_FLOAT and STATUSTEXT to the ground through mavlink_direct.
+* NAMED_VALUE_FLOAT and STATUSTEXT to the ground through mavlink_direct;
+* the live speed (MAV_CMD_DO_CHANGE_SPEED through ``ActionAsync.set_current_speed``)
+  and the mission (download / upload / set current item through ``mission_raw``),
+  each bounded by a timeout like every other call.
 
 Shutdown never hangs: MAVSDK's ``destroy()`` blocks forever behind a param
 call still waiting for its reply, and cancelling the asyncio side does not end
@@ -38,7 +41,7 @@ import queue
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, AsyncIterator, Callable
+from typing import Any, AsyncIterator, Callable, Sequence
 
 from flightsw.records import Sample
 
@@ -82,6 +85,22 @@ class LinkError(RuntimeError):
 
 class CallTimeout(LinkError):
     """A MAVSDK call did not return within its timeout (it may still complete later)."""
+
+
+class CommandError(LinkError):
+    """A MAVLink command (e.g. MAV_CMD_DO_CHANGE_SPEED) was refused or timed out; ``result`` says how."""
+
+    def __init__(self, op: str, result: str, detail: str = ""):
+        self.op, self.result = op, result
+        super().__init__(f"{op}: {result}{(' (' + detail + ')') if detail else ''}")
+
+
+class MissionError(LinkError):
+    """A mission transfer failed; ``result`` is MAVSDK's MissionRawResult name or TIMEOUT."""
+
+    def __init__(self, op: str, result: str, detail: str = ""):
+        self.op, self.result = op, result
+        super().__init__(f"{op}: {result}{(' (' + detail + ')') if detail else ''}")
 
 
 class ParamCallError(LinkError):
@@ -193,13 +212,15 @@ class MavsdkLink:
                  telemetry_rate_hz: float = 10.0, param_timeout_s: float = 3.0, command_timeout_s: float = 5.0,
                  max_concurrent_calls: int = 2, executor_workers: int = 16, heartbeat_timeout_s: float = 3.0,
                  main_battery_id: int = 0, pv_battery_id: int = -1, pv_current_sign: float = 1.0,
-                 n_motors: int = 4, system_id: int = 1, component_id: int = 195, sample_queue: int = 20):
+                 n_motors: int = 4, system_id: int = 1, component_id: int = 195, sample_queue: int = 20,
+                 mission_timeout_s: float = 20.0):
         self.url = url
         self.autopilot_hint = autopilot
         self.system_wait_s = system_wait_s
         self.telemetry_rate_hz = telemetry_rate_hz
         self.param_timeout_s = param_timeout_s
         self.command_timeout_s = command_timeout_s
+        self.mission_timeout_s = mission_timeout_s  # one whole mission upload or download
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.main_battery_id = main_battery_id
         self.pv_battery_id = pv_battery_id
@@ -274,7 +295,9 @@ class MavsdkLink:
     # ------------------------------------------------------------------ connect
     async def connect(self) -> "MavsdkLink":
         from mavsdk.asyncio import Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
         from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
@@ -304,7 +327,8 @@ class MavsdkLink:
         if self.autopilot_hint != "auto" and detected not in (self.autopilot_hint, "generic"):
             log.warning("configured autopilot %s but the HEARTBEAT says %s", self.autopilot_hint, detected)
         self._plugins = {"telemetry": TelemetryAsync(system), "param": ParamAsync(system),
-                         "direct": MavlinkDirectAsync(system)}
+                         "direct": MavlinkDirectAsync(system), "action": ActionAsync(system),
+                         "mission": MissionRawAsync(system)}
         self._hb_local = time.monotonic()
         self.connected = True
         self._start_subscriptions()
@@ -578,6 +602,105 @@ class MavsdkLink:
         k = self._param_types.get(name)
         return None if k is None else k == "int"
 
+    # ------------------------------------------------------------------ speed and mission
+    async def set_current_speed(self, speed_m_s: float, *, timeout_s: float | None = None) -> None:
+        """MAV_CMD_DO_CHANGE_SPEED to ``speed_m_s`` [m/s] (MAVSDK ``Action.set_current_speed``).
+
+        Ephemeral on the autopilot (mission / reposition cruise speed; not a
+        parameter, gone after a reboot).  Raises :class:`CommandError` with the
+        ActionResult name (COMMAND_DENIED, TIMEOUT, ...) or TIMEOUT when the
+        call did not return within ``timeout_s`` (default ``command_timeout_s``).
+        """
+        v = float(speed_m_s)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"set_current_speed: speed_m_s must be finite and > 0, got {speed_m_s!r}")
+        from mavsdk.plugins.action import ActionError
+
+        def blocking() -> None:
+            try:
+                self._plugins["action"]._plugin.set_current_speed(v)
+            except ActionError as exc:
+                raise CommandError("DO_CHANGE_SPEED", exc.result.name, f"{v:g} m/s") from None
+
+        try:
+            await self._call(blocking, timeout_s=timeout_s or self.command_timeout_s)
+        except CallTimeout as exc:
+            raise CommandError("DO_CHANGE_SPEED", "TIMEOUT", str(exc)) from None
+
+    async def _mission_call(self, op: str, fn: Callable, *args: Any, timeout_s: float | None) -> Any:
+        from mavsdk.plugins.mission_raw import MissionRawError
+
+        def blocking():
+            try:
+                return fn(*args)
+            except MissionRawError as exc:
+                raise MissionError(op, exc.result.name) from None
+
+        try:
+            return await self._call(blocking, timeout_s=timeout_s or self.mission_timeout_s)
+        except CallTimeout as exc:
+            raise MissionError(op, "TIMEOUT", str(exc)) from None
+
+    async def download_mission(self, *, timeout_s: float | None = None) -> list[Any]:
+        """The vehicle's mission as MAVSDK ``mission_raw.MissionItem`` (MISSION_ITEM_INT fields).
+
+        An empty vehicle gives ``[]``; a failed or timed-out transfer raises
+        :class:`MissionError` (after asking MAVSDK to cancel the transfer).
+        """
+        plugin = self._plugins["mission"]._plugin
+        try:
+            return list(await self._mission_call("download_mission", plugin.download_mission, timeout_s=timeout_s))
+        except MissionError as exc:
+            if exc.result == "NO_MISSION_AVAILABLE":
+                return []
+            if exc.result == "TIMEOUT":
+                await self._cancel_transfer(plugin.cancel_mission_download)
+            raise
+
+    async def upload_mission(self, items: Sequence[Any], *, timeout_s: float | None = None) -> None:
+        """Upload ``items`` (objects with the MISSION_ITEM_INT fields) as the vehicle's mission.
+
+        The MAVLink mission protocol (PX4, ArduPilot, sim_hil) replaces the stored
+        mission only once the last item has arrived, so a failed upload leaves
+        the previous mission on the vehicle.  MAVSDK requires exactly one item
+        with ``current = 1``.  Raises :class:`MissionError` on failure / timeout.
+        """
+        from mavsdk.plugins.mission_raw import MissionItem
+
+        raw = [it if isinstance(it, MissionItem) else MissionItem(
+            int(it.seq), int(it.frame), int(it.command), int(it.current), int(it.autocontinue),
+            float(it.param1), float(it.param2), float(it.param3), float(it.param4), int(it.x), int(it.y),
+            float(it.z), int(getattr(it, "mission_type", 0))) for it in items]
+        plugin = self._plugins["mission"]._plugin
+        try:
+            await self._mission_call("upload_mission", plugin.upload_mission, raw, timeout_s=timeout_s)
+        except MissionError as exc:
+            if exc.result == "TIMEOUT":
+                await self._cancel_transfer(plugin.cancel_mission_upload)
+            raise
+
+    async def _cancel_transfer(self, fn: Callable) -> None:
+        try:
+            await self._call(fn, timeout_s=self.command_timeout_s, bounded=False)
+        except Exception as exc:  # best effort: the transfer times out in MAVSDK anyway
+            log.debug("cancel mission transfer: %s", exc)
+
+    async def set_current_mission_item(self, index: int, *, timeout_s: float | None = None) -> None:
+        """MISSION_SET_CURRENT to ``index`` (waits for the vehicle's MISSION_CURRENT)."""
+        plugin = self._plugins["mission"]._plugin
+        await self._mission_call("set_current_mission_item", plugin.set_current_mission_item, int(index),
+                                 timeout_s=timeout_s or self.command_timeout_s)
+
+    async def mission_progress(self) -> tuple[int, int] | None:
+        """(current, total) from the vehicle's last MISSION_CURRENT, or None when unknown."""
+        plugin = self._plugins["mission"]._plugin
+        try:
+            p = await self._call(plugin.mission_progress, timeout_s=self.command_timeout_s, bounded=False)
+        except Exception as exc:
+            log.debug("mission progress: %s", exc)
+            return None
+        return int(p.current), int(p.total)
+
     # ------------------------------------------------------------------ ground reports
     def _send_blocking(self, name: str, fields: dict) -> None:
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
@@ -625,7 +748,8 @@ class MavsdkLink:
         self._tasks.clear()
         destroyed = True
         if self._pool is not None:
-            grace = grace_s if grace_s is not None else max(self.param_timeout_s, self.command_timeout_s) + 5.0
+            grace = grace_s if grace_s is not None else max(self.param_timeout_s, self.command_timeout_s,
+                                                             self.mission_timeout_s) + 5.0
             deadline = time.monotonic() + grace
             while self._pool.pending() and time.monotonic() < deadline:
                 await asyncio.sleep(0.05)
