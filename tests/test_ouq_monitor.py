@@ -236,3 +236,20 @@ def test_unbounded_sup_is_inf_and_json_safe(vehicle):
     prob, _ = MarginMonitor(vehicle).problem(est(pg=40.0, pg_b=(0.0, 90.0)), speed_m_s=1.0)
     assert pnon_sup(prob)[0] == math.inf
     assert dataclasses.asdict(m)["pnon_sup"] == math.inf
+
+
+def test_drag_cost_is_calibrated_from_the_measured_power_while_cruising(vehicle):
+    """P_c = avionics + (mechanical drag / 0.4) at 2 m/s: the certified speed must use the 0.4, not 1."""
+    k_mech = 0.5 * vehicle.air_density_kg_m3 * vehicle.hull.drag_coefficient * vehicle.hull.frontal_area_m2
+    v_now, eff, pg = 2.0, 0.4, 300.0
+    pc = vehicle.avionics_power_w + k_mech * v_now**3 / eff
+    e = est(pg=pg, pg_b=(pg - 1e-6, pg + 1e-6), pc=pc, pc_b=(pc - 1e-6, pc + 1e-6))
+    calibrated = MarginMonitor(vehicle, MonitorParams(speed_tol_m_s=1e-3)).evaluate(e, speed_m_s=v_now)
+    mechanical = MarginMonitor(vehicle, MonitorParams(speed_tol_m_s=1e-3, min_drag_efficiency=1.0)
+                               ).evaluate(e, speed_m_s=v_now)
+    v_true = ((pg - vehicle.avionics_power_w) * eff / k_mech) ** (1 / 3)
+    assert calibrated.certified_speed_m_s == pytest.approx(v_true, abs=0.01)
+    assert mechanical.certified_speed_m_s > v_true * 1.2  # drag alone would promise far more speed
+    # below the calibration speed the paper's mechanical drag is used
+    hover = MarginMonitor(vehicle, MonitorParams(speed_tol_m_s=1e-3)).evaluate(e, speed_m_s=0.5)
+    assert hover.certified_speed_m_s > v_true * 1.2

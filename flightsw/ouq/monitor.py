@@ -7,7 +7,13 @@ OUQ problem and returns a :class:`~flightsw.records.Margin`:
   P_other = P_c - 1/2 rho Cd A v^3 - m a v (from ``pc_bounds_w`` / ``pc_w`` at the present
   speed) and the generated power P_g (``pg_bounds_w`` / ``pg_w``), or with
   ``pg_source="model"`` the PV efficiency eta and irradiance G of P_g = eta G A_PV;
-* response: P_non(v) = (P_other + 1/2 rho Cd A v^3 + m a v) / P_g (Section VI);
+* response: P_non(v) = (P_other + 1/2 rho Cd A v^3 + m a v) / P_g (Section VI), where the
+  electrical cost of the drag power is calibrated from the estimate while cruising: the paper's
+  1/2 rho Cd A v^3 is mechanical power, and the motors and propellers turn electrical P_c into
+  it at an efficiency well below 1, so with only the mechanical drag the certified speed would
+  be optimistic.  Above ``calibration_speed_m_s`` the coefficient is (P_c - avionics) / v^3,
+  clamped to [1/2 rho Cd A, 1/2 rho Cd A / min_drag_efficiency] (so speed is never predicted
+  cheaper than the paper's drag, nor dearer than at the efficiency floor);
 * U, L of P[P_non > 1], epsilon from the params, pnon_sup (the epsilon = 0 sup over the box),
   and the certified speed: the largest v with U <= epsilon.
 
@@ -50,6 +56,9 @@ class MonitorParams:
     speed_bracket_m_s: search interval of the certified speed; speed_tol_m_s its resolution.
     compute_certified_speed: False skips the speed search (U and L only).
     min_pg_w: P_g upper bound below this counts as "no solar power": U = L = 1.
+    min_drag_efficiency: floor of the drive efficiency (drag power / electrical power) used when
+        calibrating the drag coefficient from the measured P_c; 1 turns calibration off.
+    calibration_speed_m_s: calibrate only above this speed [m/s] (below it P_c is not drag).
     """
 
     epsilon: float = 0.05
@@ -62,6 +71,15 @@ class MonitorParams:
     speed_tol_m_s: float = 0.05
     compute_certified_speed: bool = True
     min_pg_w: float = 1e-3
+    min_drag_efficiency: float = 0.15
+    calibration_speed_m_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.min_drag_efficiency <= 1.0):
+            raise ValueError(f"MonitorParams.min_drag_efficiency must be in (0, 1], got {self.min_drag_efficiency!r}")
+        if not (math.isfinite(self.calibration_speed_m_s) and self.calibration_speed_m_s > 0):
+            raise ValueError("MonitorParams.calibration_speed_m_s must be a finite number > 0, "
+                             f"got {self.calibration_speed_m_s!r}")
 
 
 def _finite(*xs: float) -> bool:
@@ -109,6 +127,16 @@ class MarginMonitor:
         accel = float(accel_m_s2) if _finite(accel_m_s2) else 0.0
         return max(v_now, 0.0), accel
 
+    def _drag_k(self, estimate: Estimate, v_now: float) -> float:
+        """Electrical drag-power coefficient k [W s^3/m^3]: P_drag(v) = k v^3 (see module doc)."""
+        veh, p = self.vehicle, self.params
+        k_mech = 0.5 * veh.air_density_kg_m3 * veh.hull.drag_coefficient * veh.hull.frontal_area_m2
+        pc = getattr(estimate, "pc_w", None)
+        if v_now < p.calibration_speed_m_s or not _finite(pc) or p.min_drag_efficiency >= 1.0:
+            return k_mech
+        k_meas = (float(pc) - veh.avionics_power_w) / v_now ** 3
+        return min(max(k_mech, k_meas), k_mech / p.min_drag_efficiency)
+
     def _pc_other(self, estimate: Estimate, moving_w: float) -> tuple[float, float, float] | None:
         """(lower, upper, mean) of P_other = P_c - moving_w [W], moving_w = 1/2 rho Cd A v^3 + m a v at
         the present speed: the speed-dependent part of P_c, so that P_non(v) can be predicted."""
@@ -125,6 +153,8 @@ class MarginMonitor:
         p = self.params
         v_now, accel = self._speed_accel(speed_m_s, accel_m_s2)
         c = self._constants(v_now, accel)
+        veh = self.vehicle
+        c["cd"] = self._drag_k(estimate, v_now) / (0.5 * veh.air_density_kg_m3 * veh.hull.frontal_area_m2)
         moving = float(drag_power_w(v_now, rho_kg_m3=c["rho_kg_m3"], cd=c["cd"], area_m2=c["area_m2"])) \
             + c["mass_kg"] * accel * v_now
         pco = self._pc_other(estimate, moving)
@@ -222,7 +252,7 @@ class MarginMonitor:
         p = self.params
         v_now, accel = self._speed_accel(speed_m_s, accel_m_s2)
         veh = self.vehicle
-        k = 0.5 * veh.air_density_kg_m3 * veh.hull.drag_coefficient * veh.hull.frontal_area_m2
+        k = self._drag_k(estimate, v_now)
         ma = veh.mass_kg * accel
         d_now = k * v_now ** 3 + ma * v_now
         pco = self._pc_other(estimate, d_now)
