@@ -6,7 +6,9 @@
                                                +--> journal (every step, batched)
                                                +--> ground: NAMED_VALUE_FLOAT, STATUSTEXT
                                                +--> mode: monitor (report) | advise (report the
-                                                    action) | active (ParamWriter transaction)
+                                                    action) | active (ParamWriter transaction, then
+                                                    for speed changes MAV_CMD_DO_CHANGE_SPEED to the
+                                                    new cap and, when configured, the mission re-timed)
 
 The pipeline is the pure core shared with log replay; this module only moves
 records between it and the world.  Every task the service starts is
@@ -162,6 +164,8 @@ class ServiceSummary:
     link_losses: int = 0
     reboots: int = 0
     writes: list[dict[str, float]] = field(default_factory=list)
+    speed_commands: list[tuple[float, bool, str]] = field(default_factory=list)   # speed [m/s], ok, result
+    retimes: list[tuple[bool, str]] = field(default_factory=list)                 # ok, reason
     error: str = ""
 
 
@@ -303,11 +307,97 @@ class Service:
                 await asyncio.get_running_loop().run_in_executor(self._pipe_exec, self.pipeline.set_originals,
                                                                  self.journal.originals())
             await self.say(f"{d.action.value}: {res.summary}")
+            speed_written = any(n in self._speed_names() for n in res.applied)
+            if d.action in (Action.LIMIT_SPEED, Action.RESTORE) and speed_written and self.settings.service.command_speed:
+                await self._command_speed(d.action)
+            if d.action == Action.LIMIT_SPEED and speed_written and self.settings.service.retime_mission:
+                await self._retime_mission(step)
         else:
             if res.rolled_back:
                 self.summary.rollbacks += 1
             await self.say(f"{d.action.value} not applied: {res.summary}", "warning")
             await self._refresh_params()
+
+    def _speed_names(self) -> tuple[str, ...]:
+        from flightsw.control.autopilot_params import ParamMap
+        ap = self.link.autopilot if self.link is not None else "px4"
+        return ParamMap(ap if ap in ("px4", "ardupilot") else "px4").speed_names()
+
+    def _speed_cap_m_s(self) -> float | None:
+        """The confirmed horizontal speed cap [m/s]: min over the autopilot's speed parameters."""
+        from flightsw.control.autopilot_params import ParamMap
+        ap = self.link.autopilot if self.link is not None else "px4"
+        v = ParamMap(ap if ap in ("px4", "ardupilot") else "px4").speed_limit_m_s(self._confirmed)
+        return v if v is not None and math.isfinite(v) and v > 0 else None
+
+    async def _command_speed(self, action: Action) -> bool:
+        """After verified LIMIT_SPEED / RESTORE speed writes: MAV_CMD_DO_CHANGE_SPEED to the new cap.
+
+        The live speed is set to the confirmed cap (rounded down to 1 mm/s, so
+        never above it); a cap below ``service.speed_floor_m_s`` is not
+        commanded.  Bounded by ``connection.command_timeout_s``, journalled
+        ("speed_command" / "speed_command_failed") and reported.  A refusal or
+        timeout does NOT undo the verified parameter writes: they are the
+        lasting limit (the autopilot clamps its mission / reposition speed to
+        them); the live command only makes the vehicle slow down now.
+        """
+        cap = self._speed_cap_m_s()
+        floor = self.settings.service.speed_floor_m_s
+        if cap is None or self.link is None:
+            return False
+        if cap < floor:
+            text = (f"live speed not commanded: cap {cap:.2f} m/s is below service.speed_floor_m_s "
+                    f"{floor:.2f} m/s (the parameter caps stay)")
+            self.summary.speed_commands.append((cap, False, "below floor"))
+            if self.journal is not None:
+                self.journal.event("speed_command_skipped", text)
+            await self.say(text, "warning")
+            return False
+        speed = math.floor(cap * 1000.0) / 1000.0
+        try:
+            await self.link.set_current_speed(speed, timeout_s=self.settings.connection.command_timeout_s)
+        except Exception as exc:
+            text = (f"{action.value}: DO_CHANGE_SPEED {speed:.2f} m/s failed ({exc}); "
+                    f"the verified parameter writes stay")
+            self.summary.speed_commands.append((speed, False, str(exc)))
+            if self.journal is not None:
+                self.journal.event("speed_command_failed", text)
+            await self.say(text, "warning")
+            return False
+        self.summary.speed_commands.append((speed, True, "accepted"))
+        if self.journal is not None:
+            self.journal.event("speed_command", f"{action.value}: DO_CHANGE_SPEED {speed:.3f} m/s accepted")
+        await self.say(f"{action.value}: live speed {speed:.2f} m/s (DO_CHANGE_SPEED)")
+        return True
+
+    async def _retime_mission(self, step: Step) -> bool:
+        """On LIMIT_SPEED with ``service.retime_mission``: cap the mission's legs at the new speed cap.
+
+        P_g is the live estimate (the solar speed of the present sun), the
+        certified speed the confirmed parameter cap; the mission is uploaded
+        only when it changed, resumed at the vehicle's current item.  A failure
+        is reported; it changes nothing else (the parameter caps stay).
+        """
+        from flightsw.commands.retime import retime_vehicle_mission
+        from flightsw.control.retiming import limits_for_vehicle
+        cap = self._speed_cap_m_s()
+        if cap is None or self.link is None:
+            return False
+        pg = getattr(step.estimate, "pg_w", None)
+        pg = float(pg) if is_finite(pg) and pg > 0 else None
+        try:
+            limits = limits_for_vehicle(self.vehicle, pg_w=pg, certified_speed_m_s=cap)
+            res = await retime_vehicle_mission(self.link, limits, default_speed_m_s=cap, journal=self.journal,
+                                               verify_wait_s=2 * self.settings.connection.heartbeat_timeout_s)
+        except Exception as exc:  # a bad vehicle model must not end the service
+            self.summary.retimes.append((False, str(exc)))
+            await self.say(f"mission not re-timed: {exc}", "warning")
+            return False
+        self.summary.retimes.append((res.ok, res.reason))
+        if res.changed or not res.ok:
+            await self.say(f"mission {'re-timed' if res.ok else 'NOT re-timed'}: {res.reason}",
+                           "info" if res.ok else "warning")
+        return res.ok
 
     async def _handle_decision(self, step: Step) -> bool:
         """Mode handling; returns True when a transaction was started."""
@@ -445,7 +535,8 @@ class Service:
                                command_timeout_s=c.command_timeout_s, max_concurrent_calls=c.max_concurrent_calls,
                                executor_workers=c.executor_workers, heartbeat_timeout_s=c.heartbeat_timeout_s,
                                main_battery_id=c.main_battery_id, pv_battery_id=c.pv_battery_id,
-                               pv_current_sign=c.pv_current_sign, n_motors=n_motors)
+                               pv_current_sign=c.pv_current_sign, n_motors=n_motors,
+                               mission_timeout_s=c.mission_timeout_s)
         self.link.on_event(self._on_link_event)
         try:
             try:

@@ -41,7 +41,7 @@ def test_steady_speed_is_an_equilibrium_of_eq_8_and_12(m, v):
     w = mo.steady_rotor_speed_rad_s(m, v)
     i = mo.armature_current_a(m, v, w)
     scale = abs(m.kt_nm_a * i) + 1e-12
-    assert mo.rotor_accel_rad_s2(m, w, i) * m.rotor_inertia_kg_m2 == pytest.approx(0.0, abs=1e-9 * scale + 1e-15)
+    assert mo.rotor_accel_rad_s2(m, w, i) * m.rotor_inertia_kg_m2 == pytest.approx(0.0, abs=1e-9 * scale + 1e-12)  # floor: float rounding of the torque terms
     assert np.sign(w) == np.sign(v) or v == 0
     assert abs(w) <= abs(v) / m.ke_v_s_rad + 1e-9  # below the no-load speed
 

@@ -317,7 +317,7 @@ class RetimeResult:
     dry_run: bool
     reason: str
     plan: MissionRetimePlan | None = None
-    vehicle_mission: str = "unchanged"        # unchanged | new | original | unknown
+    vehicle_mission: str = "unchanged"        # unchanged | new | original | other | unknown
     resume_ok: bool | None = None
     live_speed_ok: bool | None = None
     warnings: list[str] = field(default_factory=list)
@@ -406,18 +406,32 @@ async def retime_vehicle_mission(link: Any, limits: RetimeLimits, *, default_spe
     except Exception as exc:
         res.reason = f"upload failed ({exc})"
         kept = "unknown"
-        if await _wait_connected(link, verify_wait_s):
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + verify_wait_s
+        last_err = ""
+        while loop.time() < deadline:
+            # the link may not be declared lost yet: retry the check until it answers or time is up
+            if not await _wait_connected(link, max(0.0, deadline - loop.time())):
+                break
             try:
                 back = [MissionRawItem.from_any(i) for i in await link.download_mission()]
-                if [b.content() for b in back] == [o.content() for o in plan.original]:
-                    kept = "original"
-                elif [b.content() for b in back] == [n.content() for n in plan.items]:
-                    kept = "new"
             except Exception as exc2:
-                res.warnings.append(f"check download failed: {exc2}")
+                last_err = str(exc2)
+                await asyncio.sleep(0.5)
+                continue
+            if [b.content() for b in back] == [o.content() for o in plan.original]:
+                kept = "original"
+            elif [b.content() for b in back] == [n.content() for n in plan.items]:
+                kept = "new"
+            else:
+                kept = "other"
+            break
+        if kept == "unknown" and last_err:
+            res.warnings.append(f"check download failed: {last_err}")
         res.vehicle_mission = kept
         res.reason += {"original": "; the vehicle keeps its previous mission (checked by download)",
                        "new": "; but the vehicle holds the re-timed mission (checked by download)",
+                       "other": "; the vehicle holds a mission that is neither (changed meanwhile?)",
                        "unknown": "; could not check which mission the vehicle holds: download it before "
                                   "relying on it"}[kept]
         res.uploaded = kept == "new"
@@ -496,7 +510,8 @@ def _print_plan(res: RetimeResult, out) -> None:
 
 async def retime_command(settings, vehicle, *, url: str | None, speed_m_s: float | None, pg_w: float | None,
                          speed_margin: float = 0.9, dry_run: bool = False, live_speed: bool = True,
-                         as_json: bool = False, out=sys.stdout) -> int:
+                         as_json: bool = False, out=None) -> int:
+    out = out if out is not None else sys.stdout
     from flightsw.adapters.mavsdk_link import LinkError, MavsdkLink
     from flightsw.control.retiming import limits_for_vehicle
     try:
