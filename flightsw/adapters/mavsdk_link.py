@@ -246,6 +246,7 @@ class MavsdkLink:
         self._last_emit = -math.inf
         self._t0 = time.monotonic()
         self._param_types: dict[str, str] = {}
+        self._mission_cur: tuple[int, int, float] | None = None   # MISSION_CURRENT seq, total, local time
         self._mav = None
         self._system = None
         self._plugins: dict[str, Any] = {}
@@ -353,6 +354,7 @@ class MavsdkLink:
             ("heartbeat", direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
             ("esc", direct.subscribe_message("ESC_STATUS"), self._on_esc_status),
             ("servo", direct.subscribe_message("SERVO_OUTPUT_RAW"), self._on_servo),
+            ("mission-current", direct.subscribe_message("MISSION_CURRENT"), self._on_mission_current),
         ]
         for name, gen, handler in subs:
             self._tasks.append(asyncio.create_task(self._consume(name, gen, handler), name=f"link-sub-{name}"))
@@ -467,6 +469,12 @@ class MavsdkLink:
                 self._tel.rpm_rad_s[k] = abs(float(rpm)) * 2.0 * math.pi / 60.0
                 self._tel.esc_current[k] = _finite(cur)
         self._tel.esc_t = time.monotonic()
+
+    def _on_mission_current(self, m: Any, arrival: int) -> None:
+        if m.system_id != self.target_system_id:
+            return
+        f = json.loads(m.fields_json)
+        self._mission_cur = (int(f.get("seq", 0)), int(f.get("total", 0) or 0), time.monotonic())
 
     def _on_heartbeat(self, m: Any, arrival: int) -> None:
         if m.system_id != self.target_system_id or m.component_id != 1:
@@ -691,15 +699,14 @@ class MavsdkLink:
         await self._mission_call("set_current_mission_item", plugin.set_current_mission_item, int(index),
                                  timeout_s=timeout_s or self.command_timeout_s)
 
-    async def mission_progress(self) -> tuple[int, int] | None:
-        """(current, total) from the vehicle's last MISSION_CURRENT, or None when unknown."""
-        plugin = self._plugins["mission"]._plugin
-        try:
-            p = await self._call(plugin.mission_progress, timeout_s=self.command_timeout_s, bounded=False)
-        except Exception as exc:
-            log.debug("mission progress: %s", exc)
+    def mission_current(self, *, since: float | None = None) -> tuple[int, int] | None:
+        """(seq, total) of the vehicle's last MISSION_CURRENT, None if none arrived (after ``since``,
+        a ``time.monotonic()`` value).  Not MAVSDK's ``mission_progress()``: that reports current 0
+        until a MISSION_CURRENT arrives, which looks like a real answer."""
+        mc = self._mission_cur
+        if mc is None or (since is not None and mc[2] < since):
             return None
-        return int(p.current), int(p.total)
+        return mc[0], mc[1]
 
     # ------------------------------------------------------------------ ground reports
     def _send_blocking(self, name: str, fields: dict) -> None:

@@ -35,6 +35,7 @@ import dataclasses
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Sequence
 
@@ -344,10 +345,12 @@ async def vehicle_default_speed_m_s(link: Any) -> float | None:
     return v if v is not None and math.isfinite(v) and v > 0 else None
 
 
-async def _current_seq(link: Any, items: Sequence[Any]) -> int | None:
-    prog = await link.mission_progress()
-    if prog is not None and prog[1] == len(items) and 0 <= prog[0] < len(items):
-        return prog[0]
+def _current_seq(link: Any, items: Sequence[Any], since: float) -> int | None:
+    """The vehicle's current item: a MISSION_CURRENT that arrived after ``since`` (the download's
+    start), else the item the download flagged ``current``."""
+    mc = link.mission_current(since=since) if hasattr(link, "mission_current") else None
+    if mc is not None and 0 <= mc[0] < len(items):
+        return mc[0]
     flagged = [int(it.seq) for it in items if int(it.current) == 1]
     return flagged[0] if flagged else None
 
@@ -380,13 +383,14 @@ async def retime_vehicle_mission(link: Any, limits: RetimeLimits, *, default_spe
             except Exception:
                 pass
 
+    t_download = time.monotonic()
     try:
         items = await link.download_mission()
     except Exception as exc:
         return RetimeResult(False, False, False, dry_run, f"cannot download the mission: {exc}")
     if default_speed_m_s is None:
         default_speed_m_s = await vehicle_default_speed_m_s(link)
-    cur = await _current_seq(link, items) if items else None
+    cur = _current_seq(link, items, t_download) if items else None
     try:
         plan = plan_mission_retime(items, limits, default_speed_m_s=default_speed_m_s, current_seq=cur)
     except ValueError as exc:
@@ -397,7 +401,7 @@ async def retime_vehicle_mission(link: Any, limits: RetimeLimits, *, default_spe
         return RetimeResult(True, plan.changed, False, dry_run,
                             ("dry run: would upload; " if dry_run and plan.changed else "") + plan.reason, plan)
     # the vehicle may have moved on while we planned: take the freshest current item
-    cur2 = await _current_seq(link, items)
+    cur2 = _current_seq(link, items, t_download)
     if cur2 != cur:
         plan = plan_mission_retime(items, limits, default_speed_m_s=default_speed_m_s, current_seq=cur2)
     res = RetimeResult(False, True, False, False, plan.reason, plan)

@@ -21,36 +21,34 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+from flightsw.physics import envelope
+from flightsw.physics.envelope import drag_power_w
+
 __all__ = [
     "Waypoint", "RetimeLimits", "Leg", "RetimedMission", "drag_power_w", "solar_speed_m_s",
     "accel_bound_m_s2", "retime_mission", "limits_for_vehicle", "leg_peak_pnon", "leg_duration_s",
 ]
 
 
-def drag_power_w(speed_m_s: float, *, rho_kg_m3: float, cd: float, area_m2: float) -> float:
-    """1/2 rho C_d A v^3 [W] (Section VI, from Eq. 1 and 6 at constant speed)."""
-    return 0.5 * rho_kg_m3 * cd * area_m2 * abs(speed_m_s) ** 3
-
-
 def solar_speed_m_s(pg_w: float, *, rho_kg_m3: float, cd: float, area_m2: float,
                     avionics_w: float = 0.0) -> float:
-    """Speed where 1/2 rho C_d A v^3 = P_g - P_av [m/s] (Section VI); 0 if no surplus."""
-    surplus = pg_w - avionics_w
-    if not surplus > 0:
-        return 0.0
-    return (2.0 * surplus / (rho_kg_m3 * cd * area_m2)) ** (1.0 / 3.0)
+    """Speed where 1/2 rho C_d A v^3 = P_g - P_av [m/s] (Section VI); 0 if no surplus.
+
+    :func:`flightsw.physics.envelope.solar_speed_m_s` as a float.
+    """
+    return float(envelope.solar_speed_m_s(pg_w, rho_kg_m3=rho_kg_m3, cd=cd, frontal_area_m2=area_m2,
+                                          avionics_w=avionics_w))
 
 
 def accel_bound_m_s2(speed_m_s: float, *, pg_w: float, rho_kg_m3: float, cd: float, area_m2: float,
                      mass_kg: float, avionics_w: float = 0.0) -> float:
     """Figure 11: largest a with 1/2 rho C_d A v^3 + m a v <= P_g - P_av [m/s^2].
 
-    inf at v = 0; negative above the solar-powered speed.
+    inf at v = 0; negative above the solar-powered speed
+    (:func:`flightsw.physics.envelope.acceleration_bound_m_s2` as a float).
     """
-    v = abs(speed_m_s)
-    if v == 0:
-        return math.inf
-    return (pg_w - avionics_w - drag_power_w(v, rho_kg_m3=rho_kg_m3, cd=cd, area_m2=area_m2)) / (mass_kg * v)
+    return float(envelope.acceleration_bound_m_s2(speed_m_s, pg_w=pg_w, rho_kg_m3=rho_kg_m3, cd=cd,
+                                                  area_m2=area_m2, mass_kg=mass_kg, avionics_w=avionics_w))
 
 
 @dataclass(frozen=True)
