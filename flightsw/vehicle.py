@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass, make_dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
@@ -252,17 +252,18 @@ def vehicle_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Veh
     return v
 
 
-@dataclass(frozen=True)
-class _VehicleTop:
-    name: str
-    description: str
-    mass_kg: float
-    inertia_kg_m2: tuple[float, float, float]
-    buoyancy_fraction: float
-    avionics_power_w: float
-    air_density_kg_m3: float = PAPER_AIR_DENSITY_KG_M3
-    irradiance_w_m2: float = 1000.0
-    assumed: tuple[str, ...] = ()
+def _top_level_fields() -> list:
+    """Vehicle's own (non-section) fields, for validating the TOML's top level."""
+    out = []
+    for f in fields(Vehicle):
+        if f.name in ("hull", "pv", "motor", "rotors", "battery"):
+            continue
+        out.append((f.name, f.type) if f.default is MISSING else (f.name, f.type, field(default=f.default)))
+    return out
+
+
+# The top level of a vehicle file, checked by the same _build as the sections.
+_VehicleTop = make_dataclass("_VehicleTop", _top_level_fields(), frozen=True)
 
 
 def _check_physics(v: Vehicle, source: str) -> None:
