@@ -110,7 +110,8 @@ def test_restore_stops_at_what_the_certified_speed_allows():
     seq = [(t, 0.3, 0.9, 3.5) for t in range(0, 60)] + [(60 + t, 0.001, 0.9, 6.0) for t in range(0, 300)]
     hist = run(pol, seq, cur)
     assert any(h[3].action is Action.RESTORE for h in hist)
-    assert cur["MPC_XY_VEL_MAX"] == pytest.approx(0.9 * 6.0)  # not back to the original 8 m/s
+    cap = 0.9 * 6.0  # not back to the original 8 m/s; within min_restore_step_frac of the cap
+    assert cap * (1 - PolicyParams().min_restore_step_frac) <= cur["MPC_XY_VEL_MAX"] <= cap
     assert pol.degraded  # still below the originals: a later, sunnier margin restores the rest
     assert "certified speed" in hist[-1][3].reason
 

@@ -47,6 +47,7 @@ class PolicyParams:
     low_soc_interval_scale: float = 0.5
     low_soc_recover_scale: float = 2.0
     speed_margin: float = 0.9
+    min_restore_step_frac: float = 0.05  # skip RESTORE raises smaller than this fraction (no write churn)
     min_speed_m_s: float = 1.0
     retune_kp_scale: float = 0.7
     low_power_gains: tuple[float, float, float] | None = None  # (k_P,F, k_I,F, k_D,F)
@@ -60,7 +61,7 @@ class PolicyParams:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"PolicyParams.{name} must be a finite number >= 0, got {v!r}")
 
-        for name in ("epsilon_fail", "epsilon_recover", "fail_confirm_s", "recover_dwell_s",
+        for name in ("epsilon_fail", "epsilon_recover", "fail_confirm_s", "recover_dwell_s", "min_restore_step_frac",
                      "min_action_interval_s", "low_soc_frac", "min_speed_m_s"):
             nonneg(name)
         if not self.epsilon_recover < self.epsilon_fail <= 1:
@@ -353,8 +354,13 @@ class RetunePolicy:
                     targets[nm] = self.map.to_autopilot_units(nm, v_ok)
                     cap_note = f"; speed held at {v_ok:.2f} m/s ({self.params.speed_margin:g} x certified speed)"
         writes = self._writes(targets, current)
+        def churn(w: ParamWrite) -> bool:
+            # a small raise toward a certified-speed cap (not the original itself) is not worth a write
+            small = w.value - w.previous < self.params.min_restore_step_frac * abs(w.previous)
+            return small and targets[w.name] != orig.get(w.name)
+
         writes = tuple(w for w in writes if not (w.name in self.map.speed_names() and w.previous is not None
-                                                 and w.value < w.previous))
+                                                 and (w.value < w.previous or churn(w))))
         after = dict(current)
         after.update({w.name: w.value for w in writes})
         done = all(abs(after.get(n, math.inf) - self.map.clamp(n, v)) <= 1e-9 * max(1.0, abs(v))
