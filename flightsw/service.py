@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, TextIO
 
+from flightsw.adapters.aiotools import cancel_and_wait, with_timeout
 from flightsw.adapters.config import Bound, Settings, core_params
 from flightsw.adapters.journal import Journal
 from flightsw.adapters.param_writer import ParamWriter, TxnResult
@@ -210,6 +211,7 @@ class Service:
         self._confirmed: dict[str, float] = {}
         self._tty = hasattr(self.out, "isatty") and self.out.isatty()
         self.until_t_s: float | None = None
+        self._pre_limit_speed_m_s: float | None = None  # ground speed before the first LIMIT_SPEED
         # The pipeline (OUQ solves) runs on one worker thread, never on the event loop, so a slow
         # solve cannot stall heartbeats, parameter transactions or shutdown; one thread keeps
         # step() and note_params() strictly ordered.
@@ -353,6 +355,18 @@ class Service:
                 self.journal.event("speed_command_skipped", text)
             await self.say(text, "warning")
             return False
+        # Never speed the vehicle up with a "limit": on LIMIT_SPEED command only when it
+        # flies faster than the cap; on RESTORE go no faster than it flew before the first limit.
+        last = getattr(self, "_last_step", None)
+        gs = last.sample.ground_speed_m_s if last is not None else None
+        if action == Action.LIMIT_SPEED:
+            if self._pre_limit_speed_m_s is None and gs is not None:
+                self._pre_limit_speed_m_s = gs
+            if gs is not None and gs <= cap:
+                self.summary.speed_commands.append((cap, False, "already slower"))
+                return False
+        elif self._pre_limit_speed_m_s is not None:
+            cap = min(cap, self._pre_limit_speed_m_s)
         speed = math.floor(cap * 1000.0) / 1000.0
         try:
             await self.link.set_current_speed(speed, timeout_s=self.settings.connection.command_timeout_s)
@@ -477,7 +491,7 @@ class Service:
     async def _sample_loop(self) -> None:
         assert self.link is not None
         loop = asyncio.get_running_loop()
-        while True:
+        while not self.stop_event.is_set():  # ends by itself on a stop, not only by cancellation
             item = await self.link.next_sample(1.0)
             if item is None:
                 continue
@@ -581,19 +595,17 @@ class Service:
         # 1: let a retune transaction in flight finish (it rolls back itself on failure)
         if self._txn is not None and not self._txn.done():
             try:
-                await asyncio.wait_for(asyncio.shield(self._txn), self.settings.connection.param_timeout_s * 4 + 5)
-            except (asyncio.TimeoutError, Exception):
+                await with_timeout(asyncio.shield(self._txn), self.settings.connection.param_timeout_s * 4 + 5)
+            except (TimeoutError, Exception):
                 pass
-        # 2: stop our loops
-        for t in list(self._tasks):
-            t.cancel()
-        await asyncio.gather(*list(self._tasks), return_exceptions=True)
+        # 2: stop our loops, bounded: a task that absorbs its cancellation must not hang the exit
+        await cancel_and_wait(list(self._tasks), 5.0, "service tasks")
         self._tasks.clear()
         # 3: originals back on the vehicle if configured
         if (self.writer is not None and self.link is not None and self.settings.service.restore_on_exit
                 and self.journal is not None and self.journal.originals()):
             try:
-                res = await asyncio.wait_for(self.writer.restore(), 30.0)
+                res = await with_timeout(self.writer.restore(), 30.0)
                 self.summary.restored = res.ok
                 self._print(f"[exit] restore: {res.reason} ({len(res.applied)} parameters)")
             except Exception as exc:

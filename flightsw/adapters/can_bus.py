@@ -36,6 +36,8 @@ import can
 import dronecan
 from dronecan.transport import Frame, Transfer
 
+from flightsw.adapters.aiotools import run_in_daemon_thread
+
 MPPT_STREAM = "mppt.Stream"
 BATTERY_INFO = "uavcan.equipment.power.BatteryInfo"
 #: CAN channel spec: INTERFACE:CHANNEL[@BITRATE], e.g. virtual:0, socketcan:can0, slcan:/dev/ttyACM0@1000000
@@ -347,10 +349,12 @@ class CanPowerReader:
     async def wait_reading(self, timeout_s: float) -> bool:
         """Wait until a new reading arrives (True) or ``timeout_s`` passes (False)."""
         self._event.clear()
+        # asyncio.timeout, not wait_for: 3.11's wait_for can swallow the caller's cancellation
         try:
-            await asyncio.wait_for(self._event.wait(), timeout_s)
+            async with asyncio.timeout(timeout_s):
+                await self._event.wait()
             return True
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return False
 
     def fresh_pv(self, now_s: float | None = None) -> PvReading | None:
@@ -367,8 +371,12 @@ class CanPowerReader:
     async def stop(self) -> None:
         if self._notifier is not None:
             n, self._notifier = self._notifier, None
-            # joins the reader thread (at most poll_s): off the loop thread
-            await asyncio.get_running_loop().run_in_executor(None, n.stop, 2.0)
+            # joins the reader thread (at most poll_s): off the loop thread, on a daemon thread of its
+            # own (not the loop's default executor, which asyncio.run joins without a bound), bounded
+            try:
+                await run_in_daemon_thread(n.stop, 2.0, timeout_s=5.0, name="can-notifier-stop")
+            except TimeoutError:
+                self.errors.append("can.Notifier.stop did not return within 5 s")
         if self._own_bus and self._bus is not None:
             self._bus.shutdown()
         self._bus = None

@@ -43,6 +43,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, AsyncIterator, Callable, Sequence
 
+from flightsw.adapters.aiotools import cancel_and_wait, run_in_daemon_thread, with_timeout
 from flightsw.records import Sample
 
 log = logging.getLogger("flightsw.link")
@@ -276,19 +277,25 @@ class MavsdkLink:
             raise LinkError("link is closed")
         if bounded:
             assert self._sem is not None
+            # asyncio.timeout, not wait_for: 3.11's wait_for can swallow the caller's cancellation
             try:
-                await asyncio.wait_for(self._sem.acquire(), timeout_s)
-            except asyncio.TimeoutError:
+                async with asyncio.timeout(timeout_s):
+                    await self._sem.acquire()
+            except TimeoutError:
                 raise CallTimeout(f"{getattr(fn, '__name__', fn)}: no free call slot within {timeout_s:.1f} s") from None
         try:
             fut = self._pool.submit(fn, *args)
             afut = asyncio.wrap_future(fut)
             try:
-                return await asyncio.wait_for(asyncio.shield(afut), timeout_s)
-            except asyncio.TimeoutError:
+                async with asyncio.timeout(timeout_s):
+                    return await asyncio.shield(afut)
+            except TimeoutError:
                 # the call goes on in its thread; fetch its late outcome so asyncio does not complain
                 afut.add_done_callback(lambda f: f.cancelled() or f.exception())
                 raise CallTimeout(f"{getattr(fn, '__name__', fn)} did not return within {timeout_s:.1f} s") from None
+            except asyncio.CancelledError:
+                afut.add_done_callback(lambda f: f.cancelled() or f.exception())
+                raise
         finally:
             if bounded:
                 self._sem.release()
@@ -554,10 +561,9 @@ class MavsdkLink:
     async def next_sample(self, timeout_s: float | None = None) -> tuple[Sample, int] | None:
         """The next assembled sample and its trigger's arrival (perf_counter_ns); None on timeout."""
         assert self._queue is not None, "connect() first"
-        try:
-            return await asyncio.wait_for(self._queue.get(), timeout_s)
-        except asyncio.TimeoutError:
-            return None
+        # Not asyncio.wait_for: on 3.11 a cancel arriving just as a sample is ready is
+        # swallowed (the result is returned), and the consumer's loop then never ends.
+        return await with_timeout(self._queue.get(), timeout_s, default=None)
 
     async def samples(self) -> AsyncIterator[tuple[Sample, int]]:
         while not self._closed:
@@ -749,9 +755,8 @@ class MavsdkLink:
         if self._closed:
             return True
         self._closed = True
-        for t in self._tasks:
-            t.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        # bounded: a task that absorbs its cancellation must not hold up the close
+        await cancel_and_wait(self._tasks, 5.0, "link tasks")
         self._tasks.clear()
         destroyed = True
         if self._pool is not None:
@@ -765,11 +770,25 @@ class MavsdkLink:
                 destroyed = False
                 log.error("%d MAVSDK call(s) still waiting after %.1f s: not destroying MAVSDK", len(stuck), grace)
         if self._mav is not None and destroyed:
-            for p in self._plugins.values():
-                p.destroy()
+            plugins, mav = list(self._plugins.values()), self._mav
             self._plugins.clear()
-            self._mav.destroy()
             self._mav = None
+
+            def destroy() -> None:
+                for p in plugins:
+                    p.destroy()
+                mav.destroy()
+
+            # off the loop thread and bounded: destroy() blocks behind any C++ call still waiting
+            try:
+                await run_in_daemon_thread(destroy, timeout_s=5.0, name="mavsdk-destroy")
+            except TimeoutError:
+                destroyed = False
+                log.error("MAVSDK destroy() did not return within 5.0 s: abandoning the instance")
+                _abandon(mav)
+            except Exception as exc:  # a failed destroy must not stop the rest of the shutdown
+                destroyed = False
+                log.error("MAVSDK destroy() failed: %r", exc)
         elif self._mav is not None:
             _abandon(self._mav)
         if self._pool is not None:
