@@ -58,10 +58,12 @@ def test_cancel_and_wait_recancels_and_is_bounded():
                 pass
             await asyncio.sleep(10)
 
-        async def never_ends():        # ignores every cancellation
-            while True:
+        release = asyncio.Event()
+
+        async def never_ends():        # ignores every cancellation (until the test releases it)
+            while not release.is_set():
                 try:
-                    await asyncio.sleep(10)
+                    await release.wait()
                 except asyncio.CancelledError:
                     continue
 
@@ -72,10 +74,11 @@ def test_cancel_and_wait_recancels_and_is_bounded():
         left = await cancel_and_wait([a, b], 0.6, round_s=0.1)
         took = time.monotonic() - t0
         names = [t.get_name() for t in left]
-        b.cancel()
-        return a.cancelled(), names, took, b
+        release.set()
+        await b
+        return a.cancelled(), names, took
 
-    a_cancelled, names, took, b = asyncio.run(body())
+    a_cancelled, names, took = asyncio.run(asyncio.wait_for(body(), 10))
     assert a_cancelled and names == ["never-ends"] and took < 2.0
 
 
