@@ -20,6 +20,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
+	$(PY) -m pip install -q -e '.[test,bench]'   # mystic, the OUQ reference, for bench/ouq_vs_mystic.py
 	for b in bench/*.py; do echo "== $$b"; $(PY) $$b --json || exit 1; done
 
 clean:
