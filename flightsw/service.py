@@ -392,7 +392,7 @@ class Service:
         only when it changed, resumed at the vehicle's current item.  A failure
         is reported; it changes nothing else (the parameter caps stay).
         """
-        from flightsw.commands.retime import retime_vehicle_mission
+        from flightsw.adapters.mission import retime_vehicle_mission
         from flightsw.control.retiming import limits_for_vehicle
         cap = self._speed_cap_m_s()
         if cap is None or self.link is None:

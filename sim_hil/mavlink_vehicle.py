@@ -68,6 +68,7 @@ from typing import Any, Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from flightsw.control.mission_plan import MissionRawItem
 from sim_hil import mavlink_messages as extra_msgs
 
 log = logging.getLogger(__name__)
@@ -504,23 +505,8 @@ MISSION_FRAMES = {
 }
 
 
-@dataclass(frozen=True)
-class RawMissionItem:
-    """One mission item exactly as uploaded (MISSION_ITEM_INT fields)."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = 0
+# One mission item exactly as uploaded (MISSION_ITEM_INT fields): flightsw's own type.
+RawMissionItem = MissionRawItem
 
 
 # ---------------------------------------------------------------------------

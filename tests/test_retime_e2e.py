@@ -38,7 +38,7 @@ MISSION_ITEM_INT = 73
 
 
 def _wp(seq: int, home, north_m: float, alt_m: float):
-    from flightsw.commands.retime import MissionRawItem
+    from flightsw.control.mission_plan import MissionRawItem
     lat = home[0] + math.degrees(north_m / EARTH_R_M)
     return MissionRawItem(seq, FRAME_REL_INT, WP, 1 if seq == 0 else 0, 1, 0.0, 0.0, 0.0, math.nan,
                           int(round(lat * 1e7)), int(round(home[1] * 1e7)), alt_m)
@@ -47,7 +47,7 @@ def _wp(seq: int, home, north_m: float, alt_m: float):
 def three_waypoints(home, alt_m: float = 10.0, step_m: float = 40.0, do_speed_m_s: float = 4.0):
     """WP, DO_CHANGE_SPEED(do_speed), WP, WP (seq 0..3)."""
     import dataclasses
-    from flightsw.commands.retime import change_speed_item
+    from flightsw.control.mission_plan import change_speed_item
     items = [_wp(0, home, step_m, alt_m), change_speed_item(do_speed_m_s, 1),
              _wp(2, home, 2 * step_m, alt_m), _wp(3, home, 3 * step_m, alt_m)]
     return [dataclasses.replace(it, seq=k, current=1 if k == 0 else 0) for k, it in enumerate(items)]
@@ -65,7 +65,7 @@ def last_json(text: str) -> dict:
 
 
 def content(items):
-    from flightsw.commands.retime import MissionRawItem
+    from flightsw.control.mission_plan import MissionRawItem
     return [MissionRawItem.from_any(i).content() for i in items]
 
 
@@ -263,7 +263,7 @@ class MissionCutRelay:
 def test_link_drop_during_upload_keeps_original_mission(tmp_path):
     from flightsw.adapters.journal import Journal, JournalReader
     from flightsw.adapters.mavsdk_link import MavsdkLink
-    from flightsw.commands.retime import retime_vehicle_mission
+    from flightsw.adapters.mission import retime_vehicle_mission
     from flightsw.control.retiming import limits_for_vehicle
     from sim_hil.mavlink_vehicle import MavlinkVehicle
     from sim_hil.simulation import Simulation
