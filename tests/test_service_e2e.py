@@ -203,10 +203,8 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
         can={"channel": chan},
         service={"mode": "active", "restore_on_exit": False, "min_write_interval_s": 0.3,
                  "status_line": False},
-        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5},
-        # a companion tuned to react within seconds: bigger speed steps, no RESTORE while the cloud lasts
-        policy={"min_action_interval_s": 3.0, "max_change": {"MPC_XY_VEL_MAX": 6.0}, "recover_dwell_s": 120.0},
-        bounds={"MPC_XY_VEL_MAX": {"min": 1.0, "max": 12.0, "max_step": 6.0}})
+        # the shipped policy and bounds: no tuning for this scenario
+        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
     originals = {n: sim.params.get(n) for n in settings.bounds if n in sim.params}
     mv.start()
     try:
