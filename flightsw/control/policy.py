@@ -4,7 +4,7 @@ Actions (:class:`flightsw.records.Action`):
 
 * LIMIT_SPEED  lower the horizontal speed caps toward speed_margin x the
   OUQ-certified speed (or, without one, scale by (1/P_non,sup)^(1/3): drag
-  power grows as v^3, Section VI);
+  power grows as v^3, Section VI; with neither, to min_speed_m_s);
 * RETUNE_GAINS scale the force-PID k_P,F (and k_I,F) down, keeping k_D,F
   (Fig. 23: P_non falls with smaller k_P and larger k_D), or move toward
   configured low-power gains, through the force-PID <-> cascade mapping;
@@ -281,6 +281,11 @@ class RetunePolicy:
             if v_ref is not None:
                 v_t = p.speed_margin * v_ref * (1.0 / float(margin.pnon_sup)) ** (1.0 / 3.0)
                 basis = f"{v_ref:.2f} m/s x (1/P_non,sup = 1/{margin.pnon_sup:.3g})^(1/3) x {p.speed_margin:g}"
+        elif not is_finite(margin.pnon_sup):
+            # No speed is certified and P_non has no finite sup (P_g may be ~0): the
+            # only speed known to cost least is the slowest allowed one.
+            v_t = p.min_speed_m_s
+            basis = "no certified speed and P_non,sup unbounded (P_g may be ~0): slowest allowed speed"
         if v_t is not None:
             v_t = max(v_t, p.min_speed_m_s)
             numbers["target_speed_m_s"] = v_t
