@@ -496,3 +496,48 @@ def test_pv_sensor_absent_flight_end_to_end():
     assert mean_pc > 10.0 * SPHERE.avionics_power_w  # flying, not hovering on the avionics load
     assert rmse(e_i, 0.0) <= 0.05 * isc
     assert rmse(e_p, 0.0) <= 0.05 * mean_pc
+
+
+def test_no_esc_no_pv_sensor_from_spin_up():
+    """Neither PV sensor nor ESC current, rotors spinning up at the first sample.
+
+    The motor model is the only load reference.  Its first value has no rotor
+    acceleration (J dw/dt of Eq. 8 unknown); with that taken as zero and
+    near-exact the filter locked onto a ~0 A load (48 A true) and stayed ~8 A
+    low for ~110 s.  Now the first estimates must be honest (error within
+    3 sigma) and I_PV / P_c within 5 % from 5 s on.
+    """
+    from sim_hil.samples import state_to_sample
+    from sim_hil.scenario import load_scenario
+    from sim_hil.simulation import Simulation
+
+    sc = load_scenario("pv-sensor-absent")
+    sim = Simulation(SPHERE, sc, seed=sc.seed)  # seeded: the scenario's own seed
+    est = PowerEstimator(SPHERE, EstimatorParams(prior_ipv_a=0.0))
+    isc = SPHERE.pv_isc_array_a
+    e_i, e_p, pcs = [], [], []
+    first = True
+    while sim.t_s < 25.0:
+        for _ in range(10):
+            sim.step()
+        m, tr = sim.measure(), sim.truth()
+        s = dataclasses.replace(state_to_sample(m), esc_current_a=None)
+        assert s.pv_current_a is None and s.motor_duty is not None
+        e = est.update(s)
+        assert_finite(e)
+        load_true = tr.battery_current_a + tr.pv_current_a
+        pc_true = tr.battery_voltage_v * load_true
+        if first:
+            first = False
+            assert abs(tr.rotor_speed_rad_s[0]) < 0.5 * SPHERE.motor.max_speed_rad_s  # still spinning up
+            assert abs(e.pc_w - pc_true) <= 3.0 * e.pc_std_w, (e.pc_w, pc_true, e.pc_std_w)
+            assert abs(e.ipv_a - tr.pv_current_a) <= 3.0 * e.ipv_std_a, (e.ipv_a, tr.pv_current_a, e.ipv_std_a)
+        assert "esc_current_a" not in e.inputs_used
+        if sim.t_s > 5.0:
+            e_i.append(e.ipv_a - tr.pv_current_a)
+            e_p.append(e.pc_w - pc_true)
+            pcs.append(pc_true)
+    mean_pc = float(np.mean(pcs))
+    assert mean_pc > 10.0 * SPHERE.avionics_power_w
+    assert rmse(e_i, 0.0) <= 0.05 * isc, rmse(e_i, 0.0) / isc
+    assert rmse(e_p, 0.0) <= 0.05 * mean_pc, rmse(e_p, 0.0) / mean_pc

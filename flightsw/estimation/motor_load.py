@@ -16,8 +16,10 @@ The two routes are combined per motor by inverse variance; each variance
 comes from first-order propagation of the rotor-speed, duty and voltage noise
 (the electrical route is ill-conditioned in w: dI/dw = -K_e/R_a, so it only
 weighs in when the rotor speed is precise); the torque route carries the
-noise of the differenced rotor acceleration through J_m.  All forms are odd
-in (d, w): reversible rotors (negative duty and speed) are handled.
+noise of the differenced rotor acceleration through J_m, or, when no
+acceleration is known but the duty is, the whole J_m dw/dt that Eq. (12)
+implies (a spinning-up rotor is not taken for a steady one).  All forms are
+odd in (d, w): reversible rotors (negative duty and speed) are handled.
 
 The arithmetic is the closed form of ``flightsw.physics.motor`` (same
 equations; tests check the two agree) in plain floats, because this runs
@@ -80,7 +82,9 @@ class MotorLoadModel:
         duty: per-motor duty in [-1, 1] (negative = reversed) or None; omega:
         per-rotor signed speed [rad/s] or None; voltage_v: bus voltage [V] with
         variance voltage_var_v2; omega_rate: per-rotor dw/dt [rad/s^2] with
-        one-sigma omega_rate_std (None = quasi-steady, J dw/dt ignored).
+        one-sigma omega_rate_std (None = unknown: with duty, the J dw/dt of
+        Eq. 8 is taken as uncertain by as much as Eq. 12 implies; without
+        duty, quasi-steady, J dw/dt ignored).
         """
         if voltage_v <= 0.1:
             return None
@@ -102,12 +106,20 @@ class MotorLoadModel:
                 # P is quadratic in I_a: keep the second-order term R sig_I^2 so a
                 # linearization at I_a ~ 0 (rotor reversal) does not look exact.
                 sig_ia = self.j / self.kt * (omega_rate_std if omega_rate is not None else 0.0)
-                dpe = (2.0 * self.r * abs(ia_m) + self.ke * abs(w)) * sig_ia
-                var_m += dpe * dpe + 2.0 * (self.r * sig_ia * sig_ia) ** 2
                 if duty is not None:
                     d = duty[i]
                     va = d * voltage_v
                     ia_e = (va - self.ke * w) / self.r
+                    if omega_rate is None and self.j > 0.0:
+                        # dw/dt unknown (first sample, or no previous speed): the
+                        # J dw/dt term of Eq. (8) is unknown, not zero.  Its size is
+                        # what Eq. (12) implies, K_t I_a,e - (b_p w + c w|w|) =
+                        # K_t (I_a,e - I_a,m): a spinning-up rotor is not mistaken
+                        # for a steady one with a tiny variance.
+                        sig_ia = abs(ia_e - ia_m)
+                dpe = (2.0 * self.r * abs(ia_m) + self.ke * abs(w)) * sig_ia
+                var_m += dpe * dpe + 2.0 * (self.r * sig_ia * sig_ia) ** 2
+                if duty is not None:
                     p_e = va * ia_e
                     dp_dd = voltage_v * ia_e + va * voltage_v / self.r
                     dp_dw = -va * self.ke / self.r

@@ -21,7 +21,8 @@ class EstimatorParams:
             ``vehicle.solar_power_w / bus voltage``.
         prior_ipv_std_frac_isc: I_PV prior one-sigma as a fraction of the
             array short-circuit current (wide on purpose).
-        prior_load_a: load current prior mean [A]; None = avionics only.
+        prior_load_a: load current prior mean [A]; None = the first sample's
+            motor-model load (avionics only until one arrives).
         prior_load_std_a: load current prior one-sigma [A].
         prior_bias_std_a: battery current sensor bias prior one-sigma [A].
         prior_scale_std: motor-model scale prior one-sigma [-] (mean 1).

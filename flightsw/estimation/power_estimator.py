@@ -38,7 +38,14 @@ Measurements (each a row of H; all fused in one filterpy ``update``):
   model of Section VI, P_g = eta G A_PV), with a wide relative variance.
 
 Prior on I_PV: the vehicle PV model, ``vehicle.solar_power_w / V``, with a
-one-sigma of ``prior_ipv_std_frac_isc * I_SC`` (wide).
+one-sigma of ``prior_ipv_std_frac_isc * I_SC`` (wide).  Prior on I_L (unless
+``prior_load_a`` is given): centred on the first sample's motor-model load,
+one-sigma ``prior_load_std_a``; a flying vehicle's load is not first gated
+against a hover-avionics guess.  On that first sample the rotor acceleration
+is unknown (no previous speed), so the J dw/dt term of Eq. (8) gets the
+variance Eq. (12) implies instead of zero (see ``MotorLoadModel.current_a``):
+without a PV sensor or ESC current, a confident wrong load there was never
+corrected (the bus balance then puts the error into I_PV).
 
 Observability.  I_L is observable from the motor model (and ESC current).
 Without a PV sensor I_PV is observable only through the bus balance, where
@@ -141,7 +148,7 @@ class PowerEstimator:
         self._r_v = p.battery_voltage_std_v**2
         self._v_var_max = (0.5 * self._v_span) ** 2 + self._r_v  # voltage unknown: half the span
         self._rotor_on = self._rotor.enabled
-        self._h_cache: dict[tuple[str, ...], np.ndarray] = {}
+        self._h_cache: dict[tuple[str, ...], tuple[np.ndarray, int]] = {}
         self._r_pv = p.pv_current_std_a**2
         self._r_esc = self._n * p.esc_current_std_a**2
         self._duty_var = p.duty_std**2
@@ -192,6 +199,9 @@ class PowerEstimator:
         ipv0 = min(max(ipv0, 0.0), self._ipv_max)
         load0 = p.prior_load_a if p.prior_load_a is not None else self.vehicle.avionics_power_w / v_bus
         self._x = [ipv0, load0, 0.0, 1.0]
+        # Without a user prior the load mean is a placeholder (avionics only):
+        # the first motor-model value re-centres it (see update).
+        self._load_from_model = p.prior_load_a is None
         self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
                            p.prior_bias_std_a**2, p.prior_scale_std**2]).tolist()
 
@@ -332,7 +342,13 @@ class PowerEstimator:
             # Input-driven prediction of the load (B u term of filterpy's predict):
             # the load moves with the modelled motor current, so rotor transients
             # are predicted rather than gated away as outliers.
-            if self._i_m_prev is not None and dt > 0.0:
+            if self._load_from_model:
+                # First load information since the prior: start the load there
+                # (prior variance kept) instead of gating a flying vehicle's
+                # load against the hover-avionics placeholder for several samples.
+                xl[LOAD] = i_av + s_ * i_m
+                self._load_from_model = False
+            elif self._i_m_prev is not None and dt > 0.0:
                 du = i_m - self._i_m_prev
                 xl[LOAD] += s_ * du
                 Pl[LOAD][LOAD] += (p.motor_model_rel_std * du) ** 2 + var_m
@@ -406,15 +422,16 @@ class PowerEstimator:
                 # H from a cached template of this row set (only the motor row's
                 # -I_m entry changes), R diagonal filled in place: both cost
                 # less than building them from lists every sample.
-                key = tuple(r[0] for r in acc)
-                H = self._h_cache.get(key)
-                if H is None:
-                    H = self._h_cache[key] = np.array([r[2] for r in acc])
+                key = tuple([r[0] for r in acc])
+                hk = self._h_cache.get(key)
+                if hk is None:
                     if len(self._h_cache) > 64:  # bounded: at most 2^5 row sets exist
                         self._h_cache.clear()
+                    hk = self._h_cache[key] = (np.array([r[2] for r in acc]),
+                                               key.index("motor_model") if "motor_model" in key else -1)
+                H, k_m = hk
                 H = H.copy()
-                if "motor_model" in key:
-                    k_m = key.index("motor_model")
+                if k_m >= 0:
                     H[k_m, SCALE] = acc[k_m][2][SCALE]
                 R = np.zeros((nacc, nacc))
                 R.flat[:: nacc + 1] = [r[3] for r in acc]
@@ -478,6 +495,7 @@ class PowerEstimator:
         c3 = 0.5 if c3 < 0.5 else (1.5 if c3 > 1.5 else c3)
         xl[IPV], xl[LOAD], xl[SCALE] = c0, c1, c3
         self._x, self._P = xl, Pl
+        self._load_from_model = False  # only the first sample's model value re-centres
         if not (ch["battery_current_a"].seen or c_pv.seen or ch["irradiance_w_m2"].seen):
             reasons.append("no I_PV information yet (prior only)")
         est = self._make_estimate(t, tuple(used), reasons, xl, Pl)
