@@ -248,3 +248,72 @@ def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0, poll_s: float 
             return True
         time.sleep(poll_s)
     return pred()
+
+
+class CutRelay:
+    """Real UDP relay vehicle <-> MAVSDK that goes silent both ways on cue (a link drop).
+
+    The vehicle sends to ``vehicle_port`` (its ``udpout``); the relay forwards to
+    MAVSDK's ``udpin`` port and MAVSDK's replies back.  ``cut_after(msgid, n)``:
+    once the n-th further message with that MAVLink id has been forwarded to
+    the vehicle (so the vehicle acts on it), nothing passes for ``cut_s``.
+    """
+
+    def __init__(self, mavsdk_port: int, cut_s: float = 4.0):
+        import socket
+        import threading
+
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.vehicle_port = self.vehicle_side.getsockname()[1]
+        self.mavsdk_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.mavsdk_side.bind(("127.0.0.1", 0))
+        self.mavsdk_addr = ("127.0.0.1", mavsdk_port)
+        self.vehicle_addr = None
+        self.cut_s = cut_s
+        self.cut_until = 0.0
+        self.cuts = 0
+        self._armed: tuple[int, int] | None = None  # (msgid, messages left before the cut)
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def cut_after(self, msgid: int, n: int) -> None:
+        self._armed = (msgid, n)
+
+    @staticmethod
+    def msgid(data: bytes) -> int | None:
+        if len(data) >= 10 and data[0] == 0xFD:
+            return data[7] | (data[8] << 8) | (data[9] << 16)
+        if len(data) >= 6 and data[0] == 0xFE:
+            return data[5]
+        return None
+
+    def _run(self) -> None:
+        import select
+
+        socks = [self.vehicle_side, self.mavsdk_side]
+        while not self._stop.is_set():
+            r, _, _ = select.select(socks, [], [], 0.05)
+            for s in r:
+                data, addr = s.recvfrom(65535)
+                silent = time.monotonic() < self.cut_until
+                if s is self.vehicle_side:
+                    self.vehicle_addr = addr
+                    if not silent:
+                        self.mavsdk_side.sendto(data, self.mavsdk_addr)
+                elif self.vehicle_addr is not None and not silent:
+                    self.vehicle_side.sendto(data, self.vehicle_addr)
+                    armed = self._armed
+                    if armed is not None and self.msgid(data) == armed[0]:
+                        left = armed[1] - 1
+                        self._armed = (armed[0], left) if left > 0 else None
+                        if left <= 0:
+                            self.cut_until = time.monotonic() + self.cut_s
+                            self.cuts += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(2)
+        self.vehicle_side.close()
+        self.mavsdk_side.close()

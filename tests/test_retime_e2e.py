@@ -15,19 +15,15 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import io
 import json
 import math
 import pathlib
-import select
-import socket
-import threading
 import time
 
 import pytest
 
-from sim_fixtures import free_udp_port, run_mavsdk, sim_endpoint, wait_until
+from sim_fixtures import CutRelay, free_udp_port, run_mavsdk, sim_endpoint
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(60)]
 
@@ -203,63 +199,6 @@ def test_service_limit_speed_commands_live_speed_and_retimes(tmp_path):
     assert [(i.x, i.y) for i in final_items if i.command == WP] == [(i.x, i.y) for i in original if i.command == WP]
 
 
-class MissionCutRelay:
-    """Real UDP relay vehicle <-> MAVSDK that goes silent both ways for ``cut_s`` right after forwarding
-    the ``cut_on_item``-th MISSION_ITEM_INT (counted from arming)."""
-
-    def __init__(self, mavsdk_port: int, cut_s: float = 3.0):
-        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.vehicle_side.bind(("127.0.0.1", 0))
-        self.vehicle_port = self.vehicle_side.getsockname()[1]
-        self.mavsdk_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.mavsdk_side.bind(("127.0.0.1", 0))
-        self.mavsdk_addr = ("127.0.0.1", mavsdk_port)
-        self.vehicle_addr = None
-        self.cut_s = cut_s
-        self.cut_on_item: int | None = None
-        self.items = 0
-        self.cut_until = 0.0
-        self.cuts = 0
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def arm(self, n: int) -> None:
-        self.items, self.cut_on_item = 0, n
-
-    @staticmethod
-    def msgid(data: bytes) -> int | None:
-        if len(data) >= 10 and data[0] == 0xFD:
-            return data[7] | (data[8] << 8) | (data[9] << 16)
-        return None
-
-    def _run(self):
-        socks = [self.vehicle_side, self.mavsdk_side]
-        while not self._stop.is_set():
-            r, _, _ = select.select(socks, [], [], 0.05)
-            for s in r:
-                data, addr = s.recvfrom(65535)
-                silent = time.monotonic() < self.cut_until
-                if s is self.vehicle_side:
-                    self.vehicle_addr = addr
-                    if not silent:
-                        self.mavsdk_side.sendto(data, self.mavsdk_addr)
-                elif self.vehicle_addr is not None and not silent:
-                    self.vehicle_side.sendto(data, self.vehicle_addr)
-                    if self.msgid(data) == MISSION_ITEM_INT and self.cut_on_item is not None:
-                        self.items += 1
-                        if self.items == self.cut_on_item:
-                            self.cut_until = time.monotonic() + self.cut_s
-                            self.cuts += 1
-                            self.cut_on_item = None
-
-    def close(self):
-        self._stop.set()
-        self._t.join(2)
-        self.vehicle_side.close()
-        self.mavsdk_side.close()
-
-
 def test_link_drop_during_upload_keeps_original_mission(tmp_path):
     from flightsw.adapters.journal import Journal, JournalReader
     from flightsw.adapters.mavsdk_link import MavsdkLink
@@ -270,7 +209,7 @@ def test_link_drop_during_upload_keeps_original_mission(tmp_path):
 
     sim = Simulation(None, "clear-sky")
     mport = free_udp_port()
-    relay = MissionCutRelay(mport, cut_s=3.0)
+    relay = CutRelay(mport, cut_s=3.0)
     mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{relay.vehicle_port}", speed=5.0)
     mv.start()
     journal = Journal(tmp_path / "j.sqlite", synchronous="NORMAL")
@@ -283,7 +222,7 @@ def test_link_drop_during_upload_keeps_original_mission(tmp_path):
         await link.connect()
         try:
             await link.upload_mission(original)
-            relay.arm(2)   # the vehicle gets the count and two items, then nothing either way
+            relay.cut_after(MISSION_ITEM_INT, 2)   # the vehicle gets the count and two items, then nothing either way
             t0 = time.monotonic()
             res = await retime_vehicle_mission(link, limits, default_speed_m_s=5.0, verify_wait_s=10.0,
                                                journal=journal)

@@ -15,12 +15,13 @@ import io
 import math
 import pathlib
 import socket
-import threading
 import time
 
 import pytest
 
-from sim_fixtures import free_udp_port
+from sim_fixtures import CutRelay, free_udp_port
+
+PARAM_SET = 23  # MAVLink message id
 from flightsw.adapters.config import load_settings
 from flightsw.adapters.journal import JournalReader
 from flightsw.adapters.mavsdk_link import MavsdkLink
@@ -55,67 +56,6 @@ def baseline_pnon(scenario: str, until_s: float) -> list[tuple[float, float]]:
     return out
 
 
-class UdpRelay:
-    """Real UDP relay vehicle <-> MAVSDK that can go silent (a link drop) on cue.
-
-    The vehicle sends to ``vehicle_port`` (its ``udpout``); the relay forwards to
-    MAVSDK's ``udpin`` port and forwards MAVSDK's replies back.  With
-    ``cut_on_param_set = n`` the n-th PARAM_SET is forwarded (the autopilot
-    applies it) and then nothing passes either way for ``cut_s`` seconds.
-    """
-
-    def __init__(self, mavsdk_port: int):
-        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.vehicle_side.bind(("127.0.0.1", 0))
-        self.vehicle_port = self.vehicle_side.getsockname()[1]
-        self.mavsdk_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.mavsdk_side.bind(("127.0.0.1", 0))
-        self.mavsdk_addr = ("127.0.0.1", mavsdk_port)
-        self.vehicle_addr = None
-        self.cut_on_param_set: int | None = None
-        self.cut_s = 4.0
-        self.param_sets = 0
-        self.cut_until = 0.0
-        self.cuts = 0
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    @staticmethod
-    def msgid(data: bytes) -> int | None:
-        if len(data) >= 10 and data[0] == 0xFD:
-            return data[7] | (data[8] << 8) | (data[9] << 16)
-        if len(data) >= 6 and data[0] == 0xFE:
-            return data[5]
-        return None
-
-    def _run(self):
-        import select
-        socks = [self.vehicle_side, self.mavsdk_side]
-        while not self._stop.is_set():
-            r, _, _ = select.select(socks, [], [], 0.05)
-            for s in r:
-                data, addr = s.recvfrom(65535)
-                silent = time.monotonic() < self.cut_until
-                if s is self.vehicle_side:
-                    self.vehicle_addr = addr
-                    if not silent:
-                        self.mavsdk_side.sendto(data, self.mavsdk_addr)
-                elif self.vehicle_addr is not None and not silent:
-                    self.vehicle_side.sendto(data, self.vehicle_addr)
-                    if self.msgid(data) == 23:  # PARAM_SET
-                        self.param_sets += 1
-                        if self.cut_on_param_set is not None and self.param_sets == self.cut_on_param_set:
-                            self.cut_until = time.monotonic() + self.cut_s
-                            self.cuts += 1
-
-    def close(self):
-        self._stop.set()
-        self._t.join(2)
-        self.vehicle_side.close()
-        self.mavsdk_side.close()
-
-
 def test_link_drop_mid_write_ends_on_known_good(tmp_path):
     from sim_hil.mavlink_vehicle import MavlinkVehicle
     from sim_hil.simulation import Simulation
@@ -123,7 +63,7 @@ def test_link_drop_mid_write_ends_on_known_good(tmp_path):
 
     sim = Simulation(None, "clear-sky")
     mport = free_udp_port()
-    relay = UdpRelay(mport)
+    relay = CutRelay(mport)
     mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{relay.vehicle_port}", speed=1.0)
     mv.start()
     s = load_settings(check_core=False)
@@ -137,7 +77,7 @@ def test_link_drop_mid_write_ends_on_known_good(tmp_path):
         await link.connect()
         try:
             w = ParamWriter(link, journal, s.bounds, s.write, rollback_wait_s=15.0)
-            relay.cut_on_param_set = relay.param_sets + 2   # the second write of the transaction
+            relay.cut_after(PARAM_SET, 2)   # the second write of the transaction
             t0 = time.monotonic()
             res = await w.apply([ParamWrite("MPC_XY_VEL_MAX", before["MPC_XY_VEL_MAX"] - 3.0),
                                  ParamWrite("MPC_XY_VEL_P_ACC", before["MPC_XY_VEL_P_ACC"] + 0.5),
