@@ -512,29 +512,29 @@ class PowerEstimator:
         raw = getattr(sample, name, None)
         c = self._ch[name]
         if raw is None:
-            if c.seen and t - c.last_good_t > c.stale_timeout_s:
-                reasons.append(f"{name} stale")
-            return None
+            return self._missing(name, c, t, reasons)
         # fast path: a plain float in range (false for NaN, inf is out of range)
         val = raw if type(raw) is float and -limit <= raw <= limit else finite_scalar(raw, limit)
-        if val is None:
-            c.bad()
-            reasons.append(f"{name} bad")
-            return None
-        if c.observe(val, t) == STUCK:
-            reasons.append(f"{name} stuck")
-            return None
-        return val
+        return self._checked(name, c, val, t, reasons)
 
     def _tuple(self, name: str, sample: Sample, lo: float, hi: float, t: float,
                reasons: list[str]) -> tuple[float, ...] | None:
         raw = getattr(sample, name, None)
         c = self._ch[name]
         if raw is None or self._n == 0:
-            if c.seen and t - c.last_good_t > c.stale_timeout_s:
-                reasons.append(f"{name} stale")
-            return None
-        val = finite_tuple(raw, self._n, lo, hi)
+            return self._missing(name, c, t, reasons)
+        return self._checked(name, c, finite_tuple(raw, self._n, lo, hi), t, reasons)
+
+    @staticmethod
+    def _missing(name: str, c, t: float, reasons: list[str]) -> None:
+        """An input this sample does not carry: say so once it has gone stale."""
+        if c.seen and t - c.last_good_t > c.stale_timeout_s:
+            reasons.append(f"{name} stale")
+        return None
+
+    @staticmethod
+    def _checked(name: str, c, val, t: float, reasons: list[str]):
+        """``val`` (None = unusable) through the channel's bad / stuck tracking."""
         if val is None:
             c.bad()
             reasons.append(f"{name} bad")
