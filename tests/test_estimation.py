@@ -380,7 +380,7 @@ def test_rotor_filter_tracks_transients_better_than_raw_speed():
         assert rf.step(t, va, (w_meas,), 2.0) or t < 0.06
         if t < 2.0 or rf.w is None:
             continue
-        i_f, var_f = mm.electrical_current_a(va, rf.w, rf.p, rf.va_rate, 47.0, 0.0, duty_std=0.0, rel_std=0.0)
+        i_f, var_f = mm.electrical_current_a(va, rf.w, rf.p, 47.0, 0.0, duty_std=0.0, rel_std=0.0)
         i_r, _ = mm.current_a((d,), (w_meas,), 47.0, 0.0, duty_std=0.0, omega_std=2.0, rel_std=0.0)
         bus = p_true / m.esc_efficiency if p_true >= 0.0 else p_true * m.esc_efficiency
         err_f.append(i_f * 47.0 - bus)

@@ -154,8 +154,8 @@ class MotorLoadModel:
         return i_m, var
 
     def electrical_current_a(self, va: list[float], omega: list[float], omega_var: list[float],
-                             va_rate: list[float], voltage_v: float, voltage_var_v2: float, *,
-                             duty_std: float, rel_std: float) -> tuple[float, float]:
+                             voltage_v: float, voltage_var_v2: float, duty_std: float,
+                             rel_std: float) -> tuple[float, float]:
         """Motor bus current and variance from armature voltages and *filtered* rotor speeds.
 
         Per motor two estimates of P = v_a I_a (PWM form of Eq. 15), combined
@@ -172,20 +172,24 @@ class MotorLoadModel:
           at equilibrium, e.g. a fast rotor with a noisy bus voltage.
 
         ``va`` = duty x V_bus [V], ``omega`` the rotor speeds of
-        :class:`RotorSpeedFilter` [rad/s] with variances ``omega_var``,
-        ``va_rate`` dv_a/dt over the last interval [V/s].
+        :class:`RotorSpeedFilter` [rad/s] with variances ``omega_var`` [rad^2/s^2],
+        ``voltage_var_v2`` the bus-voltage variance [V^2], ``duty_std`` the
+        duty's one-sigma [-], ``rel_std`` the model's relative one-sigma [-].
         """
         r = self.r
         ke = self.ke
-        kt = self.kt
         eta = self.eta
-        j = self.j
+        c4 = 4.0 * self.c
+        c2 = 2.0 * self.c
+        kt_r = self.kt / r
+        ke_r = ke / r
         v = voltage_v
         d2v2 = duty_std * duty_std * v * v  # armature-voltage variance from the duty
         vv_rel = voltage_var_v2 / (v * v)
         p_tot = 0.0
         var_tot = 0.0
-        bb = self.b + kt * ke / r
+        bb = self.b + kt_r * ke
+        bb2 = bb * bb
         for i in range(self.n):
             a = va[i]
             w = omega[i]
@@ -193,17 +197,15 @@ class MotorLoadModel:
             ia = (a - ke * w) / r
             p_e = a * ia
             dp_da = ia + a / r
-            dp_dw = a * ke / r
+            dp_dw = a * ke_r
             var_e = dp_dw * dp_dw * omega_var[i] + dp_da * dp_da * var_a
-            # steady route for the same v_a
-            aa = abs(a)
-            cc = kt * aa / r
-            ws = 2.0 * cc / (bb + math.sqrt(bb * bb + 4.0 * self.c * cc))
-            if a < 0.0:
-                ws = -ws
+            # steady route for the same v_a (cancellation-free root of Eq. 8 + 12)
+            cc = kt_r * (a if a >= 0.0 else -a)
+            aws = 2.0 * cc / (bb + math.sqrt(bb2 + c4 * cc))  # |w_ss|
+            ws = aws if a >= 0.0 else -aws
             ia_s = (a - ke * ws) / r
             p_s = a * ia_s
-            dws = (kt / r) / (2.0 * self.c * abs(ws) + bb)  # dw_ss / dv_a
+            dws = kt_r / (c2 * aws + bb)  # dw_ss / dv_a
             dps = ia_s + a * (1.0 - ke * dws) / r
             # its error: the rotor's departure from equilibrium, as the filter sees it
             dp_unst = dp_dw * (w - ws)
@@ -259,7 +261,7 @@ class RotorSpeedFilter:
     """
 
     __slots__ = ("model", "n", "omega_var", "accel_psd", "path_frac", "gate", "reset_count",
-                 "h_max", "fast_ratio", "_lam0", "w", "p", "va", "va_rate", "t", "reject_run", "_kk", "n_rejected",
+                 "h_max", "fast_ratio", "_lam0", "w", "p", "va", "t", "reject_run", "_kk", "n_rejected",
                  "_consts")
 
     def __init__(self, model: MotorLoadModel, *, omega_std: float, accel_psd: float,
@@ -292,7 +294,6 @@ class RotorSpeedFilter:
         self.w: list[float] | None = None
         self.p: list[float] = [0.0] * self.n
         self.va: list[float] = [0.0] * self.n
-        self.va_rate: list[float] = [0.0] * self.n
         self.t = -math.inf
         self.reject_run = 0
 
@@ -325,18 +326,21 @@ class RotorSpeedFilter:
             self.w = list(omega)
             self.p = [self.omega_var] * self.n
             self.va = va
-            self.va_rate = [0.0] * self.n
             self.t = t_s
             return True
         ke, b, c, j, a0, c2, bu = self._consts  # bu = df/dv_a [rad/s^2 per V]
-        nsub = 1 if dt <= self.h_max else int(math.ceil(dt / self.h_max))
-        h = dt / nsub
         q0 = self.accel_psd * dt
         pf = self.path_frac * self._kk
         w_l, p_l, va0_l = self.w, self.p, self.va
         r = self.omega_var
         gate = self.gate
         rejected = False
+        exp = math.exp
+        if dt <= self.h_max:
+            nsub, h = 1, dt
+        else:
+            nsub = int(math.ceil(dt / self.h_max))
+            h = dt / nsub
         for i in range(self.n):
             w = w_l[i]
             p = p_l[i]
@@ -345,14 +349,15 @@ class RotorSpeedFilter:
             ud = dva / dt
             for k in range(nsub):
                 u = va0 + dva * (k / nsub)
-                lam = a0 + c2 * abs(w)  # -df/dw > 0
-                f = bu * (u - ke * w) - (b * w + c * w * abs(w)) / j
-                e = math.exp(-lam * h)
+                aw = w if w >= 0.0 else -w
+                lam = a0 + c2 * aw  # -df/dw > 0
+                f = bu * (u - ke * w) - (b * w + c * w * aw) / j
+                e = exp(-lam * h)
                 # exact for the linearized rotor driven by a v_a ramp (first-order hold)
                 w += f * (1.0 - e) / lam + bu * ud * (lam * h - 1.0 + e) / (lam * lam)
                 p *= e * e
-            lam = a0 + c2 * abs(w)
-            g = (1.0 - math.exp(-lam * dt)) / lam  # response to a held v_a error [rad/s per (rad/s^2)]
+            lam = a0 + c2 * (w if w >= 0.0 else -w)
+            g = (1.0 - exp(-lam * dt)) / lam  # response to a held v_a error [rad/s per (rad/s^2)]
             gp = pf * g * dva
             gv = bu * g
             p += q0 + gp * gp + gv * gv * va_var
@@ -360,14 +365,12 @@ class RotorSpeedFilter:
                 y = omega[i] - w
                 s = p + r
                 if y * y <= gate * s:
-                    k_ = p / s
-                    w += k_ * y
+                    w += p / s * y
                     p = p * r / s
                 else:
                     rejected = True
             w_l[i] = w
             p_l[i] = p
-        self.va_rate = [(a - b0) / dt for a, b0 in zip(va, va0_l)]
         self.va = va
         self.t = t_s
         if rejected:

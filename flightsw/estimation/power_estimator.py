@@ -76,8 +76,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict
-from filterpy.kalman import update as kf_update
+from filterpy.kalman import KalmanFilter
 
 from flightsw.estimation.channels import ABSENT, BAD, OK, STUCK, Channel, finite_scalar, finite_tuple
 from flightsw.estimation.motor_load import MotorLoadModel, RotorSpeedFilter
@@ -87,7 +86,6 @@ from flightsw.vehicle import Vehicle
 
 STATE_NAMES = ("ipv_a", "load_a", "ibat_bias_a", "motor_scale")
 IPV, LOAD, BIAS, SCALE = 0, 1, 2, 3
-_EYE4 = np.eye(4)
 # Measurement rows (H) and their nonzero columns, built once.
 _H_BAT, _NZ_BAT = (-1.0, 1.0, 1.0, 0.0), (IPV, LOAD, BIAS)
 _H_LOAD, _NZ_LOAD = (0.0, 1.0, 0.0, 0.0), (LOAD,)
@@ -131,7 +129,6 @@ class PowerEstimator:
         self._load_max = self._n * self._v_hi / m.resistance_ohm + vehicle.avionics_power_w / max(
             self._v_nom - self._v_span, 1.0)
         self._w_lim = 2.0 * m.max_speed_rad_s
-        self._b_load = np.array([0.0, 1.0, 0.0, 0.0])
         self._q = np.array([p.q_ipv_a2_s, p.q_load_a2_s, p.q_bias_a2_s, p.q_scale_1_s])
         self._q_held = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, 0.0])
         self._q_scale_only = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, p.q_scale_1_s])
@@ -140,10 +137,6 @@ class PowerEstimator:
         self._q_l = self._q.tolist()
         self._q_held_l = self._q_held.tolist()
         self._q_scale_only_l = self._q_scale_only.tolist()
-        # Q per second as matrices (P + Q dt in one numpy op)
-        self._qm = np.diag(self._q)
-        self._qm_held = np.diag(self._q_held)
-        self._qm_scale_only = np.diag(self._q_scale_only)
         self._r_bat = p.battery_current_std_a**2
         self._r_v = p.battery_voltage_std_v**2
         self._v_var_max = (0.5 * self._v_span) ** 2 + self._r_v  # voltage unknown: half the span
@@ -168,6 +161,17 @@ class PowerEstimator:
         self._c_esc = self._ch["esc_current_a"]
         self._c_v = self._ch["battery_voltage_v"]
         self._c_duty = self._ch["motor_duty"]
+        self._c_omega = self._ch["rotor_speed_rad_s"]
+        self._c_bat = self._ch["battery_current_a"]
+        self._c_g = self._ch["irradiance_w_m2"]
+        # Channel whose reject run a measurement row's gate counts (the motor
+        # model row: the duty channel).
+        self._gate_ch = {"battery_current_a": self._c_bat, "motor_model": self._c_duty,
+                         "esc_current_a": self._c_esc, "pv_current_a": self._c_pv,
+                         "irradiance_w_m2": self._c_g}
+        self._kf = KalmanFilter(dim_x=4, dim_z=1)
+        self._x_buf = np.zeros(4)
+        self._P_buf = np.zeros((4, 4))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -176,7 +180,7 @@ class PowerEstimator:
         # State and covariance as Python lists between samples (numpy arrays
         # only around filterpy's update: 4x4 numpy ops cost more than the maths).
         self._x: list[float] | None = None
-        self._P: list[list[float]] | None = None
+        self._P: list[float] | None = None  # flat, row-major 4x4
         self._t: float | None = None
         self._v = self._v_nom
         self._v_var = (0.5 * self._v_span) ** 2
@@ -203,7 +207,7 @@ class PowerEstimator:
         # the first motor-model value re-centres it (see update).
         self._load_from_model = p.prior_load_a is None
         self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
-                           p.prior_bias_std_a**2, p.prior_scale_std**2]).tolist()
+                           p.prior_bias_std_a**2, p.prior_scale_std**2]).ravel().tolist()
 
     @property
     def stats(self) -> dict[str, int]:
@@ -220,34 +224,37 @@ class PowerEstimator:
     def update(self, sample: Sample) -> Estimate:
         """Fuse one sample; return the estimate at ``sample.t_s``."""
         t = getattr(sample, "t_s", None)
-        if finite_scalar(t, 1.0e12) is None:
-            self._counts["bad_time"] += 1
-            return self._stale_estimate("invalid timestamp dropped")
-        t = float(t)  # type: ignore[arg-type]
-        if self._t is not None:
-            if t == self._t:
+        if not (type(t) is float and -1.0e12 <= t <= 1.0e12):  # fast path; NaN fails it
+            t = finite_scalar(t, 1.0e12)
+            if t is None:
+                self._counts["bad_time"] += 1
+                return self._stale_estimate("invalid timestamp dropped")
+        t_prev = self._t
+        if t_prev is not None:
+            if t == t_prev:
                 self._counts["duplicate"] += 1
                 return self._stale_estimate("duplicate timestamp dropped")
-            if t < self._t:
+            if t < t_prev:
                 self._counts["out_of_order"] += 1
                 return self._stale_estimate("out-of-order timestamp dropped")
-            dt = t - self._t
+            dt = t - t_prev
         else:
             dt = 0.0
         self._t = t
         self._counts["samples"] += 1
         p = self.params
-        ch = self._ch
         reasons: list[str] = []
         used: list[str] = []
 
         # --- bus voltage (an input to every model, not a state)
-        v_raw = finite_scalar(getattr(sample, "battery_voltage_v", None), p.max_voltage_v)
+        c_v = self._c_v
+        v_in = getattr(sample, "battery_voltage_v", None)
+        v_raw = v_in if type(v_in) is float and 0.5 < v_in <= p.max_voltage_v else finite_scalar(
+            v_in, p.max_voltage_v)
         if v_raw is not None and v_raw <= 0.5:
             v_raw = None
-            ch["battery_voltage_v"].bad()
-        st = ch["battery_voltage_v"].observe(v_raw, t) if v_raw is not None else self._absent_or_bad(
-            "battery_voltage_v", getattr(sample, "battery_voltage_v", None))
+            c_v.bad()
+        st = c_v.observe(v_raw, t) if v_raw is not None else (ABSENT if v_in is None else c_v.bad())
         if st == OK:
             self._v = v_raw  # type: ignore[assignment]
             self._v_var = self._r_v
@@ -257,17 +264,16 @@ class PowerEstimator:
             self._v_var = min(self._v_var + p.voltage_drift_v2_s * dt, self._v_var_max)
             if st != ABSENT:
                 reasons.append(f"battery_voltage_v {_STATUS_WORD[st]}")
-            elif ch["battery_voltage_v"].stale(t) or not ch["battery_voltage_v"].seen:
-                reasons.append("battery_voltage_v stale" if ch["battery_voltage_v"].seen else "no battery_voltage_v")
+            elif c_v.stale(t) or not c_v.seen:
+                reasons.append("battery_voltage_v stale" if c_v.seen else "no battery_voltage_v")
         v = self._v
 
         if self._x is None:
             self._init_state(v)
         xl = list(self._x)  # type: ignore[arg-type]
-        Pl = [list(r) for r in self._P]  # type: ignore[union-attr]
+        Pl = list(self._P)  # type: ignore[arg-type]  # flat, row-major 4x4
 
-        # --- predict (random walk, exact for any dt).  filterpy's predict with
-        # F = I is x' = x, P' = P + Q dt: one precomputed diagonal add.
+        # --- predict (random walk, exact for any dt): P' = P + Q dt on the diagonal.
         c_pv = self._c_pv
         c_esc = self._c_esc
         pv_fresh = c_pv.seen and not c_pv.stuck and not t - c_pv.last_good_t > c_pv.stale_timeout_s
@@ -280,29 +286,32 @@ class PowerEstimator:
             if dt > p.max_dt_s:
                 self._counts["gap"] += 1
                 reasons.append(f"time gap {dt:.1f} s")
-            q = self._q_l if est_bias else (self._q_scale_only_l if est_scale else self._q_held_l)
+            q0, q1, q2, q3 = self._q_l if est_bias else (self._q_scale_only_l if est_scale else self._q_held_l)
+            Pl[0] += q0 * dt
+            Pl[5] += q1 * dt
+            Pl[10] += q2 * dt
+            Pl[15] += q3 * dt
             cap = self._var_cap_l
-            capped = False
-            for i in range(4):
-                Pl[i][i] += q[i] * dt
-                capped = capped or Pl[i][i] > cap[i]
-            if capped:
-                Pl = _cap_variance(np.array(Pl), self._var_cap).tolist()
+            if Pl[0] > cap[0] or Pl[5] > cap[1] or Pl[10] > cap[2] or Pl[15] > cap[3]:
+                Pl = _cap_variance(np.array(Pl).reshape(4, 4), self._var_cap).ravel().tolist()
 
-        # --- build measurement rows: (name, z, h, r, nonzero indices of h)
+        # --- measurement rows: (name, z, h, r, nonzero indices of h)
         rows: list[tuple] = []
         i_av = self._avionics_w / v
         var_av = (p.avionics_power_std_w / v) ** 2 + (i_av / v) ** 2 * self._v_var
 
-        ib = self._scalar("battery_current_a", sample, p.max_current_a, t, reasons)
+        ib = self._scalar(self._c_bat, sample, p.max_current_a, t, reasons)
         if ib is not None:
             rows.append(("battery_current_a", ib, _H_BAT, self._r_bat, _NZ_BAT))
 
-        duty = self._tuple("motor_duty", sample, -1.0 - 1e-6, 1.0 + 1e-6, t, reasons)
-        omega = self._tuple("rotor_speed_rad_s", sample, -self._w_lim, self._w_lim, t, reasons)
-        if duty is not None and (max(duty) > 1.0 or min(duty) < -1.0):
-            duty = tuple(min(max(d_, -1.0), 1.0) for d_ in duty)
-        c_v = self._c_v
+        duty = self._tuple(self._c_duty, sample, -1.0 - 1e-6, 1.0 + 1e-6, t, reasons)
+        omega = self._tuple(self._c_omega, sample, -self._w_lim, self._w_lim, t, reasons)
+        if duty is not None:
+            dmax = max(duty)
+            dmin = min(duty)
+            if dmax > 1.0 or dmin < -1.0:
+                duty = tuple(min(max(d_, -1.0), 1.0) for d_ in duty)
+                dmax, dmin = min(dmax, 1.0), max(dmin, -1.0)
         v_ok = st == OK or c_v.seen and not t - c_v.last_good_t > c_v.stale_timeout_s
         mres = None
         rf = self._rotor
@@ -311,35 +320,36 @@ class PowerEstimator:
             # (Eq. 8 + 12) driven by the commanded armature voltage, then Eq. (12)
             # + (15) at the filtered speed: exact through transients.
             va = [d_ * v for d_ in duty]
-            dmax = max(duty)
-            dmin = min(duty)
             dm2 = dmax * dmax if dmax > -dmin else dmin * dmin
             if rf.step(t, va, omega, p.stale_timeout_s, self._duty_var * v * v + self._v_var * dm2):
-                mres = self._motor.electrical_current_a(
-                    va, rf.w, rf.p, rf.va_rate, v, self._v_var, duty_std=p.duty_std,  # type: ignore[arg-type]
-                    rel_std=p.motor_model_rel_std)
+                mres = self._motor.electrical_current_a(va, rf.w, rf.p, v, self._v_var,  # type: ignore[arg-type]
+                                                        p.duty_std, p.motor_model_rel_std)
         elif rf.w is not None:
             rf.reset()
-        rate = None
-        rate_std = 0.0
         if omega is not None:
+            rate = None
+            rate_std = 0.0
             if mres is None and self._omega_prev is not None and 0.0 < t - self._omega_prev_t <= p.stale_timeout_s:
                 h = 1.0 / (t - self._omega_prev_t)
                 rate = tuple((a - b) * h for a, b in zip(omega, self._omega_prev))
                 rate_std = 1.4142135623730951 * p.rotor_speed_std_rad_s * h
             self._omega_prev = omega
             self._omega_prev_t = t
-        if mres is None and (omega is not None or (duty is not None and v_ok)):
-            # Fallbacks: rotor speed without duty (torque route, differenced
-            # acceleration) or duty without rotor speed (steady route).
-            mres = self._motor.current_a(duty if v_ok else None, omega, v, self._v_var,
-                                         duty_std=p.duty_std, omega_std=p.rotor_speed_std_rad_s,
-                                         rel_std=p.motor_model_rel_std, omega_rate=rate,
-                                         omega_rate_std=rate_std)
+            if mres is None:
+                # Fallback: rotor speed without a usable duty (torque route,
+                # differenced acceleration), with the duty when there is one.
+                mres = self._motor.current_a(duty if v_ok else None, omega, v, self._v_var,
+                                             duty_std=p.duty_std, omega_std=p.rotor_speed_std_rad_s,
+                                             rel_std=p.motor_model_rel_std, omega_rate=rate,
+                                             omega_rate_std=rate_std)
+        elif mres is None and duty is not None and v_ok:
+            # Fallback: duty without rotor speed (steady route).
+            mres = self._motor.current_a(duty, None, v, self._v_var, duty_std=p.duty_std,
+                                         omega_std=p.rotor_speed_std_rad_s, rel_std=p.motor_model_rel_std)
         if mres is not None:
             i_m, var_m = mres
             s_ = xl[SCALE]
-            # Input-driven prediction of the load (B u term of filterpy's predict):
+            # Input-driven prediction of the load (B u term of the predict):
             # the load moves with the modelled motor current, so rotor transients
             # are predicted rather than gated away as outliers.
             if self._load_from_model:
@@ -351,7 +361,7 @@ class PowerEstimator:
             elif self._i_m_prev is not None and dt > 0.0:
                 du = i_m - self._i_m_prev
                 xl[LOAD] += s_ * du
-                Pl[LOAD][LOAD] += (p.motor_model_rel_std * du) ** 2 + var_m
+                Pl[5] += (p.motor_model_rel_std * du) ** 2 + var_m
             self._i_m_prev = i_m
             rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m), s_ * s_ * var_m + var_av, _NZ_MOTOR))
         else:
@@ -359,45 +369,47 @@ class PowerEstimator:
             if self._n > 0 and self._counts["samples"] > 1:
                 reasons.append("no motor load input")
 
-        esc = self._tuple("esc_current_a", sample, -p.max_current_a, p.max_current_a, t, reasons)
+        esc = self._tuple(c_esc, sample, -p.max_current_a, p.max_current_a, t, reasons)
         if esc is not None:
             rows.append(("esc_current_a", sum(esc) + i_av, _H_LOAD, self._r_esc + var_av, _NZ_LOAD))
 
-        ipv_m = self._scalar("pv_current_a", sample, p.max_current_a, t, reasons)
+        ipv_m = self._scalar(c_pv, sample, p.max_current_a, t, reasons)
         if ipv_m is not None:
             rows.append(("pv_current_a", ipv_m, _H_IPV, self._r_pv, _NZ_IPV))
 
-        g = self._scalar("irradiance_w_m2", sample, 5000.0, t, reasons)
-        if g is not None and g >= 0.0:
-            i_g = self._eta_area * g / v
-            rows.append(("irradiance_w_m2", i_g, _H_IPV,
-                         (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2, _NZ_IPV))
+        c_g = self._c_g
+        if getattr(sample, "irradiance_w_m2", None) is not None or c_g.seen:
+            g = self._scalar(c_g, sample, 5000.0, t, reasons)
+            if g is not None and g >= 0.0:
+                i_g = self._eta_area * g / v
+                rows.append(("irradiance_w_m2", i_g, _H_IPV,
+                             (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2, _NZ_IPV))
 
         # --- gate each scalar innovation (plain floats: numpy is slower at 4x4),
         # then one filterpy update with the accepted rows.
         self.last_nis, self.last_nis_dof = 0.0, 0
+        updated = False
         if rows:
             acc = []
             ys = []
+            gate = p.gate_chi2
             for row in rows:
                 name, zk, h, rk, nzi = row
                 # H P H' and z - H x in closed form for the row's few nonzeros
                 # (hot path: a generic double loop costs more than the maths).
                 if nzi is _NZ_BAT:
-                    P0, P1, P2 = Pl[0], Pl[1], Pl[2]
                     yk = zk + xl[0] - xl[1] - xl[2]
-                    hph = P0[0] + P1[1] + P2[2] + 2.0 * (P1[2] - P0[1] - P0[2])
+                    hph = Pl[0] + Pl[5] + Pl[10] + 2.0 * (Pl[6] - Pl[1] - Pl[2])
                 elif nzi is _NZ_MOTOR:
                     h3 = h[3]
-                    P1 = Pl[1]
                     yk = zk - xl[1] - h3 * xl[3]
-                    hph = P1[1] + h3 * (2.0 * P1[3] + h3 * Pl[3][3])
+                    hph = Pl[5] + h3 * (2.0 * Pl[7] + h3 * Pl[15])
                 else:
                     i = nzi[0]
                     yk = zk - xl[i]
-                    hph = Pl[i][i]
-                c = self._c_duty if name == "motor_model" else ch[name]
-                if yk * yk <= p.gate_chi2 * (hph + rk):
+                    hph = Pl[5 * i]
+                c = self._gate_ch[name]
+                if yk * yk <= gate * (hph + rk):
                     c.reject_run = 0
                     acc.append(row)
                     ys.append(yk)
@@ -407,9 +419,9 @@ class PowerEstimator:
                     # Persistent "outlier" = a real step: open the covariance along
                     # this measurement's direction so that S matches y^2, accept it.
                     alpha = max(0.0, (yk * yk - rk) / hph - 1.0)
-                    P = np.array(Pl)
+                    P = np.array(Pl).reshape(4, 4)
                     ph = P @ np.asarray(h)
-                    Pl = (P + (alpha / hph) * np.outer(ph, ph)).tolist()
+                    Pl = (P + (alpha / hph) * np.outer(ph, ph)).ravel().tolist()
                     c.reject_run = 0
                     acc.append(row)
                     ys.append(yk)
@@ -419,46 +431,58 @@ class PowerEstimator:
                     reasons.append(f"outlier rejected: {name}")
             if acc:
                 nacc = len(acc)
-                # H from a cached template of this row set (only the motor row's
-                # -I_m entry changes), R diagonal filled in place: both cost
-                # less than building them from lists every sample.
-                key = tuple([r[0] for r in acc])
+                # H, and the inputs-used list, from a template cached per row set
+                # (only the motor row's -I_m entry changes); R diagonal filled in
+                # place: both cost less than building them from lists every sample.
+                mflags = (omega is not None) + 2 * (duty is not None and v_ok)
+                key = (mflags,) + tuple([r[0] for r in acc])
                 hk = self._h_cache.get(key)
                 if hk is None:
-                    if len(self._h_cache) > 64:  # bounded: at most 2^5 row sets exist
+                    if len(self._h_cache) > 256:  # bounded: at most 4 x 2^5 row sets exist
                         self._h_cache.clear()
-                    hk = self._h_cache[key] = (np.array([r[2] for r in acc]),
-                                               key.index("motor_model") if "motor_model" in key else -1)
-                H, k_m = hk
-                H = H.copy()
+                    names_used = []
+                    for nm in key[1:]:
+                        if nm == "motor_model":
+                            names_used += ["rotor_speed_rad_s"] * (mflags & 1) + ["motor_duty"] * (mflags >> 1)
+                        else:
+                            names_used.append(nm)
+                    hk = self._h_cache[key] = (np.array([r[2] for r in acc]), key.index("motor_model") - 1
+                                               if "motor_model" in key else -1, names_used,
+                                               np.zeros((nacc, nacc)))
+                H, k_m, names_used, R = hk
                 if k_m >= 0:
-                    H[k_m, SCALE] = acc[k_m][2][SCALE]
-                R = np.zeros((nacc, nacc))
-                R.flat[:: nacc + 1] = [r[3] for r in acc]
-                x_new, P_new = kf_update(np.array(xl), np.array(Pl), [r[1] for r in acc], R, H)
-                xo = x_new.tolist()
+                    H[k_m, SCALE] = acc[k_m][2][SCALE]  # the template is ours: set in place
+                R.ravel()[:: nacc + 1] = [r[3] for r in acc]  # off-diagonal stays 0
+                kf = self._kf
+                # filterpy reads x and P and assigns new arrays: reusable buffers.
+                xb, Pb = self._x_buf, self._P_buf
+                xb[:] = xl
+                Pb.ravel()[:] = Pl
+                kf.x, kf.P = xb, Pb
+                kf.update(np.array([r[1] for r in acc]), R, H)
+                xo = kf.x.tolist()
                 xn = list(xo)
-                Pn = P_new.tolist()
+                Pn = kf.P.ravel().tolist()
                 if not (est_bias and est_scale):
                     # Schmidt consider update: the optimal update with the
                     # consider states' mean and variance block put back
                     # (cross-covariances keep the optimal update's values).
                     if not est_bias:
                         xn[BIAS] = xl[BIAS]
-                        Pn[BIAS][BIAS] = Pl[BIAS][BIAS]
+                        Pn[10] = Pl[10]
                     if not est_scale:
                         xn[SCALE] = xl[SCALE]
-                        Pn[SCALE][SCALE] = Pl[SCALE][SCALE]
+                        Pn[15] = Pl[15]
                         if not est_bias:
-                            Pn[BIAS][SCALE] = Pl[BIAS][SCALE]
-                            Pn[SCALE][BIAS] = Pl[SCALE][BIAS]
-                if math.isfinite(sum(xn) + sum(map(sum, Pn))):
+                            Pn[11] = Pl[11]
+                            Pn[14] = Pl[14]
+                if math.isfinite(sum(xn) + sum(Pn)):
                     # NIS = y' S^-1 y without a second solve: the optimal update's
                     # posterior residual is z - H x+ = R S^-1 y (R diagonal).
                     # (x+ before the consider reset: that is the optimal one.)
                     nis = 0.0
                     for k in range(nacc):
-                        name, zk, h, rk, nzi = acc[k]
+                        _, zk, h, rk, nzi = acc[k]
                         res = zk
                         for i in nzi:
                             res -= h[i] * xo[i]
@@ -466,26 +490,19 @@ class PowerEstimator:
                     self.last_nis = nis
                     self.last_nis_dof = nacc
                     xl, Pl = xn, Pn
-                    for r in acc:
-                        nm = r[0]
-                        if nm == "motor_model":
-                            if omega is not None:
-                                used.append("rotor_speed_rad_s")
-                            if duty is not None and v_ok:
-                                used.append("motor_duty")
-                        else:
-                            used.append(nm)
+                    used += names_used
+                    updated = True
                 else:
                     self._counts["numeric_reset"] += 1
                     reasons.append("numerical failure: update skipped")
 
         # --- keep the state physical (projection of the mean onto the limits).
         # filterpy's Joseph-form update keeps P symmetric to rounding.
-        if not math.isfinite(sum(xl) + sum(map(sum, Pl))):
+        if not updated and not math.isfinite(sum(xl) + sum(Pl)):
             self._counts["numeric_reset"] += 1
             reasons.append("numerical failure: reset to prior")
             self._init_state(v)
-            xl, Pl = list(self._x), [list(r) for r in self._P]  # type: ignore[arg-type, union-attr]
+            xl, Pl = list(self._x), list(self._P)  # type: ignore[arg-type]
         c0 = xl[IPV]
         c0 = 0.0 if c0 < 0.0 else (self._ipv_max if c0 > self._ipv_max else c0)
         c1 = xl[LOAD]  # < 0: regeneration
@@ -496,51 +513,46 @@ class PowerEstimator:
         xl[IPV], xl[LOAD], xl[SCALE] = c0, c1, c3
         self._x, self._P = xl, Pl
         self._load_from_model = False  # only the first sample's model value re-centres
-        if not (ch["battery_current_a"].seen or c_pv.seen or ch["irradiance_w_m2"].seen):
+        if not (self._c_bat.seen or c_pv.seen or c_g.seen):
             reasons.append("no I_PV information yet (prior only)")
         est = self._make_estimate(t, tuple(used), reasons, xl, Pl)
         self._last = est
         return est
 
     # -------------------------------------------------------------- helpers
-    def _absent_or_bad(self, name: str, raw: object) -> int:
+    def _scalar(self, c: Channel, sample: Sample, limit: float, t: float, reasons: list[str]) -> float | None:
+        """The sample's value of input ``c`` as a checked float, or None (reason noted)."""
+        raw = getattr(sample, c.name, None)
         if raw is None:
-            return ABSENT
-        return self._ch[name].bad()
-
-    def _scalar(self, name: str, sample: Sample, limit: float, t: float, reasons: list[str]) -> float | None:
-        raw = getattr(sample, name, None)
-        c = self._ch[name]
-        if raw is None:
-            return self._missing(name, c, t, reasons)
+            return self._missing(c, t, reasons)
         # fast path: a plain float in range (false for NaN, inf is out of range)
         val = raw if type(raw) is float and -limit <= raw <= limit else finite_scalar(raw, limit)
-        return self._checked(name, c, val, t, reasons)
+        return self._checked(c, val, t, reasons)
 
-    def _tuple(self, name: str, sample: Sample, lo: float, hi: float, t: float,
+    def _tuple(self, c: Channel, sample: Sample, lo: float, hi: float, t: float,
                reasons: list[str]) -> tuple[float, ...] | None:
-        raw = getattr(sample, name, None)
-        c = self._ch[name]
+        """The sample's per-motor tuple of input ``c``, checked, or None (reason noted)."""
+        raw = getattr(sample, c.name, None)
         if raw is None or self._n == 0:
-            return self._missing(name, c, t, reasons)
-        return self._checked(name, c, finite_tuple(raw, self._n, lo, hi), t, reasons)
+            return self._missing(c, t, reasons)
+        return self._checked(c, finite_tuple(raw, self._n, lo, hi), t, reasons)
 
     @staticmethod
-    def _missing(name: str, c, t: float, reasons: list[str]) -> None:
+    def _missing(c: Channel, t: float, reasons: list[str]) -> None:
         """An input this sample does not carry: say so once it has gone stale."""
         if c.seen and t - c.last_good_t > c.stale_timeout_s:
-            reasons.append(f"{name} stale")
+            reasons.append(f"{c.name} stale")
         return None
 
     @staticmethod
-    def _checked(name: str, c, val, t: float, reasons: list[str]):
+    def _checked(c: Channel, val, t: float, reasons: list[str]):
         """``val`` (None = unusable) through the channel's bad / stuck tracking."""
         if val is None:
             c.bad()
-            reasons.append(f"{name} bad")
+            reasons.append(f"{c.name} bad")
             return None
         if c.observe(val, t) == STUCK:
-            reasons.append(f"{name} stuck")
+            reasons.append(f"{c.name} stuck")
             return None
         return val
 
@@ -554,7 +566,7 @@ class PowerEstimator:
         return self._make_estimate(0.0 if self._t is None else self._t, (), [why])
 
     def _make_estimate(self, t: float, used: tuple[str, ...], reasons: list[str],
-                       xl: list[float] | None = None, Pl: list[list[float]] | None = None) -> Estimate:
+                       xl: list[float] | None = None, Pl: list[float] | None = None) -> Estimate:
         # Hot path (every sample): conditional expressions instead of min/max
         # calls, one Estimate construction.
         p = self.params
@@ -563,14 +575,13 @@ class PowerEstimator:
             xl, Pl = self._x, self._P
         ipv = xl[IPV]
         load = xl[LOAD]
-        P0 = Pl[IPV]
-        var_i = P0[IPV]
-        var_l = Pl[LOAD][LOAD]
+        var_i = Pl[0]
+        var_l = Pl[5]
         if var_i < 0.0:
             var_i = 0.0
         if var_l < 0.0:
             var_l = 0.0
-        cov_il = P0[LOAD]
+        cov_il = Pl[1]
         v = self._v
         vv = self._v_var
         sd_i = math.sqrt(var_i)
@@ -615,7 +626,7 @@ class PowerEstimator:
             reason = ""
         return Estimate(
             t, ipv, sd_i, pg, sd_pg, pc, sd_pc, pnon, sd_pn, v, ipv_b, pg_b, pc_b, used, bool(reason),
-            reason, (tuple(P0), tuple(Pl[1]), tuple(Pl[2]), tuple(Pl[3])), STATE_NAMES,
+            reason, (tuple(Pl[0:4]), tuple(Pl[4:8]), tuple(Pl[8:12]), tuple(Pl[12:16])), STATE_NAMES,
         )
 
 
