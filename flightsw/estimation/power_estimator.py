@@ -77,6 +77,7 @@ import math
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from scipy.linalg import lapack as _lapack
 
 from flightsw.estimation.channels import ABSENT, BAD, OK, STUCK, Channel, finite_scalar, finite_tuple
 from flightsw.estimation.motor_load import MotorLoadModel, RotorSpeedFilter
@@ -170,6 +171,7 @@ class PowerEstimator:
                          "esc_current_a": self._c_esc, "pv_current_a": self._c_pv,
                          "irradiance_w_m2": self._c_g}
         self._kf = KalmanFilter(dim_x=4, dim_z=1)
+        self._kf.inv = spd_inverse  # S = H P H' + R is SPD (R > 0): Cholesky, not LU
         self._x_buf = np.zeros(4)
         self._P_buf = np.zeros((4, 4))
         self.reset()
@@ -624,10 +626,32 @@ class PowerEstimator:
             reason = "; ".join(dict.fromkeys(reasons)) if len(reasons) > 1 else reasons[0]
         else:
             reason = ""
+        Pt = tuple(Pl)  # slices of a tuple are tuples: the 4x4 rows without copies of lists
         return Estimate(
             t, ipv, sd_i, pg, sd_pg, pc, sd_pc, pnon, sd_pn, v, ipv_b, pg_b, pc_b, used, bool(reason),
-            reason, (tuple(Pl[0:4]), tuple(Pl[4:8]), tuple(Pl[8:12]), tuple(Pl[12:16])), STATE_NAMES,
+            reason, (Pt[0:4], Pt[4:8], Pt[8:12], Pt[12:16]), STATE_NAMES,
         )
+
+
+_EYES = tuple(np.eye(k) for k in range(8))
+
+
+def spd_inverse(S: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive definite matrix via Cholesky (LAPACK potrf / potrs).
+
+    The innovation covariance S = H P H' + R of the update is SPD because R
+    is positive definite; the Cholesky route is about twice as fast as
+    ``numpy.linalg.inv`` at this size (filterpy's ``KalmanFilter.inv`` hook).
+    A matrix that is not numerically SPD falls back to ``numpy.linalg.inv``.
+    """
+    n = S.shape[0]
+    if n < len(_EYES):
+        c, info = _lapack.dpotrf(S, lower=False, clean=False)
+        if info == 0:
+            x, info = _lapack.dpotrs(c, _EYES[n], lower=False)
+            if info == 0:
+                return x
+    return np.linalg.inv(S)
 
 
 def _cap_variance(P: np.ndarray, cap: np.ndarray) -> np.ndarray:
