@@ -91,15 +91,13 @@ def finite_scalar(x: object, limit: float) -> float | None:
 def finite_tuple(x: object, n: int, lo: float, hi: float) -> tuple[float, ...] | None:
     """``x`` as a tuple of ``n`` floats each within [lo, hi], else None."""
     if type(x) is tuple and len(x) == n:
-        # Fast path for the usual tuple of floats: NaN is the one value
-        # unequal to itself; the (finite) range check then rejects inf.
+        # Fast path for the usual tuple of in-range floats (the finite range
+        # check is false for NaN and inf); anything else takes the general path.
         for v in x:
-            if type(v) is not float or v != v:
+            if type(v) is not float or not lo <= v <= hi:
                 break
         else:
-            if n == 0 or (lo <= min(x) and max(x) <= hi):
-                return x
-            return None
+            return x
     if not isinstance(x, (tuple, list, np.ndarray)):
         return None
     if isinstance(x, np.ndarray) and x.ndim != 1:

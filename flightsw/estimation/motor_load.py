@@ -281,11 +281,11 @@ class RotorSpeedFilter:
         self._lam0 = (model.kt * model.ke / model.r + model.b) / model.j if model.j > 0 else math.inf
         self.fast_ratio = fast_ratio
         self.n_rejected = 0
-        # per-step constants: K_e, b_p, c, J, (K_t K_e / R_a + b_p) / J, 2 c / J, K_t / (R_a J)
+        # per-step constants: (K_t K_e / R_a + b_p) / J, 2 c / J, K_t / (R_a J)
         m = model
         if m.j > 0:
             kt_r = m.kt / m.r
-            self._consts = (m.ke, m.b, m.c, m.j, (kt_r * m.ke + m.b) / m.j, 2.0 * m.c / m.j, kt_r / m.j)
+            self._consts = ((kt_r * m.ke + m.b) / m.j, 2.0 * m.c / m.j, kt_r / m.j)
         else:
             self._consts = None
         self.reset()
@@ -328,7 +328,8 @@ class RotorSpeedFilter:
             self.va = va
             self.t = t_s
             return True
-        ke, b, c, j, a0, c2, bu = self._consts  # bu = df/dv_a [rad/s^2 per V]
+        a0, c2, bu = self._consts  # bu = df/dv_a [rad/s^2 per V]
+        ch = 0.5 * c2  # c / J
         q0 = self.accel_psd * dt
         pf = self.path_frac * self._kk
         w_l, p_l, va0_l = self.w, self.p, self.va
@@ -349,12 +350,14 @@ class RotorSpeedFilter:
             ud = dva / dt
             for k in range(nsub):
                 u = va0 + dva * (k / nsub)
-                aw = w if w >= 0.0 else -w
-                lam = a0 + c2 * aw  # -df/dw > 0
-                f = bu * (u - ke * w) - (b * w + c * w * aw) / j
+                # f = dw/dt = bu (u - K_e w) - (b_p w + c w|w|) / J = bu u - (a0 + c|w|/J) w
+                cw = ch * (w if w >= 0.0 else -w)
+                lam = a0 + cw + cw  # -df/dw > 0
+                f = bu * u - (a0 + cw) * w
                 e = exp(-lam * h)
+                il = 1.0 / lam
                 # exact for the linearized rotor driven by a v_a ramp (first-order hold)
-                w += f * (1.0 - e) / lam + bu * ud * (lam * h - 1.0 + e) / (lam * lam)
+                w += il * (f * (1.0 - e) + bu * ud * (lam * h - 1.0 + e) * il)
                 p *= e * e
             lam = a0 + c2 * (w if w >= 0.0 else -w)
             g = (1.0 - exp(-lam * dt)) / lam  # response to a held v_a error [rad/s per (rad/s^2)]

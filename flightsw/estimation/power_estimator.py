@@ -142,7 +142,7 @@ class PowerEstimator:
         self._r_v = p.battery_voltage_std_v**2
         self._v_var_max = (0.5 * self._v_span) ** 2 + self._r_v  # voltage unknown: half the span
         self._rotor_on = self._rotor.enabled
-        self._h_cache: dict[tuple[str, ...], tuple[np.ndarray, int]] = {}
+        self._h_cache: dict[int, tuple] = {}
         self._r_pv = p.pv_current_std_a**2
         self._r_esc = self._n * p.esc_current_std_a**2
         self._duty_var = p.duty_std**2
@@ -165,15 +165,11 @@ class PowerEstimator:
         self._c_omega = self._ch["rotor_speed_rad_s"]
         self._c_bat = self._ch["battery_current_a"]
         self._c_g = self._ch["irradiance_w_m2"]
-        # Channel whose reject run a measurement row's gate counts (the motor
-        # model row: the duty channel).
-        self._gate_ch = {"battery_current_a": self._c_bat, "motor_model": self._c_duty,
-                         "esc_current_a": self._c_esc, "pv_current_a": self._c_pv,
-                         "irradiance_w_m2": self._c_g}
         self._kf = KalmanFilter(dim_x=4, dim_z=1)
         self._kf.inv = spd_inverse  # S = H P H' + R is SPD (R > 0): Cholesky, not LU
         self._x_buf = np.zeros(4)
         self._P_buf = np.zeros((4, 4))
+        self._P_buf_flat = self._P_buf.ravel()  # a view
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -192,7 +188,8 @@ class PowerEstimator:
         self._omega_prev_t = -math.inf
         self._rotor.reset()
         self._last: Estimate | None = None
-        self.last_nis = 0.0
+        self._nis_src: tuple | None = None
+        self._nis = 0.0
         self.last_nis_dof = 0
         self._counts = {"samples": 0, "duplicate": 0, "out_of_order": 0, "bad_time": 0,
                         "numeric_reset": 0, "gap": 0}
@@ -210,6 +207,28 @@ class PowerEstimator:
         self._load_from_model = p.prior_load_a is None
         self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
                            p.prior_bias_std_a**2, p.prior_scale_std**2]).ravel().tolist()
+
+    @property
+    def last_nis(self) -> float:
+        """Normalized innovation squared y' S^-1 y of the last update (0 if none) [-].
+
+        Computed on demand (a diagnostic: the estimate does not need it)
+        without a second solve: the optimal update's posterior residual is
+        z - H x+ = R S^-1 y with R diagonal, so NIS = sum_k y_k (z - H x+)_k / R_kk.
+        """
+        src = self._nis_src
+        if src is not None:
+            acc, ys, xo = src
+            nis = 0.0
+            for k in range(len(acc)):
+                row = acc[k]
+                zk, h, rk, nzi = row[1], row[2], row[3], row[4]
+                res = zk
+                for i in nzi:
+                    res -= h[i] * xo[i]
+                nis += ys[k] * res / rk
+            self._nis, self._nis_src = nis, None
+        return self._nis
 
     @property
     def stats(self) -> dict[str, int]:
@@ -297,14 +316,15 @@ class PowerEstimator:
             if Pl[0] > cap[0] or Pl[5] > cap[1] or Pl[10] > cap[2] or Pl[15] > cap[3]:
                 Pl = _cap_variance(np.array(Pl).reshape(4, 4), self._var_cap).ravel().tolist()
 
-        # --- measurement rows: (name, z, h, r, nonzero indices of h)
+        # --- measurement rows: (name, z, h, r, nonzero indices of h, channel whose
+        # gate this row counts, bit of the row in the row-set key)
         rows: list[tuple] = []
         i_av = self._avionics_w / v
         var_av = (p.avionics_power_std_w / v) ** 2 + (i_av / v) ** 2 * self._v_var
 
         ib = self._scalar(self._c_bat, sample, p.max_current_a, t, reasons)
         if ib is not None:
-            rows.append(("battery_current_a", ib, _H_BAT, self._r_bat, _NZ_BAT))
+            rows.append(("battery_current_a", ib, _H_BAT, self._r_bat, _NZ_BAT, self._c_bat, 1))
 
         duty = self._tuple(self._c_duty, sample, -1.0 - 1e-6, 1.0 + 1e-6, t, reasons)
         omega = self._tuple(self._c_omega, sample, -self._w_lim, self._w_lim, t, reasons)
@@ -365,7 +385,8 @@ class PowerEstimator:
                 xl[LOAD] += s_ * du
                 Pl[5] += (p.motor_model_rel_std * du) ** 2 + var_m
             self._i_m_prev = i_m
-            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m), s_ * s_ * var_m + var_av, _NZ_MOTOR))
+            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m), s_ * s_ * var_m + var_av, _NZ_MOTOR,
+                         self._c_duty, 2))
         else:
             self._i_m_prev = None
             if self._n > 0 and self._counts["samples"] > 1:
@@ -373,11 +394,11 @@ class PowerEstimator:
 
         esc = self._tuple(c_esc, sample, -p.max_current_a, p.max_current_a, t, reasons)
         if esc is not None:
-            rows.append(("esc_current_a", sum(esc) + i_av, _H_LOAD, self._r_esc + var_av, _NZ_LOAD))
+            rows.append(("esc_current_a", sum(esc) + i_av, _H_LOAD, self._r_esc + var_av, _NZ_LOAD, c_esc, 4))
 
         ipv_m = self._scalar(c_pv, sample, p.max_current_a, t, reasons)
         if ipv_m is not None:
-            rows.append(("pv_current_a", ipv_m, _H_IPV, self._r_pv, _NZ_IPV))
+            rows.append(("pv_current_a", ipv_m, _H_IPV, self._r_pv, _NZ_IPV, c_pv, 8))
 
         c_g = self._c_g
         if getattr(sample, "irradiance_w_m2", None) is not None or c_g.seen:
@@ -385,18 +406,19 @@ class PowerEstimator:
             if g is not None and g >= 0.0:
                 i_g = self._eta_area * g / v
                 rows.append(("irradiance_w_m2", i_g, _H_IPV,
-                             (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2, _NZ_IPV))
+                             (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2, _NZ_IPV, c_g, 16))
 
         # --- gate each scalar innovation (plain floats: numpy is slower at 4x4),
         # then one filterpy update with the accepted rows.
-        self.last_nis, self.last_nis_dof = 0.0, 0
+        self._nis_src, self._nis, self.last_nis_dof = None, 0.0, 0
         updated = False
         if rows:
             acc = []
             ys = []
+            mask = 0
             gate = p.gate_chi2
             for row in rows:
-                name, zk, h, rk, nzi = row
+                name, zk, h, rk, nzi, c, bit = row
                 # H P H' and z - H x in closed form for the row's few nonzeros
                 # (hot path: a generic double loop costs more than the maths).
                 if nzi is _NZ_BAT:
@@ -410,11 +432,11 @@ class PowerEstimator:
                     i = nzi[0]
                     yk = zk - xl[i]
                     hph = Pl[5 * i]
-                c = self._gate_ch[name]
                 if yk * yk <= gate * (hph + rk):
                     c.reject_run = 0
                     acc.append(row)
                     ys.append(yk)
+                    mask |= bit
                     continue
                 c.reject_run += 1
                 if c.reject_run >= p.gate_reset_count and hph > 0.0:
@@ -427,6 +449,7 @@ class PowerEstimator:
                     c.reject_run = 0
                     acc.append(row)
                     ys.append(yk)
+                    mask |= bit
                     reasons.append(f"step accepted on {name}")
                 else:
                     c.n_rejected += 1
@@ -436,31 +459,31 @@ class PowerEstimator:
                 # H, and the inputs-used list, from a template cached per row set
                 # (only the motor row's -I_m entry changes); R diagonal filled in
                 # place: both cost less than building them from lists every sample.
+                # Rows come in a fixed order, so the accepted-row bits and which
+                # motor inputs fed the model row identify the template.
                 mflags = (omega is not None) + 2 * (duty is not None and v_ok)
-                key = (mflags,) + tuple([r[0] for r in acc])
+                key = 4 * mask + mflags
                 hk = self._h_cache.get(key)
-                if hk is None:
-                    if len(self._h_cache) > 256:  # bounded: at most 4 x 2^5 row sets exist
-                        self._h_cache.clear()
-                    names_used = []
-                    for nm in key[1:]:
-                        if nm == "motor_model":
+                if hk is None:  # at most 4 x 2^5 row sets exist
+                    names_used: list[str] = []
+                    for r in acc:
+                        if r[0] == "motor_model":
                             names_used += ["rotor_speed_rad_s"] * (mflags & 1) + ["motor_duty"] * (mflags >> 1)
                         else:
-                            names_used.append(nm)
-                    hk = self._h_cache[key] = (np.array([r[2] for r in acc]), key.index("motor_model") - 1
-                                               if "motor_model" in key else -1, names_used,
-                                               np.zeros((nacc, nacc)))
-                H, k_m, names_used, R = hk
+                            names_used.append(r[0])
+                    k_m = [r[0] for r in acc].index("motor_model") if mask & 2 else -1
+                    R = np.zeros((nacc, nacc))
+                    hk = self._h_cache[key] = (np.array([r[2] for r in acc]), k_m, tuple(names_used),
+                                               R, R.ravel()[:: nacc + 1])
+                H, k_m, names_used, R, r_diag = hk
                 if k_m >= 0:
                     H[k_m, SCALE] = acc[k_m][2][SCALE]  # the template is ours: set in place
-                R.ravel()[:: nacc + 1] = [r[3] for r in acc]  # off-diagonal stays 0
+                r_diag[:] = [r[3] for r in acc]  # a view of R's diagonal; off-diagonal stays 0
                 kf = self._kf
                 # filterpy reads x and P and assigns new arrays: reusable buffers.
-                xb, Pb = self._x_buf, self._P_buf
-                xb[:] = xl
-                Pb.ravel()[:] = Pl
-                kf.x, kf.P = xb, Pb
+                self._x_buf[:] = xl
+                self._P_buf_flat[:] = Pl
+                kf.x, kf.P = self._x_buf, self._P_buf
                 kf.update(np.array([r[1] for r in acc]), R, H)
                 xo = kf.x.tolist()
                 xn = list(xo)
@@ -479,20 +502,12 @@ class PowerEstimator:
                             Pn[11] = Pl[11]
                             Pn[14] = Pl[14]
                 if math.isfinite(sum(xn) + sum(Pn)):
-                    # NIS = y' S^-1 y without a second solve: the optimal update's
-                    # posterior residual is z - H x+ = R S^-1 y (R diagonal).
-                    # (x+ before the consider reset: that is the optimal one.)
-                    nis = 0.0
-                    for k in range(nacc):
-                        _, zk, h, rk, nzi = acc[k]
-                        res = zk
-                        for i in nzi:
-                            res -= h[i] * xo[i]
-                        nis += ys[k] * res / rk
-                    self.last_nis = nis
+                    # NIS from the optimal update (before the consider reset),
+                    # computed only when asked for (see last_nis).
+                    self._nis_src = (acc, ys, xo)
                     self.last_nis_dof = nacc
                     xl, Pl = xn, Pn
-                    used += names_used
+                    used.extend(names_used)
                     updated = True
                 else:
                     self._counts["numeric_reset"] += 1
