@@ -102,8 +102,8 @@ def test_reader_on_virtual_bus_with_canfeed():
                 # a burst of junk between messages must not disturb the stream
                 feed.bus.send(can.Message(arbitration_id=0x1F4E292A, data=b"\x00", is_extended_id=True))
                 assert await reader.wait_reading(2.0)
-            for _ in range(20):
-                if reader.stats.battery >= 5:
+            for _ in range(100):  # the last junk frame was sent after the last battery frame
+                if reader.stats.battery >= 5 and reader.stats.malformed >= 5:
                     break
                 await asyncio.sleep(0.02)
         finally:

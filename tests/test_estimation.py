@@ -541,3 +541,31 @@ def test_no_esc_no_pv_sensor_from_spin_up():
     assert mean_pc > 10.0 * SPHERE.avionics_power_w
     assert rmse(e_i, 0.0) <= 0.05 * isc, rmse(e_i, 0.0) / isc
     assert rmse(e_p, 0.0) <= 0.05 * mean_pc, rmse(e_p, 0.0) / mean_pc
+
+
+def test_spd_inverse_matches_numpy_and_falls_back_when_not_positive_definite():
+    from flightsw.estimation.power_estimator import spd_inverse
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 4, 5, 9):  # 9: beyond the cached identities, numpy's path
+        a = rng.normal(size=(n, n))
+        s = a @ a.T + 0.1 * np.eye(n)
+        assert np.allclose(spd_inverse(s) @ s, np.eye(n), atol=1e-9)
+    indefinite = np.array([[1.0, 2.0], [2.0, 1.0]])  # eigenvalues 3, -1: no Cholesky factor
+    assert np.allclose(spd_inverse(indefinite), np.linalg.inv(indefinite))
+    with pytest.raises(np.linalg.LinAlgError):
+        spd_inverse(np.zeros((3, 3)))
+
+
+def test_nis_is_computed_on_demand_and_matches_the_update():
+    """last_nis (lazy) equals y' S^-1 y of filterpy's update for the same sample."""
+    e = PowerEstimator(VEH)
+    seen = 0
+    for s, _, _ in stream(300, seed=9, pv_sensor=True, esc=True):
+        e.update(s)
+        kf = e._kf
+        if e.last_nis_dof and kf.y is not None and len(kf.y) == e.last_nis_dof:
+            direct = float(kf.y @ kf.SI @ kf.y)
+            assert e.last_nis == pytest.approx(direct, rel=1e-6, abs=1e-9)
+            seen += 1
+    assert seen > 250

@@ -36,7 +36,7 @@ def test_energy_balance(m, v, w):
 
 
 @settings(max_examples=100, deadline=None)
-@given(m=motors, v=st.floats(-60.0, 60.0))
+@given(m=motors, v=st.floats(-60.0, 60.0, allow_subnormal=False))  # subnormal volts underflow to w = 0
 def test_steady_speed_is_an_equilibrium_of_eq_8_and_12(m, v):
     w = mo.steady_rotor_speed_rad_s(m, v)
     i = mo.armature_current_a(m, v, w)

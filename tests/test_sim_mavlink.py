@@ -252,11 +252,24 @@ def test_offboard_needs_a_setpoint_and_falls_back_to_hold_when_setpoints_stop(li
     offboard = (float(m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), 6.0, 0.0)
     assert c.command_long(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == 0
     assert c.command_long(m2.MAV_CMD_DO_SET_MODE, *offboard).result == m2.MAV_RESULT_DENIED
-    c.send(m2.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, m2.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000, 0.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
+    setpoint = m2.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, m2.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000, 0.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0)
+    c.send(setpoint)
     assert wait_until(lambda: ep.vehicle.last_setpoint_t_s is not None, 3)
+    c.send(setpoint)  # fresh: the loss timer (COM_OF_LOSS_T = 1 wall s) runs from the last one
     assert c.command_long(m2.MAV_CMD_DO_SET_MODE, *offboard).result == m2.MAV_RESULT_ACCEPTED
-    c.wait("HEARTBEAT", lambda h: px4_mode_from_custom(h.custom_mode)[0] == 6)
+    # stream setpoints, as an offboard client does, until a HEARTBEAT reports OFFBOARD
+    # (on a loaded machine the first one can come after the loss timeout otherwise)
+    deadline = time.monotonic() + 5.0
+    while True:
+        c.send(setpoint)
+        try:
+            c.wait("HEARTBEAT", lambda h: px4_mode_from_custom(h.custom_mode)[0] == 6, 0.2)
+            break
+        except TimeoutError:
+            assert time.monotonic() < deadline, "no OFFBOARD heartbeat while streaming setpoints"
+    assert ep.vehicle.stats["offboard_loss_failsafe"] == 0
+    c.inbox.clear()  # HEARTBEATs from before the switch (HOLD after arming) are not the failsafe's
     # no more setpoints: after COM_OF_LOSS_T (1 s of the sender's wall time) PX4 goes to HOLD
     hb = c.wait("HEARTBEAT", lambda h: px4_mode_from_custom(h.custom_mode) == (PX4_MAIN_AUTO, PX4_AUTO_LOITER), 5)
     assert hb.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED

@@ -1,6 +1,6 @@
 """Power-balance estimator: I_PV, P_g, P_c and P_non from telemetry (Section IV).
 
-State (linear Kalman filter on filterpy's procedural ``predict``/``update``)::
+State (linear Kalman filter; the measurement update is filterpy's ``KalmanFilter.update``)::
 
     x = [ I_PV   PV current into the bus                         [A]
           I_L    bus load current (motors + avionics)            [A]
@@ -13,6 +13,12 @@ step B u = s (I_m,k - I_m,k-1) (irregular sampling is exact
 for a random walk).  The bias and scale random walks are switched on only
 while they are observable (below); otherwise they are held, so their prior
 uncertainty stays in the covariance instead of drifting.
+
+The predict (F = I, so P + Q dt on the diagonal) is done in plain floats;
+the update is one ``KalmanFilter.update`` with all accepted rows, whose
+innovation covariance S is inverted by Cholesky (:func:`spd_inverse`, set as
+the filter's ``inv``).  Between samples x and P are plain Python lists (P
+flat, row-major): at 4 x 4, numpy calls cost more than the arithmetic.
 
 Measurements (each a row of H; all fused in one filterpy ``update``):
 
