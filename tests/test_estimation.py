@@ -569,3 +569,20 @@ def test_nis_is_computed_on_demand_and_matches_the_update():
             assert e.last_nis == pytest.approx(direct, rel=1e-6, abs=1e-9)
             seen += 1
     assert seen > 250
+
+
+def test_a_failing_inverse_skips_the_update_without_raising():
+    """A LinAlgError inside filterpy's update (singular S) is a counted numeric failure, not a crash."""
+    e = PowerEstimator(VEH)
+    samples = [s for s, _, _ in stream(40, seed=4)]
+    for s in samples[:20]:
+        before = e.update(s)
+
+    def singular(_s):
+        raise np.linalg.LinAlgError("singular matrix")
+
+    e._kf.inv = singular
+    after = e.update(samples[20])
+    assert e.stats["numeric_reset"] == 1
+    assert "numerical failure: update skipped" in after.degraded_reason
+    assert math.isfinite(after.ipv_a) and math.isfinite(after.pnon) and after.ipv_std_a >= before.ipv_std_a  # predict only: grows

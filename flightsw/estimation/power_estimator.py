@@ -490,10 +490,13 @@ class PowerEstimator:
                 self._x_buf[:] = xl
                 self._P_buf_flat[:] = Pl
                 kf.x, kf.P = self._x_buf, self._P_buf
-                kf.update(np.array([r[1] for r in acc]), R, H)
-                xo = kf.x.tolist()
+                try:
+                    kf.update(np.array([r[1] for r in acc]), R, H)
+                    xo = kf.x.tolist()
+                    Pn = kf.P.ravel().tolist()
+                except np.linalg.LinAlgError:  # singular S (cannot happen with R > 0): skip, below
+                    xo, Pn = [math.nan] * 4, list(Pl)
                 xn = list(xo)
-                Pn = kf.P.ravel().tolist()
                 if not (est_bias and est_scale):
                     # Schmidt consider update: the optimal update with the
                     # consider states' mean and variance block put back
