@@ -165,7 +165,7 @@ def synthetic_samples(n: int = 4000, seed: int = 0) -> list[Sample]:
     return out
 
 
-def time_updates(vehicle, samples: list[Sample], repeat: int = 5) -> dict:
+def time_updates(vehicle, samples: list[Sample], repeat: int = 15) -> dict:
     """Best-of-``repeat`` time of one estimator step, and of bare filterpy in the same run.
 
     The bare filterpy loop is ``predict`` + ``update`` on the same 4-state
@@ -202,7 +202,7 @@ def time_updates(vehicle, samples: list[Sample], repeat: int = 5) -> dict:
             "baseline_filterpy_predict_update_per_s": n / base4, "baseline_us": base4 / n * 1e6,
             "baseline_rows": 4,
             "baseline_2row_filterpy_predict_update_per_s": n / base2, "baseline_2row_us": base2 / n * 1e6,
-            "timed_samples": n}
+            "timed_samples": n, "timing_repeats": repeat}
 
 
 #: Figures summarized over seeds (worst case: max for errors, min for fractions).
