@@ -586,3 +586,20 @@ def test_a_failing_inverse_skips_the_update_without_raising():
     assert e.stats["numeric_reset"] == 1
     assert "numerical failure: update skipped" in after.degraded_reason
     assert math.isfinite(after.ipv_a) and math.isfinite(after.pnon) and after.ipv_std_a >= before.ipv_std_a  # predict only: grows
+
+
+def test_a_copied_or_unpickled_estimator_continues_exactly_like_the_original():
+    """Fleet replay and checkpoints copy estimators: no state may be a view left behind."""
+    import copy
+    import pickle
+
+    data = [s for s, _, _ in stream(120, seed=13, pv_sensor=True, esc=True)]
+    e = PowerEstimator(VEH)
+    for s in data[:60]:
+        e.update(s)
+    twins = [copy.deepcopy(e), pickle.loads(pickle.dumps(e))]
+    for s in data[60:]:
+        ref = e.update(s)
+        for tw in twins:
+            got = tw.update(s)
+            assert (got.ipv_a, got.pc_w, got.covariance) == (ref.ipv_a, ref.pc_w, ref.covariance)

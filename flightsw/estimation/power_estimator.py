@@ -175,7 +175,6 @@ class PowerEstimator:
         self._kf.inv = spd_inverse  # S = H P H' + R is SPD (R > 0): Cholesky, not LU
         self._x_buf = np.zeros(4)
         self._P_buf = np.zeros((4, 4))
-        self._P_buf_flat = self._P_buf.ravel()  # a view
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -478,17 +477,19 @@ class PowerEstimator:
                         else:
                             names_used.append(r[0])
                     k_m = [r[0] for r in acc].index("motor_model") if mask & 2 else -1
-                    R = np.zeros((nacc, nacc))
                     hk = self._h_cache[key] = (np.array([r[2] for r in acc]), k_m, tuple(names_used),
-                                               R, R.ravel()[:: nacc + 1])
-                H, k_m, names_used, R, r_diag = hk
+                                               np.zeros((nacc, nacc)))
+                H, k_m, names_used, R = hk
                 if k_m >= 0:
                     H[k_m, SCALE] = acc[k_m][2][SCALE]  # the template is ours: set in place
-                r_diag[:] = [r[3] for r in acc]  # a view of R's diagonal; off-diagonal stays 0
+                # R's diagonal in place (off-diagonal stays 0).  The views are made
+                # here, not kept: a copied or unpickled estimator must not write
+                # into a detached copy.
+                R.ravel()[:: nacc + 1] = [r[3] for r in acc]
                 kf = self._kf
                 # filterpy reads x and P and assigns new arrays: reusable buffers.
                 self._x_buf[:] = xl
-                self._P_buf_flat[:] = Pl
+                self._P_buf.ravel()[:] = Pl
                 kf.x, kf.P = self._x_buf, self._P_buf
                 try:
                     kf.update(np.array([r[1] for r in acc]), R, H)
