@@ -96,6 +96,7 @@ class MotorLoadModel:
         w2 = omega_std * omega_std
         d2 = duty_std * duty_std
         eta = self.eta
+        inv_eta = 1.0 / eta
         for i in range(self.n):
             if omega is not None:
                 w = omega[i]
@@ -141,12 +142,9 @@ class MotorLoadModel:
                 sva2 = voltage_v * voltage_v * d2 + d * d * sig_v2
                 var_i = (dp_m * dw_dva) ** 2 * sva2
             # ESC: bus power P / eta driving, P * eta regenerating (alpha = -1, Eq. 16).
-            if p_i >= 0.0:
-                p_tot += p_i / eta
-                var_tot += var_i / (eta * eta)
-            else:
-                p_tot += p_i * eta
-                var_tot += var_i * eta * eta
+            f = inv_eta if p_i >= 0.0 else eta
+            p_tot += p_i * f
+            var_tot += var_i * f * f
         i_m = p_tot / voltage_v
         var = var_tot / (voltage_v * voltage_v) + (rel_std * i_m) ** 2
         # Voltage uncertainty in the P -> I conversion.
@@ -179,6 +177,7 @@ class MotorLoadModel:
         r = self.r
         ke = self.ke
         eta = self.eta
+        inv_eta = 1.0 / eta
         c4 = 4.0 * self.c
         c2 = 2.0 * self.c
         kt_r = self.kt / r
@@ -216,12 +215,9 @@ class MotorLoadModel:
                 var = var_e * var_s / (var_s + var_e)
             else:
                 p, var = (p_e, var_e) if var_e <= var_s else (p_s, var_s)
-            if p >= 0.0:
-                p_tot += p / eta
-                var_tot += var / (eta * eta)
-            else:
-                p_tot += p * eta
-                var_tot += var * eta * eta
+            f = inv_eta if p >= 0.0 else eta  # ESC, as in current_a()
+            p_tot += p * f
+            var_tot += var * f * f
         i_m = p_tot / v
         var = var_tot / (v * v) + (rel_std * i_m) ** 2 + (i_m / v) ** 2 * voltage_var_v2
         return i_m, var
