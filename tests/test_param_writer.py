@@ -107,7 +107,13 @@ def test_verified_write_clamped_and_journalled(tmp_path):
     r = JournalReader(tmp_path / "j.sqlite")
     # originals saved once, the true originals
     assert r.originals() == {"MPC_XY_VEL_MAX": orig["MPC_XY_VEL_MAX"], "MPC_XY_VEL_P_ACC": orig["MPC_XY_VEL_P_ACC"]}
-    pw = r.param_writes()
+    rows = r.param_writes()
+    # write-ahead: every write row follows an intent row for the same name and value
+    for i, p in enumerate(rows):
+        if p["kind"] == "write":
+            assert rows[i - 1]["kind"] == "intent" and rows[i - 1]["name"] == p["name"]
+            assert rows[i - 1]["requested"] == p["requested"]
+    pw = [p for p in rows if p["kind"] == "write"]
     assert [p["name"] for p in pw] == ["MPC_XY_VEL_MAX", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_MAX"]
     assert all(p["ok"] == 1 and p["result"] == "verified" for p in pw)
     assert pw[0]["before"] == orig["MPC_XY_VEL_MAX"] and pw[0]["after"] == pytest.approx(8.0)

@@ -17,12 +17,26 @@ parameters (e.g. the PX4 velocity gains and ``MPC_XY_VEL_MAX`` together):
    (link gone) stays pending and :meth:`ParamWriter.recover` finishes it when
    the link is back.
 
+**Bounds are an invariant, not a step.**  Every value this writer sends, a
+decision's, a rollback's, a restore's or a pending recovery's, passes one gate
+(:meth:`ParamWriter._send`): a value outside the effective bound is never sent,
+whatever produced it.  A read-back outside the bound is a failed write; a
+present value or saved original outside it is reported and never becomes a
+rollback or restore target.  Originals are saved only from a consistent read
+(two reads that agree, both inside the bound, no second MAVLink source
+reported by the link), so a false PARAM_VALUE echo cannot poison them.  While
+the link reports a second source on the autopilot's ids (``target.conflict``)
+no write is sent at all; rollbacks wait for it to clear.
+
 Every write, rollback and restore is journalled (before, requested, read-back,
-result).  :meth:`restore` puts the saved originals back and marks them restored.
+result), and its intent is committed *before* the value is sent (write-ahead),
+so after a kill -9 the journal explains every value on the vehicle.
+:meth:`restore` puts the saved originals back and marks them restored.
 
 The target is anything with ``generation: int``, ``connected: bool``,
 ``async get_param(name) -> float`` and ``async set_param(name, value) -> float``
-(the read-back), i.e. :class:`flightsw.adapters.mavsdk_link.MavsdkLink`.
+(the read-back), and optionally ``conflict: str`` (non-empty while a second
+source answers as the autopilot), i.e. :class:`flightsw.adapters.mavsdk_link.MavsdkLink`.
 """
 from __future__ import annotations
 
@@ -82,7 +96,15 @@ class TxnResult:
 
 
 class WriteRefused(ValueError):
-    """A write the configuration forbids (no bound for the name)."""
+    """A write the configuration forbids (no bound for the name, or a value outside it)."""
+
+
+class UntrustedRead(RuntimeError):
+    """A parameter read that cannot be trusted (inconsistent, outside bounds, second source)."""
+
+
+#: relative slack on a bound for values that went through the autopilot's float32
+BOUND_REL_TOL = 1e-6
 
 
 Say = Callable[[str, str], Awaitable[None] | None]
@@ -120,6 +142,36 @@ class ParamWriter:
     def _t(self) -> float | None:
         return self.clock() if self.clock else None
 
+    def in_bounds(self, name: str, value: float | None) -> bool:
+        """True when ``value`` may be on the vehicle for ``name``: finite and inside its bound.
+
+        A name without a bound is allowed only with ``write.allow_unlisted``.
+        The slack is float32 rounding of a bound value on the autopilot only.
+        """
+        if value is None or not isinstance(value, (int, float)) or not math.isfinite(value):
+            return False
+        b = self.bounds.get(name)
+        if b is None:
+            return bool(self.cfg.allow_unlisted)
+        tol = BOUND_REL_TOL * max(1.0, abs(b.min), abs(b.max))
+        return b.min - tol <= value <= b.max + tol
+
+    def conflict(self) -> str:
+        """Why the link does not trust its autopilot right now ("" when it does)."""
+        c = getattr(self.target, "conflict", "")
+        return c if isinstance(c, str) else ("second MAVLink source" if c else "")
+
+    async def _send(self, name: str, value: float) -> float:
+        """The one place a value leaves for the vehicle: refuses anything outside the bound."""
+        if not self.in_bounds(name, value):
+            b = self.bounds.get(name)
+            rng = f"[{b.min:g}, {b.max:g}]" if b is not None else "(no bound configured)"
+            raise WriteRefused(f"{name}={value!r} is outside its bound {rng}: not sent")
+        why = self.conflict()
+        if why:
+            raise WriteRefused(f"{name}: not sent while {why}")
+        return await self.target.set_param(name, value)
+
     def _close(self, a: float | None, b: float, is_int: bool = False) -> bool:
         if a is None or not math.isfinite(a):
             return False
@@ -138,11 +190,17 @@ class ParamWriter:
     async def _write_verify(self, name: str, value: float, gen0: int, is_int: bool) -> tuple[bool, float | None, str]:
         """One write with retries; (ok, read_back, result)."""
         result, after = "not attempted", None
+        if not self.in_bounds(name, value):
+            return False, None, "refused: outside bounds"
         for _attempt in range(1 + max(0, self.cfg.retries)):
             if not self.target.connected:
                 return False, None, "link_lost"
+            if self.conflict():
+                return False, None, "conflict: " + self.conflict()
             try:
-                after = await self.target.set_param(name, value)
+                after = await self._send(name, value)
+            except WriteRefused as exc:
+                return False, None, f"refused: {exc}"
             except Exception as exc:
                 result = getattr(exc, "result", None) or type(exc).__name__
                 result = str(result)
@@ -151,19 +209,44 @@ class ParamWriter:
                 continue
             if self.target.generation != gen0:
                 return False, after, "link_lost_or_reboot"
+            if self.conflict():
+                return False, after, "conflict: " + self.conflict()
+            if not self.in_bounds(name, after):
+                # never believed, never a rollback target: whoever answered, it is not our value
+                return False, after, f"read back {after!r} outside bounds"
             if self._close(after, value, is_int):
                 return True, after, "verified"
             result = f"mismatch (read back {after!r})"
         return False, after, result
 
+    async def _consistent_read(self, name: str) -> float:
+        """Two reads that agree and lie inside the bound, with no second source reported."""
+        a = await self.target.get_param(name)
+        b = await self.target.get_param(name)
+        if self.conflict():
+            raise UntrustedRead(f"{name}: {self.conflict()}")
+        if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or not self._close(a, b):
+            raise UntrustedRead(f"{name}: two reads disagree ({a!r}, {b!r}); a second source may be answering")
+        if not self.in_bounds(name, a):
+            raise UntrustedRead(f"{name}: present value {a!r} is outside its bound")
+        return a
+
     # ------------------------------------------------------------------ originals
+    def trusted_originals(self) -> tuple[dict[str, float], dict[str, float]]:
+        """The journal's unrestored originals split into (inside bounds, outside bounds)."""
+        held = self.journal.originals() if self.journal is not None else {}
+        good = {n: v for n, v in held.items() if self.in_bounds(n, v)}
+        return good, {n: v for n, v in held.items() if n not in good}
+
     async def save_originals(self, names: Iterable[str]) -> dict[str, float]:
-        """Read and journal the present values of ``names`` not saved yet; returns all saved originals."""
+        """Read (consistently: :meth:`_consistent_read`) and journal the present values of
+        ``names`` not saved yet; returns all saved originals.  Raises :class:`UntrustedRead`
+        when a value cannot be trusted: nothing is saved then."""
         held = self.journal.originals() if self.journal is not None else {}
         missing = [n for n in names if n not in held]
         vals = {}
         for n in missing:
-            vals[n] = await self.target.get_param(n)
+            vals[n] = await self._consistent_read(n)
         if vals and self.journal is not None:
             held = self.journal.save_originals(vals)
             self.journal.event("originals_saved", " ".join(f"{k}={v:g}" for k, v in vals.items()), t_s=self._t())
@@ -197,16 +280,32 @@ class ParamWriter:
                 return TxnResult(txn, False, f"{w.name}: requested value {w.value!r} is not finite")
         if not self.target.connected:
             return TxnResult(txn, False, "link is down")
+        if self.conflict():
+            self._journal_write(txn, "refused", ",".join(w.name for w in items), None, None, None, False,
+                                self.conflict())
+            return TxnResult(txn, False, f"not writing: {self.conflict()}")
         gen0 = self.target.generation
         names = [w.name for w in items]
         # 2-3: present values, originals saved before any change
         try:
-            before = {n: await self.target.get_param(n) for n in names}
             originals = await self.save_originals(names)
+            before = {n: await self.target.get_param(n) for n in names}
         except Exception as exc:
             return TxnResult(txn, False, f"cannot read present values: {exc}")
         if self.target.generation != gen0:
             return TxnResult(txn, False, "link dropped or autopilot rebooted while reading")
+        if self.conflict():
+            return TxnResult(txn, False, f"not writing: {self.conflict()}")
+        originals = {n: v for n, v in originals.items() if self.in_bounds(n, v)}
+        untrusted = [n for n in names if not self.in_bounds(n, before[n])]
+        if untrusted:
+            # A present value outside the bound cannot be a rollback target; touching such a
+            # parameter would leave no known-good value to return to.  Report, write nothing.
+            text = ", ".join(f"{n}={before[n]!r}" for n in untrusted)
+            self._journal_write(txn, "refused", ",".join(untrusted), None, None, None, False,
+                                f"present value outside bounds: {text}")
+            await self._say(f"not writing: present value(s) outside the configured bounds ({text})", "warning")
+            return TxnResult(txn, False, f"present value(s) outside bounds: {text}")
         # 4: clamp
         plan: list[tuple[ParamWrite, float]] = []
         clamped: dict[str, tuple[float, float]] = {}
@@ -231,6 +330,8 @@ class ParamWriter:
                 outcomes.append(WriteOutcome(w.name, w.value, v, before[w.name], before[w.name], True, "unchanged"))
                 continue
             touched.append(w.name)
+            # write-ahead: the intent is committed before the value leaves
+            self._journal_write(txn, "intent", w.name, before[w.name], v, None, False, "sending")
             ok, after, result = await self._write_verify(w.name, v, gen0, w.is_int)
             self._journal_write(txn, "write", w.name, before[w.name], v, after, ok, result)
             outcomes.append(WriteOutcome(w.name, w.value, v, before[w.name], after, ok, result))
@@ -260,13 +361,21 @@ class ParamWriter:
     async def _rollback(self, txn: str, values: Mapping[str, float], *, bool_int: Mapping[str, bool] | None = None,
                         kind: str = "rollback") -> bool:
         """Write ``values`` back until each is verified or ``rollback_wait_s`` passes."""
-        remaining = dict(values)
+        remaining = {}
+        for n, v in values.items():
+            if self.in_bounds(n, v):
+                remaining[n] = v
+            else:  # never written back: report and leave the (in-bounds) value on the vehicle
+                self._journal_write(txn, kind, n, None, v, None, False, "refused: target outside bounds")
+                await self._say(f"{kind}: {n}={v!r} is outside its bound; not written back", "critical")
+        values = dict(remaining)
         deadline = time.monotonic() + self.rollback_wait_s
         while remaining:
             for n, v in list(remaining.items()):
-                if not self.target.connected:
+                if not self.target.connected or self.conflict():
                     break
                 gen = self.target.generation
+                self._journal_write(txn, "intent", n, None, v, None, False, f"sending ({kind})")
                 ok, after, result = await self._write_verify(n, v, gen, bool((bool_int or {}).get(n)))
                 self._journal_write(txn, kind, n, None, v, after, ok, result)
                 if ok:
@@ -299,12 +408,18 @@ class ParamWriter:
         """Put the journal's saved originals back (verified) and mark them restored."""
         async with self._lock:
             txn = f"{int(time.time())}-{next(self._ids)}-restore"
-            originals = self.journal.originals() if self.journal is not None else {}
+            originals, bad = self.trusted_originals()
             if names is not None:
                 originals = {n: v for n, v in originals.items() if n in set(names)}
+                bad = {n: v for n, v in bad.items() if n in set(names)}
+            for n, v in bad.items():
+                self._journal_write(txn, "restore", n, None, v, None, False, "refused: original outside bounds")
+                await self._say(f"saved original {n}={v!r} is outside its bound: not restored", "critical")
             if not originals:
-                return TxnResult(txn, True, "no saved originals to restore")
+                return TxnResult(txn, not bad, "no saved originals to restore" if not bad else
+                                 f"{len(bad)} saved original(s) outside bounds, not restored")
             ok = await self._rollback(txn, originals, kind="restore")
+            ok = ok and not bad
             done = [n for n in originals if n not in self.pending_rollback]
             if self.journal is not None and done:
                 self.journal.mark_restored(done)
