@@ -47,6 +47,11 @@ class Sample:
         airspeed_m_s: airspeed [m/s] when measured.
         irradiance_w_m2: measured irradiance [W/m^2] (pyranometer), rare.
         source: where the sample came from ("mavsdk", "tlog", "truth", ...).
+        armed: the autopilot reports its motors armed (None = not reported).
+        landed: the autopilot reports the vehicle on the ground (None = not
+            reported).  The retune policy by default takes no action while
+            ``armed is False`` or ``landed is True``; None never blocks, so
+            logs without this information replay as before.
     """
 
     t_s: float
@@ -64,6 +69,8 @@ class Sample:
     airspeed_m_s: float | None = None
     irradiance_w_m2: float | None = None
     source: str = ""
+    armed: bool | None = None
+    landed: bool | None = None
 
     @property
     def ground_speed_m_s(self) -> float | None:
@@ -82,6 +89,13 @@ class Estimate:
     ``*_bounds`` are physical intervals the OUQ layer may use as the support
     of each input (mean +- k sigma intersected with physical limits such as
     0 <= I_PV <= I_SC).
+
+    ``converged``: the estimator's stated convergence criterion holds (see
+    :class:`flightsw.estimation.EstimatorParams`, ``converge_*``: I_PV
+    informed by a measurement, its one-sigma small against I_SC, enough
+    accepted updates and enough vehicle time); an estimate from the prior only
+    is never converged.  ``convergence_reason`` says what is missing (empty
+    when converged).  The retune policy acts only on converged estimates.
     """
 
     t_s: float
@@ -102,6 +116,8 @@ class Estimate:
     degraded_reason: str = ""
     covariance: tuple[tuple[float, ...], ...] = ()
     state_names: tuple[str, ...] = ()
+    converged: bool = False
+    convergence_reason: str = ""
 
 
 @dataclass(frozen=True, slots=True)

@@ -6,7 +6,7 @@ from hypothesis import given, settings, strategies as st
 
 from flightsw.control.autopilot_params import ParamMap
 from flightsw.control.policy import PolicyParams, RetunePolicy
-from flightsw.records import Action, Margin, Sample
+from flightsw.records import Action, Estimate, Margin, Sample
 
 MASS = 11.3
 PX4_START = {"MPC_XY_CRUISE": 5.0, "MPC_XY_VEL_MAX": 8.0, "MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 1.8,
@@ -19,6 +19,13 @@ def margin(t, u, cert=None, pnon_sup=1.2):
                   ok=u <= 0.05, certified_speed_m_s=cert)
 
 
+def informed(t):
+    """A converged, healthy estimate: the policy acts only on information (issue 14)."""
+    return Estimate(t_s=float(t), ipv_a=5.0, ipv_std_a=0.05, pg_w=230.0, pg_std_w=2.5, pc_w=200.0, pc_std_w=3.0,
+                    pnon=0.87, pnon_std=0.02, bus_voltage_v=46.0, ipv_bounds_a=(4.85, 5.15),
+                    pg_bounds_w=(222.5, 237.5), pc_bounds_w=(191.0, 209.0), converged=True)
+
+
 def sample(t, soc=0.9, speed=4.0):
     return Sample(t_s=float(t), battery_remaining_frac=soc, velocity_ned_m_s=(speed, 0.0, 0.0))
 
@@ -27,7 +34,7 @@ def run(policy, steps, current):
     """Feed (t, U, soc, cert) steps; apply writes as the autopilot would; return decisions."""
     out = []
     for t, u, soc, cert in steps:
-        d = policy.decide(margin(t, u, cert), None, sample(t, soc), current)
+        d = policy.decide(margin(t, u, cert), informed(t), sample(t, soc), current)
         out.append((t, u, soc, d, dict(current)))
         current.update({w.name: w.value for w in d.writes})
     return out
@@ -143,14 +150,17 @@ def test_restore_to_given_originals_and_bad_input():
     cur = dict(PX4_START)
     run(pol, [(t, 0.5, 0.9, 3.5) for t in range(0, 15)] + [(15 + t, 0.0, 0.9, None) for t in range(0, 120)], cur)
     assert cur == pytest.approx(orig)
-    d = pol.decide(margin(500, math.nan), None, sample(500), cur)
+    d = pol.decide(margin(500, math.nan), informed(500), sample(500), cur)
     assert d.action is Action.NONE and "not usable" in d.reason
     with pytest.raises(ValueError, match="epsilon_recover"):
         PolicyParams(epsilon_fail=0.01, epsilon_recover=0.02)
 
 
 def test_configured_bounds_are_respected():
-    p = PolicyParams(bounds={"MPC_XY_P": (0.6, 1.2)}, max_change={"MPC_XY_P": 0.05})
+    # 0.95 -> 0.6 in steps of 0.05 takes 7 writes (and 7 more to restore): a budget that allows them,
+    # so that this test is about the bounds (tests/test_policy_discipline.py tests the default budget)
+    p = PolicyParams(bounds={"MPC_XY_P": (0.6, 1.2)}, max_change={"MPC_XY_P": 0.05},
+                     max_writes_per_param=20, max_writes_per_flight=60)
     pol = RetunePolicy(p, ParamMap("px4"), MASS)
     cur = dict(PX4_START, MPC_XY_CRUISE=3.0, MPC_XY_VEL_MAX=3.0)  # speed at its floor: only gains can move
     hist = run(pol, [(t, 0.9, 0.9, 3.0) for t in range(0, 300)], cur)

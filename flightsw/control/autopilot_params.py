@@ -51,7 +51,10 @@ class ParamSpec:
     name: the autopilot's own spelling; unit: the autopilot's unit;
     lo, hi: hard bounds in that unit; max_step: largest change per write
     (absolute, autopilot unit); si_scale: autopilot value = SI value * si_scale
-    (100 for cm/s); role: what it means to this layer (e.g. "xy.P", "speed.xy").
+    (100 for cm/s); role: what it means to this layer (e.g. "xy.P", "speed.xy");
+    resolution: the smallest meaningful change, in the autopilot unit (values
+    are written as multiples of it, see :meth:`ParamMap.quantize`; 1 for an
+    integer parameter).
     """
 
     name: str
@@ -62,18 +65,26 @@ class ParamSpec:
     si_scale: float = 1.0
     role: str = ""
     is_int: bool = False
+    resolution: float = 0.01
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo <= self.hi):
             raise ParamError(f"{self.name}: bounds [{self.lo}, {self.hi}] are not a finite interval")
         if not (self.max_step > 0 and math.isfinite(self.max_step)):
             raise ParamError(f"{self.name}: max_step must be finite and > 0, got {self.max_step!r}")
+        if not (self.resolution > 0 and math.isfinite(self.resolution)):
+            raise ParamError(f"{self.name}: resolution must be finite and > 0, got {self.resolution!r}")
+        if self.is_int and self.resolution < 1:
+            raise ParamError(f"{self.name}: an integer parameter needs resolution >= 1, got {self.resolution!r}")
 
 
-def _s(name, unit, lo, hi, step, role, scale=1.0):
-    return ParamSpec(name, unit, float(lo), float(hi), float(step), float(scale), role)
+def _s(name, unit, lo, hi, step, role, scale=1.0, res=0.01):
+    return ParamSpec(name, unit, float(lo), float(hi), float(step), float(scale), role, resolution=float(res))
 
 
+# Resolutions: PX4 shows these parameters with two decimals (@decimal 2), so
+# 0.01 of the unit; ArduPilot's PSC_* gains take 0.001 (their documented
+# increments are 0.001-0.1) and its cm/s, cm/s^2 limits 1 cm/s (1 cm/s^2).
 # Roles: "<axis>.P" position gain, "<axis>.VP"/"VI"/"VD" velocity PID,
 # "speed.xy" cruise limit, "speed.xy_max", "accel.xy", "speed.up", "speed.down".
 _PX4 = (
@@ -96,20 +107,20 @@ _PX4 = (
 )
 
 _ARDUPILOT = (
-    _s("PSC_POSXY_P", "1/s", 0.5, 2.0, 0.25, "xy.P"),
-    _s("PSC_VELXY_P", "1/s", 0.1, 6.0, 0.5, "xy.VP"),
-    _s("PSC_VELXY_I", "1/s^2", 0.0, 1.0, 0.1, "xy.VI"),
-    _s("PSC_VELXY_D", "1", 0.0, 1.0, 0.1, "xy.VD"),
-    _s("PSC_POSZ_P", "1/s", 1.0, 3.0, 0.25, "z.P"),
-    _s("PSC_VELZ_P", "1/s", 1.0, 8.0, 0.5, "z.VP"),
-    _s("PSC_VELZ_I", "1/s^2", 0.0, 1.0, 0.1, "z.VI"),
-    _s("PSC_VELZ_D", "1", 0.0, 1.0, 0.1, "z.VD"),
-    _s("PSC_ACCZ_P", "1", 0.2, 1.5, 0.1, "z.ACC_P"),
-    _s("PSC_ACCZ_I", "1", 0.0, 3.0, 0.2, "z.ACC_I"),
-    _s("WPNAV_SPEED", "cm/s", 20.0, 2000.0, 200.0, "speed.xy", 100.0),
-    _s("WPNAV_ACCEL", "cm/s^2", 50.0, 500.0, 100.0, "accel.xy", 100.0),
-    _s("WPNAV_SPEED_UP", "cm/s", 10.0, 1000.0, 50.0, "speed.up", 100.0),
-    _s("WPNAV_SPEED_DN", "cm/s", 10.0, 500.0, 50.0, "speed.down", 100.0),
+    _s("PSC_POSXY_P", "1/s", 0.5, 2.0, 0.25, "xy.P", res=0.001),
+    _s("PSC_VELXY_P", "1/s", 0.1, 6.0, 0.5, "xy.VP", res=0.001),
+    _s("PSC_VELXY_I", "1/s^2", 0.0, 1.0, 0.1, "xy.VI", res=0.001),
+    _s("PSC_VELXY_D", "1", 0.0, 1.0, 0.1, "xy.VD", res=0.001),
+    _s("PSC_POSZ_P", "1/s", 1.0, 3.0, 0.25, "z.P", res=0.001),
+    _s("PSC_VELZ_P", "1/s", 1.0, 8.0, 0.5, "z.VP", res=0.001),
+    _s("PSC_VELZ_I", "1/s^2", 0.0, 1.0, 0.1, "z.VI", res=0.001),
+    _s("PSC_VELZ_D", "1", 0.0, 1.0, 0.1, "z.VD", res=0.001),
+    _s("PSC_ACCZ_P", "1", 0.2, 1.5, 0.1, "z.ACC_P", res=0.001),
+    _s("PSC_ACCZ_I", "1", 0.0, 3.0, 0.2, "z.ACC_I", res=0.001),
+    _s("WPNAV_SPEED", "cm/s", 20.0, 2000.0, 200.0, "speed.xy", 100.0, res=1.0),
+    _s("WPNAV_ACCEL", "cm/s^2", 50.0, 500.0, 100.0, "accel.xy", 100.0, res=1.0),
+    _s("WPNAV_SPEED_UP", "cm/s", 10.0, 1000.0, 50.0, "speed.up", 100.0, res=1.0),
+    _s("WPNAV_SPEED_DN", "cm/s", 10.0, 500.0, 50.0, "speed.down", 100.0, res=1.0),
 )
 
 
@@ -243,6 +254,29 @@ class ParamMap:
             value = min(max(value, s.lo), s.hi)
         return ParamWrite(name=name, value=float(value), previous=float(previous) if prev_ok else None,
                           unit=s.unit, is_int=s.is_int)
+
+    def resolution(self, name: str) -> float:
+        """The smallest meaningful change of ``name`` (autopilot unit)."""
+        return self.spec(name).resolution
+
+    def quantize(self, name: str, value: float, previous: float | None = None) -> float:
+        """``value`` rounded to the parameter's resolution, inside [lo, hi] (autopilot unit).
+
+        A value within half a resolution of 0 becomes exactly 0 (never 1.49e-09);
+        a rounded value outside the bounds becomes the bound.  With ``previous``
+        (the present value), rounding never makes the change from it exceed
+        ``max_step`` (beyond float32 read-back noise, 1e-6 of the value): the
+        value then rounds toward ``previous`` instead.
+        """
+        s = self.spec(name)
+        v = self.clamp(name, value)
+        res = s.resolution
+        q = round(round(v / res) * res, 12)
+        if (previous is not None and math.isfinite(previous)
+                and abs(q - previous) > s.max_step + 1e-6 * max(1.0, abs(previous))):
+            q = round((math.floor(v / res) if q > previous else math.ceil(v / res)) * res, 12)
+        q = min(max(q, s.lo), s.hi)
+        return 0.0 if q == 0 else q  # no -0.0
 
     def in_bounds(self, name: str, value: float) -> bool:
         lo, hi = self.bounds(name)

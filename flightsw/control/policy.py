@@ -13,13 +13,37 @@ Actions (:class:`flightsw.records.Action`):
 
 Hysteresis: the vehicle is *failing* when U > epsilon_fail for fail_confirm_s,
 *recovered* when U < epsilon_recover continuously for recover_dwell_s; in
-between nothing accumulates.  Two actions are at least min_action_interval_s
+between nothing accumulates.  Both windows count vehicle time AND samples
+(at least confirm_min_samples margins), and restart after a backward step or a
+forward jump of t_s longer than max_sample_gap_s, so a clock jump cannot
+confirm a window.  Two actions are at least min_action_interval_s
 apart.  Low state of charge (SoC < low_soc_frac) makes the policy act sooner
 (lower epsilon_fail, no confirmation delay, shorter interval) and restore
 later.  Time is ``margin.t_s``; no clock is read.  Every write goes through
 :meth:`ParamMap.clamp_write`, so it is inside the configured bounds and the
 per-step change limit.  The policy is deterministic: the same input sequence
 gives the same decisions.
+
+Act only on information: no action (NONE, with the reason; the margin is still
+computed and reported in ``numbers``) without an estimate, before the
+estimator's convergence criterion holds (``Estimate.converged``; the windows
+above only open on converged estimates), on a degraded estimate (unless
+act_on_degraded), and while the sample says disarmed or landed (unless
+act_when_disarmed; ``None`` = not reported never blocks).
+
+Write discipline (issue 14): every value is rounded to the parameter's
+resolution (:meth:`ParamMap.quantize`: no 1.49e-09, a value below the
+resolution becomes 0 or the bound); a write whose change from the present
+value is below the resolution or the deadband is dropped; the same value is
+never written twice in a row; each parameter gets at most max_writes_per_param
+writes and the flight max_writes_per_flight (counted from :meth:`reset`; see
+:attr:`RetunePolicy.write_counts`), and a degrading write is made only if the
+budget left still covers the RESTORE: the change-limited steps back to the
+original for a gain, one step for a speed cap (once spent, the policy holds
+with the reason; the service puts the originals back at exit).  With the
+deadband a gain retune ends in a bounded number of steps: each step moves by
+at least the deadband inside a bounded range, and it stops when the remaining
+change is within the deadband.
 """
 from __future__ import annotations
 
@@ -54,8 +78,26 @@ class PolicyParams:
     axis: str = "xy"
     bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     max_change: Mapping[str, float] = field(default_factory=dict)
+    # --- write discipline and acting on information (issue 14) ---
+    #: a write must change its parameter by at least this fraction of the parameter's
+    #: configured range [hi - lo], but never needs more than this fraction of the value itself
+    #: (so a gain of 0.4 in a 0..60 range still moves); at least one resolution step [-]
+    deadband_frac: float = 0.03
+    #: writes per parameter per flight (from reset()); then that parameter holds [-]
+    max_writes_per_param: int = 5
+    #: writes of all parameters per flight; then the policy holds [-]
+    max_writes_per_flight: int = 20
+    #: a confirmation / dwell window needs at least this many margin samples as well as its time [-]
+    confirm_min_samples: int = 3
+    #: a forward step of t_s longer than this restarts the windows (clock jump, dropout) [s]
+    max_sample_gap_s: float = 5.0
+    #: act while Sample.armed is False or Sample.landed is True (None never blocks)
+    act_when_disarmed: bool = False
+    #: act on an estimate flagged degraded (Estimate.degraded)
+    act_on_degraded: bool = False
 
     def __post_init__(self) -> None:
+        self._check_discipline()
         def nonneg(name):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -79,6 +121,23 @@ class PolicyParams:
             g = self.low_power_gains
             if len(g) != 3 or not all(math.isfinite(x) and x >= 0 for x in g) or g[2] <= 0:
                 raise ValueError(f"PolicyParams.low_power_gains must be (kp >= 0, ki >= 0, kd > 0), got {g!r}")
+
+
+    def _check_discipline(self) -> None:
+        """Validate the write-discipline and information fields (names the field)."""
+        v = self.deadband_frac
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < 1):
+            raise ValueError(f"PolicyParams.deadband_frac must be in [0, 1), got {v!r}")
+        for name in ("max_writes_per_param", "max_writes_per_flight", "confirm_min_samples"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or v < 1:
+                raise ValueError(f"PolicyParams.{name} must be an integer >= 1, got {v!r}")
+        v = self.max_sample_gap_s
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and not math.isnan(v)):
+            raise ValueError(f"PolicyParams.max_sample_gap_s must be > 0 (inf = never), got {v!r}")
+        for name in ("act_when_disarmed", "act_on_degraded"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"PolicyParams.{name} must be true or false, got {getattr(self, name)!r}")
 
 
 class RetunePolicy:
@@ -106,9 +165,15 @@ class RetunePolicy:
                                                    if self._given_originals else None)
         self._fail_since: float | None = None
         self._recover_since: float | None = None
+        self._fail_n = 0  # margin samples in the open fail / recover window
+        self._recover_n = 0
         self._last_action_t: float | None = None
         self._last_t: float | None = None
         self.degraded = False
+        # write budget of this flight and the last value written per parameter
+        self._write_counts: dict[str, int] = {}
+        self._writes_total = 0
+        self._last_written: dict[str, float] = {}
 
     def set_originals(self, values: Mapping[str, float]) -> None:
         """The values RESTORE returns to (autopilot names and units)."""
@@ -122,6 +187,16 @@ class RetunePolicy:
     @property
     def originals(self) -> dict[str, float] | None:
         return dict(self._originals) if self._originals else None
+
+    @property
+    def write_counts(self) -> dict[str, int]:
+        """Writes this flight (since :meth:`reset`) per parameter (autopilot names)."""
+        return dict(self._write_counts)
+
+    @property
+    def writes_this_flight(self) -> int:
+        """Writes of all parameters this flight (since :meth:`reset`)."""
+        return self._writes_total
 
     def touched_names(self) -> tuple[str, ...]:
         names = list(self.map.speed_names()) + list(self.map.gain_names(self.params.axis))
@@ -138,11 +213,15 @@ class RetunePolicy:
         u = margin.upper_bound
         if not is_finite(u):
             return Decision(t, Action.NONE, f"margin upper bound U = {u!r} is not usable; holding")
+        p = self.params
         if self._last_t is not None and t < self._last_t:
             # a restarted source: timers from the old time base are meaningless
             self._fail_since = self._recover_since = self._last_action_t = None
+        elif self._last_t is not None and t - self._last_t > p.max_sample_gap_s:
+            # a clock jump or a dropout: no window may span it
+            self._fail_since = self._recover_since = None
+        new_sample = self._last_t is None or t > self._last_t
         self._last_t = t
-        p = self.params
         soc = sample.battery_remaining_frac if sample is not None else None
         soc = soc if is_finite(soc) else None
         low = soc is not None and soc < p.low_soc_frac
@@ -152,20 +231,37 @@ class RetunePolicy:
         dwell = p.recover_dwell_s * (p.low_soc_recover_scale if low else 1.0)
         interval = p.min_action_interval_s * (p.low_soc_interval_scale if low else 1.0)
 
-        if u > eps_fail:
-            self._fail_since = t if self._fail_since is None else self._fail_since
+        converged = estimate is not None and bool(getattr(estimate, "converged", False))
+        if not converged:
+            # a window opened on an unconverged estimate would confirm what the prior said
+            self._fail_since = self._recover_since = None
+        elif u > eps_fail:
+            if self._fail_since is None:
+                self._fail_since, self._fail_n = t, 1
+            elif new_sample:
+                self._fail_n += 1
             self._recover_since = None
         elif u < eps_rec:
-            self._recover_since = t if self._recover_since is None else self._recover_since
+            if self._recover_since is None:
+                self._recover_since, self._recover_n = t, 1
+            elif new_sample:
+                self._recover_n += 1
             self._fail_since = None
         else:
             self._fail_since = self._recover_since = None
 
         numbers = self._numbers(margin, estimate, sample, current, soc, low, eps_fail, eps_rec)
-        failing = self._fail_since is not None and t - self._fail_since >= confirm
-        recovered = self._recover_since is not None and t - self._recover_since >= dwell
+        n_min = int(p.confirm_min_samples)
+        failing = (self._fail_since is not None and t - self._fail_since >= confirm
+                   and self._fail_n >= (n_min if confirm > 0 else 1))
+        recovered = (self._recover_since is not None and t - self._recover_since >= dwell
+                     and self._recover_n >= (n_min if dwell > 0 else 1))
         next_ok = None if self._last_action_t is None else self._last_action_t + interval
         can_act = next_ok is None or t >= next_ok
+        hold = self._hold_reason(estimate, sample)
+        if hold is not None and (failing or (recovered and self.degraded)):
+            return Decision(t, Action.NONE, f"{hold}; U = {u:.4f} (epsilon_fail {eps_fail:.4f}) computed, "
+                            f"no action", (), numbers)
 
         if failing and not can_act:
             return Decision(t, Action.NONE, f"U = {u:.4f} > {eps_fail:.4f} but the last action was at "
@@ -177,18 +273,46 @@ class RetunePolicy:
                 return Decision(t, Action.NONE, f"recovered (U = {u:.4f} < {eps_rec:.4f}) but waiting for the "
                                 f"action interval until t = {next_ok:.1f} s", (), numbers)
             return self._restore(t, margin, current, numbers, u, eps_rec, dwell)
+        if hold is not None and not converged:
+            return Decision(t, Action.NONE, f"{hold}; U = {u:.4f} computed, no action", (), numbers)
         if self._fail_since is not None:
-            return Decision(t, Action.NONE, f"U = {u:.4f} > {eps_fail:.4f} for {t - self._fail_since:.1f} s; "
-                            f"confirming ({confirm:.1f} s needed)", (), numbers)
+            return Decision(t, Action.NONE, f"U = {u:.4f} > {eps_fail:.4f} for {t - self._fail_since:.1f} s "
+                            f"({self._fail_n} samples); confirming ({confirm:.1f} s and {n_min} samples needed)",
+                            (), numbers)
         if self._recover_since is not None and self.degraded:
             return Decision(t, Action.NONE, f"U = {u:.4f} < {eps_rec:.4f} for {t - self._recover_since:.1f} s "
-                            f"of {dwell:.1f} s before RESTORE", (), numbers)
+                            f"({self._recover_n} samples) of {dwell:.1f} s before RESTORE", (), numbers)
         if eps_rec <= u <= eps_fail:
             return Decision(t, Action.NONE, f"U = {u:.4f} inside the hysteresis band [{eps_rec:.4f}, "
                             f"{eps_fail:.4f}]; no change", (), numbers)
         return Decision(t, Action.NONE, f"self-powered margin ok (U = {u:.4f} <= {eps_fail:.4f})", (), numbers)
 
     # --- helpers --------------------------------------------------------------
+
+    def _hold_reason(self, estimate: Estimate | None, sample: Sample | None) -> str | None:
+        """Why the policy must not act on this sample (act only on information), or None."""
+        p = self.params
+        if estimate is None:
+            return "no power estimate"
+        if not getattr(estimate, "converged", False):
+            why = getattr(estimate, "convergence_reason", "") or "no convergence criterion met"
+            return f"estimator not converged ({why})"
+        if estimate.degraded and not p.act_on_degraded:
+            return f"estimate degraded ({estimate.degraded_reason or 'no reason given'})"
+        if sample is not None and not p.act_when_disarmed:
+            if getattr(sample, "armed", None) is False:
+                return "vehicle disarmed (act_when_disarmed = false)"
+            if getattr(sample, "landed", None) is True:
+                return "vehicle landed (act_when_disarmed = false)"
+        return None
+
+    def _budget_numbers(self, n: dict[str, float]) -> None:
+        p = self.params
+        n["writes_flight"] = float(self._writes_total)
+        n["writes_flight_max"] = float(p.max_writes_per_flight)
+        n["writes_param_max"] = float(p.max_writes_per_param)
+        for name, k in self._write_counts.items():
+            n[f"writes.{name}"] = float(k)
 
     def _numbers(self, margin, estimate, sample, current, soc, low, eps_fail, eps_rec) -> dict[str, float]:
         n: dict[str, float] = {"U": float(margin.upper_bound), "L": float(margin.lower_bound),
@@ -203,6 +327,12 @@ class RetunePolicy:
                 v = getattr(estimate, key, None)
                 if is_finite(v):
                     n[key] = float(v)
+            n["converged"] = 1.0 if getattr(estimate, "converged", False) else 0.0
+        for key in ("armed", "landed"):
+            v = getattr(sample, key, None) if sample is not None else None
+            if v is not None:
+                n[key] = 1.0 if v else 0.0
+        self._budget_numbers(n)
         if soc is not None:
             n["soc_frac"] = float(soc)
         gs = sample.ground_speed_m_s if sample is not None else None
@@ -230,30 +360,119 @@ class RetunePolicy:
         except (KeyError, ParamError, TypeError, ValueError):
             return None
 
+    def _deadband(self, name: str, prev: float, value: float) -> float:
+        """Smallest change worth a write of ``name`` (autopilot unit); see PolicyParams.deadband_frac."""
+        s = self.map.spec(name)
+        scale = min(s.hi - s.lo, max(abs(prev), abs(value)))
+        return max(s.resolution, self.params.deadband_frac * scale)
+
     def _writes(self, targets: Mapping[str, float], current: Mapping[str, float], *,
-                lower_only: bool = False) -> tuple[ParamWrite, ...]:
-        """Bounded, change-limited writes toward ``targets``.
+                lower_only: bool = False, exact: Mapping[str, float] | None = None,
+                skipped: list[str] | None = None) -> tuple[ParamWrite, ...]:
+        """Bounded, change-limited, rounded writes toward ``targets``, with the write discipline.
 
         lower_only: drop a write that would raise its parameter (a hard lower
         bound such as PX4's MPC_XY_CRUISE >= 3 m/s must never turn "limit the
         speed" into a speed-up).  Lowering a speed cap is the safe direction,
         so speed caps step down to their target at once; their per-step change
         limit applies to raises (RESTORE) only.
+
+        Values are rounded to the parameter's resolution, except a write that
+        reaches its value in ``exact`` (a saved original, written verbatim; it
+        is also exempt from the deadband, so a restore can finish).  Dropped:
+        a change below the resolution, or below the deadband; the value last
+        written to that parameter; a parameter whose budget is spent; writes
+        beyond the flight budget.  Why each was dropped goes to ``skipped``.
         """
+        p = self.params
+        exact = exact or {}
         speed_names = set(self.map.speed_names())
         out = []
+        note = skipped.append if skipped is not None else (lambda _msg: None)
         for name, target in targets.items():
             prev = current.get(name)
             prev = float(prev) if is_finite(prev) else None
             w = self.map.clamp_write(name, target, prev)
+            limited = prev
             if name in speed_names and prev is not None and target < prev:
                 w = self.map.clamp_write(name, target, None)
-                w = ParamWrite(name=w.name, value=w.value, previous=prev, unit=w.unit, is_int=w.is_int)
+                limited = None
+            value = w.value
+            reaches = name in exact and value == self.map.clamp(name, exact[name])
+            if reaches:
+                value = float(exact[name]) if self.map.in_bounds(name, exact[name]) else value
+            else:
+                value = self.map.quantize(name, value, limited)
+            w = ParamWrite(name=w.name, value=value, previous=prev, unit=w.unit, is_int=w.is_int)
             if lower_only and prev is not None and w.value > prev:
                 continue
-            if prev is None or abs(w.value - prev) > 1e-9 * max(1.0, abs(prev)):
-                out.append(w)
+            res = self.map.resolution(name)
+            if prev is not None:
+                change = abs(w.value - prev)
+                if change < 0.5 * res or change <= 1e-9 * max(1.0, abs(prev)):
+                    continue  # already there
+                db = self._deadband(name, prev, w.value)
+                if change < db and not reaches:
+                    note(f"{name} {prev:g} -> {w.value:g} is within the deadband {db:.3g}")
+                    continue
+            last = self._last_written.get(name)
+            if last is not None and abs(w.value - last) < 0.5 * res:
+                note(f"{name} = {w.value:g} was the last value written")
+                continue
+            k = self._write_counts.get(name, 0)
+            if k >= p.max_writes_per_param:
+                note(f"{name} write budget spent ({k}/{int(p.max_writes_per_param)} this flight)")
+                continue
+            out.append(w)
+        room = int(p.max_writes_per_flight) - self._writes_total
+        if len(out) > room:
+            note(f"flight write budget spent ({self._writes_total}/{int(p.max_writes_per_flight)})")
+            out = out[:max(room, 0)]
         return tuple(out)
+
+    def _away(self, name: str, original: float | None, value: float) -> int:
+        """RESTORE writes owed for ``name`` at ``value``: the change-limited steps back to ``original``
+        for a gain, at most one for a speed cap (limiting speed is the safe direction and stays
+        possible; a cap still low at the end is put back by the service at exit)."""
+        if original is None or not is_finite(original):
+            return 0
+        gap = abs(float(original) - value)
+        if gap < 0.5 * self.map.resolution(name):
+            return 0
+        if name in self.map.speed_names():
+            return 1
+        return max(1, math.ceil(gap / self.map.spec(name).max_step - 1e-9))
+
+    def _affordable(self, writes: tuple[ParamWrite, ...], current: Mapping[str, float],
+                    skipped: list[str]) -> tuple[ParamWrite, ...]:
+        """The degrading writes after which the budget still covers the RESTORE writes owed (:meth:`_away`)."""
+        p = self.params
+        orig = self._originals if self._originals is not None else {
+            n: float(v) for n, v in current.items() if is_finite(v)}
+        out = []
+        for w in writes:
+            owed = self._away(w.name, orig.get(w.name), w.value)
+            if self._write_counts.get(w.name, 0) + 1 + owed > p.max_writes_per_param:
+                skipped.append(f"{w.name}: its write budget must keep {owed} writes for a RESTORE")
+                continue
+            out.append(w)
+        while out:
+            after = {n: float(v) for n, v in current.items() if is_finite(v)}
+            after.update({w.name: w.value for w in out})
+            back = sum(self._away(n, orig.get(n), after[n]) for n in self.touched_names() if n in after)
+            if self._writes_total + len(out) + back <= p.max_writes_per_flight:
+                break
+            skipped.append(f"{out[-1].name}: the flight write budget keeps {back} writes for a RESTORE")
+            out.pop()
+        return tuple(out)
+
+    def _commit(self, writes: tuple[ParamWrite, ...], numbers: dict[str, float]) -> None:
+        """Count the writes of an acting decision against the budget."""
+        for w in writes:
+            self._write_counts[w.name] = self._write_counts.get(w.name, 0) + 1
+            self._last_written[w.name] = w.value
+        self._writes_total += len(writes)
+        self._budget_numbers(numbers)
 
     def _save_originals(self, current) -> None:
         if self._originals is None:
@@ -266,6 +485,7 @@ class RetunePolicy:
     def _degrade(self, t, margin, sample, current, numbers, u, eps_fail, low) -> Decision:
         p = self.params
         why_fail = f"U = {u:.4f} > epsilon_fail {eps_fail:.4f}" + (" (low SoC: acting sooner)" if low else "")
+        skipped: list[str] = []  # writes the discipline dropped, for the reason
         # 1) speed: the cruise power 1/2 rho Cd A v^3 is what P_g must carry (Section VI)
         v_lim = self._speed_limit(current)
         v_t = None
@@ -292,11 +512,13 @@ class RetunePolicy:
         if v_t is not None and v_lim is not None and v_lim > v_t * 1.001:
             targets = {nm: self.map.to_autopilot_units(nm, v_t) for nm in self.map.speed_names()
                        if nm in current}
-            writes = self._writes(targets, current, lower_only=True)
+            writes = self._affordable(self._writes(targets, current, lower_only=True, skipped=skipped),
+                                      current, skipped)
             if writes:
                 self._save_originals(current)
                 self.degraded = True
                 self._acted(t)
+                self._commit(writes, numbers)
                 return Decision(t, Action.LIMIT_SPEED,
                                 f"{why_fail}: speed cap {v_lim:.2f} -> {v_t:.2f} m/s ({basis}); "
                                 f"change-limited writes {', '.join(f'{w.name}={w.value:g}' for w in writes)}",
@@ -323,11 +545,14 @@ class RetunePolicy:
             targets = self.map.gains_to_params(kp_t, ki_t, max(kd_t, 1e-9), self.mass_kg, p.axis)
         except ParamError as exc:
             return Decision(t, Action.NONE, f"{why_fail}, but the retune target is unusable: {exc}", (), numbers)
-        writes = self._writes(targets, current, lower_only=True)
+        writes = self._affordable(self._writes(targets, current, lower_only=True, skipped=skipped),
+                                  current, skipped)
         numbers.update({"target_kp_f": kp_t, "target_ki_f": ki_t, "target_kd_f": kd_t})
         if not writes:
-            return Decision(t, Action.NONE, f"{why_fail}, but speed and gains are already at their bounds; "
-                            f"nothing left to reduce", (), numbers)
+            held = f" ({'; '.join(dict.fromkeys(skipped))})" if skipped else ""
+            return Decision(t, Action.NONE, f"{why_fail}, but speed and gains are already at their bounds or "
+                            f"within the deadband of their targets, or their write budget is spent; nothing left "
+                            f"to reduce{held}", (), numbers)
         after = dict(current)
         after.update({w.name: w.value for w in writes})
         got = self._current_gains(after)
@@ -336,6 +561,7 @@ class RetunePolicy:
         self._save_originals(current)
         self.degraded = True
         self._acted(t)
+        self._commit(writes, numbers)
         return Decision(t, Action.RETUNE_GAINS,
                         f"{why_fail}: retune {how}; k_P,F {kp:.1f} -> {numbers.get('new_kp_f', kp_t):.1f} N/m "
                         f"(change-limited, within bounds)", writes, numbers)
@@ -358,7 +584,9 @@ class RetunePolicy:
                 if nm in targets and self.map.to_si(nm, targets[nm]) > v_ok:
                     targets[nm] = self.map.to_autopilot_units(nm, v_ok)
                     cap_note = f"; speed held at {v_ok:.2f} m/s ({self.params.speed_margin:g} x certified speed)"
-        writes = self._writes(targets, current)
+        skipped: list[str] = []
+        writes = self._writes(targets, current, exact=orig, skipped=skipped)
+
         def churn(w: ParamWrite) -> bool:
             # a small raise toward a certified-speed cap (not the original itself) is not worth a write
             small = w.value - w.previous < self.params.min_restore_step_frac * abs(w.previous)
@@ -369,6 +597,7 @@ class RetunePolicy:
         after = dict(current)
         after.update({w.name: w.value for w in writes})
         done = all(abs(after.get(n, math.inf) - self.map.clamp(n, v)) <= 1e-9 * max(1.0, abs(v))
+                   or abs(after.get(n, math.inf) - self.map.clamp(n, v)) < 0.5 * self.map.resolution(n)
                    for n, v in orig.items())
         numbers["restore_complete"] = 1.0 if done else 0.0
         if done:
@@ -376,9 +605,11 @@ class RetunePolicy:
             if not self._given_originals:
                 self._originals = None
         if not writes:
+            held = f" ({'; '.join(dict.fromkeys(skipped))})" if skipped and not done else ""
             return Decision(t, Action.NONE, "recovered; " + ("already at the original values" if done else
-                            f"holding below the original values{cap_note}"), (), numbers)
+                            f"holding below the original values{cap_note}{held}"), (), numbers)
         self._acted(t)
+        self._commit(writes, numbers)
         return Decision(t, Action.RESTORE,
                         f"recovered: U = {u:.4f} < epsilon_recover {eps_rec:.4f} for >= {dwell:.1f} s; "
                         f"{'restored' if done else 'stepping back toward'} the saved original values "

@@ -67,6 +67,21 @@ class EstimatorParams:
             is not measured [V^2/s].
         max_current_a, max_voltage_v: plausibility limits; larger magnitudes
             are counted as bad data.
+
+    Convergence (``Estimate.converged``; the retune policy acts only on a
+    converged estimate).  All of these must hold, and an estimate built from
+    the prior only (no battery current, PV current or irradiance seen yet) is
+    never converged:
+        converge_ipv_std_frac_isc: I_PV one-sigma below this fraction of the
+            array short-circuit current I_SC [-] (the same threshold names an
+            estimate "I_PV uncertain").
+        converge_min_updates: at least this many accepted measurement updates
+            that inform I_PV (battery current, PV current or irradiance rows
+            that passed the gate) [-].
+        converge_min_time_s: at least this much vehicle time since the first
+            timestamped sample [s], summed over sample intervals each counted
+            as at most ``stale_timeout_s`` (a clock jump, e.g. from local time
+            to the vehicle's boot time, counts as one timeout, not as its size).
     """
 
     q_ipv_a2_s: float = 0.05
@@ -103,6 +118,9 @@ class EstimatorParams:
     voltage_drift_v2_s: float = 0.01
     max_current_a: float = 1000.0
     max_voltage_v: float = 1000.0
+    converge_ipv_std_frac_isc: float = 0.1
+    converge_min_updates: int = 10
+    converge_min_time_s: float = 5.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -131,3 +149,5 @@ class EstimatorParams:
             raise ValueError("EstimatorParams.gate_reset_count: must be an integer")
         if int(self.stuck_min_samples) != self.stuck_min_samples:
             raise ValueError("EstimatorParams.stuck_min_samples: must be an integer")
+        if int(self.converge_min_updates) != self.converge_min_updates:
+            raise ValueError("EstimatorParams.converge_min_updates: must be an integer")

@@ -75,7 +75,17 @@ estimate is returned); each scalar innovation is gated by chi-square on
 y^2 / S; an input repeating bit-identical values is declared stuck; an input
 silent beyond its timeout is stale.  While data is missing the random walks
 keep growing the covariance (capped at the physical range).  The estimate
-is never NaN: a non-finite filter result is rolled back and counted.
+is never NaN: a non-finite filter result is rolled back and counted.  A
+missing motor input degrades the estimate only when nothing else measures
+the load (ESC current, or the PV sensor with the battery current).
+
+Convergence (``Estimate.converged``, the criterion in
+:class:`~flightsw.estimation.params.EstimatorParams` ``converge_*``): I_PV
+informed by a measurement (never from the prior only), its one-sigma below a
+fraction of I_SC, a minimum of accepted I_PV-informing updates, and a minimum
+of vehicle time whose intervals count at most ``stale_timeout_s`` each (a
+clock jump is not convergence time).  A dropped sample (duplicate, old or
+invalid time) repeats the last estimate, flagged degraded.
 """
 from __future__ import annotations
 
@@ -198,6 +208,9 @@ class PowerEstimator:
         self.last_nis_dof = 0
         self._counts = {"samples": 0, "duplicate": 0, "out_of_order": 0, "bad_time": 0,
                         "numeric_reset": 0, "gap": 0}
+        # convergence bookkeeping (EstimatorParams.converge_*)
+        self._ipv_updates = 0
+        self._informed_time_s = 0.0
         for ch in self._ch.values():
             ch.reset()
 
@@ -269,6 +282,8 @@ class PowerEstimator:
         self._t = t
         self._counts["samples"] += 1
         p = self.params
+        # vehicle time towards convergence: a clock jump counts as one timeout at most
+        self._informed_time_s += dt if dt < p.stale_timeout_s else p.stale_timeout_s
         reasons: list[str] = []
         used: list[str] = []
 
@@ -394,8 +409,6 @@ class PowerEstimator:
                          self._c_duty, 2))
         else:
             self._i_m_prev = None
-            if self._n > 0 and self._counts["samples"] > 1:
-                reasons.append("no motor load input")
 
         esc = self._tuple(c_esc, sample, -p.max_current_a, p.max_current_a, t, reasons)
         if esc is not None:
@@ -404,6 +417,12 @@ class PowerEstimator:
         ipv_m = self._scalar(c_pv, sample, p.max_current_a, t, reasons)
         if ipv_m is not None:
             rows.append(("pv_current_a", ipv_m, _H_IPV, self._r_pv, _NZ_IPV, c_pv, 8))
+
+        if mres is None and self._n > 0 and self._counts["samples"] > 1 and not (
+                esc is not None or (ipv_m is not None and ib is not None)):
+            # degraded only when nothing else measures the load: ESC current, or the
+            # PV sensor with the battery current (bus balance), carry it without the model
+            reasons.append("no motor load input")
 
         c_g = self._c_g
         if getattr(sample, "irradiance_w_m2", None) is not None or c_g.seen:
@@ -417,6 +436,7 @@ class PowerEstimator:
         # then one filterpy update with the accepted rows.
         self._nis_src, self._nis, self.last_nis_dof = None, 0.0, 0
         updated = False
+        mask = 0
         if rows:
             acc = []
             ys = []
@@ -540,11 +560,30 @@ class PowerEstimator:
         xl[IPV], xl[LOAD], xl[SCALE] = c0, c1, c3
         self._x, self._P = xl, Pl
         self._load_from_model = False  # only the first sample's model value re-centres
-        if not (self._c_bat.seen or c_pv.seen or c_g.seen):
+        prior_only = not (self._c_bat.seen or c_pv.seen or c_g.seen)
+        if prior_only:
             reasons.append("no I_PV information yet (prior only)")
-        est = self._make_estimate(t, tuple(used), reasons, xl, Pl)
+        if updated and mask & 25:  # battery current (1), PV current (8), irradiance (16) rows accepted
+            self._ipv_updates += 1
+        est = self._make_estimate(t, tuple(used), reasons, xl, Pl, self._convergence(prior_only, Pl[0]))
         self._last = est
         return est
+
+    def _convergence(self, prior_only: bool, var_ipv: float) -> str:
+        """Why the estimate is not converged yet ("" = converged; EstimatorParams.converge_*)."""
+        p = self.params
+        if prior_only:
+            return "prior only: no battery current, PV current or irradiance yet"
+        why = []
+        sd_max = p.converge_ipv_std_frac_isc * self._isc
+        if not var_ipv < sd_max * sd_max:
+            why.append(f"I_PV 1-sigma {math.sqrt(max(var_ipv, 0.0)):.3g} A >= {sd_max:.3g} A "
+                       f"({p.converge_ipv_std_frac_isc:g} I_SC)")
+        if self._ipv_updates < p.converge_min_updates:
+            why.append(f"{self._ipv_updates} of {int(p.converge_min_updates)} I_PV measurement updates")
+        if self._informed_time_s < p.converge_min_time_s:
+            why.append(f"{self._informed_time_s:.2f} s of {p.converge_min_time_s:g} s vehicle time")
+        return "not converged: " + ", ".join(why) if why else ""
 
     # -------------------------------------------------------------- helpers
     def _scalar(self, c: Channel, sample: Sample, limit: float, t: float, reasons: list[str]) -> float | None:
@@ -590,10 +629,12 @@ class PowerEstimator:
             return _replace_estimate(last, degraded=True, degraded_reason=reason, inputs_used=())
         if self._x is None:
             self._init_state(self._v)
-        return self._make_estimate(0.0 if self._t is None else self._t, (), [why])
+        return self._make_estimate(0.0 if self._t is None else self._t, (), [why], None, None,
+                                   "no sample accepted yet")
 
     def _make_estimate(self, t: float, used: tuple[str, ...], reasons: list[str],
-                       xl: list[float] | None = None, Pl: list[float] | None = None) -> Estimate:
+                       xl: list[float] | None = None, Pl: list[float] | None = None,
+                       not_converged: str = "") -> Estimate:
         # Hot path (every sample): conditional expressions instead of min/max
         # calls, one Estimate construction.
         p = self.params
@@ -645,7 +686,7 @@ class PowerEstimator:
         lo = pc - k * sd_pc
         hi = pc + k * sd_pc
         pc_b = (lo if lo > -pc_max else -pc_max, hi if hi < pc_max else pc_max)
-        if sd_i > 0.1 * self._isc:
+        if sd_i > p.converge_ipv_std_frac_isc * self._isc:
             reasons.append(f"I_PV uncertain (1-sigma {sd_i:.2f} A)")
         if reasons:
             reason = "; ".join(dict.fromkeys(reasons)) if len(reasons) > 1 else reasons[0]
@@ -654,7 +695,8 @@ class PowerEstimator:
         Pt = tuple(Pl)  # slices of a tuple are tuples: the 4x4 rows without copies of lists
         return Estimate(
             t, ipv, sd_i, pg, sd_pg, pc, sd_pc, pnon, sd_pn, v, ipv_b, pg_b, pc_b, used, bool(reason),
-            reason, (Pt[0:4], Pt[4:8], Pt[8:12], Pt[12:16]), STATE_NAMES,
+            reason, (Pt[0:4], Pt[4:8], Pt[8:12], Pt[12:16]), STATE_NAMES, not not_converged,
+            not_converged,
         )
 
 
