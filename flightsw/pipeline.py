@@ -8,6 +8,14 @@ no clock: time is the sample's ``t_s``.
 
 Stages (each a small class with its own frozen params dataclass):
 
+0. guards: :class:`~flightsw.estimation.clock_guard.ClockGuard` holds a
+   timestamp off the present time base until confirmed (one hostile
+   ``time_boot_ms`` cannot blind the filter; a confirmed new base, e.g. a
+   reboot, resets every stage with a note), and
+   :func:`~flightsw.estimation.plausibility.screen_sample` turns readings
+   impossible for the vehicle into bad data.  A held sample or an estimate
+   older than ``stale_estimate_s`` never gives an "ok" margin and never
+   reaches the policy.
 1. :class:`~flightsw.estimation.PowerEstimator` - Kalman filter for I_PV, P_g,
    P_c, P_non (Eq. 12-20).
 2. :class:`~flightsw.ouq.MarginMonitor` - OUQ bounds U(A), L(A) on
@@ -17,6 +25,7 @@ Stages (each a small class with its own frozen params dataclass):
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Mapping
@@ -24,8 +33,10 @@ from typing import Mapping
 from flightsw.control.autopilot_params import param_map
 from flightsw.control.policy import PolicyParams, RetunePolicy
 from flightsw.estimation import EstimatorParams, PowerEstimator
+from flightsw.estimation.clock_guard import ClockGuard, ClockVerdict
+from flightsw.estimation.plausibility import PlausibilityLimits, screen_sample
 from flightsw.ouq import MarginMonitor, MonitorParams
-from flightsw.records import Estimate, Margin, Sample, Step, is_finite
+from flightsw.records import Action, Decision, Estimate, Margin, Sample, Step, is_finite
 from flightsw.vehicle import Vehicle
 
 __all__ = ["Pipeline", "PipelineConfig"]
@@ -45,6 +56,13 @@ class PipelineConfig:
         (replay and advise mode, where nothing reads the values back); the live
         active service leaves it False and calls :meth:`Pipeline.note_params`
         with read-back values only.
+    max_forward_jump_s, clock_confirm_samples: the :class:`ClockGuard` (a
+        forward step longer than this [s], or any step back, is believed only
+        after this many samples agree with it).
+    stale_estimate_s: an estimate this much older than the sample [s] is
+        stale: margin not ok, no decision.
+    plausibility_current_margin: factor on the vehicle's own current limits
+        (:class:`PlausibilityLimits`); 0 switches the screen off.
     """
 
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
@@ -53,12 +71,25 @@ class PipelineConfig:
     autopilot: str = "px4"
     margin_period_s: float = 0.0
     assume_writes_applied: bool = False
+    max_forward_jump_s: float = 5.0
+    clock_confirm_samples: int = 3
+    stale_estimate_s: float = 2.0
+    plausibility_current_margin: float = 3.0
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOTS:
             raise ValueError(f"autopilot: must be one of {AUTOPILOTS}, got {self.autopilot!r}")
-        if not (math.isfinite(self.margin_period_s) and self.margin_period_s >= 0):
-            raise ValueError(f"margin_period_s: must be a finite number >= 0, got {self.margin_period_s!r}")
+        if not (math.isfinite(self.margin_period_s) and 0 <= self.margin_period_s <= 3600):
+            raise ValueError(f"margin_period_s: must be a finite number in [0, 3600], got {self.margin_period_s!r}")
+        for name, lo, hi in (("max_forward_jump_s", 0.01, 3600.0), ("stale_estimate_s", 0.01, 3600.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name}: must be a number in [{lo:g}, {hi:g}], got {v!r}")
+        if not (isinstance(self.clock_confirm_samples, int) and 1 <= self.clock_confirm_samples <= 100):
+            raise ValueError(f"clock_confirm_samples: must be an integer in 1..100, got {self.clock_confirm_samples!r}")
+        m = self.plausibility_current_margin
+        if not (isinstance(m, (int, float)) and math.isfinite(m) and (m == 0 or 1 <= m <= 100)):
+            raise ValueError(f"plausibility_current_margin: must be 0 (off) or in [1, 100], got {m!r}")
 
 
 def _speed_m_s(sample: Sample) -> float | None:
@@ -80,10 +111,17 @@ class Pipeline:
         self.monitor = MarginMonitor(vehicle, self.config.monitor)
         self.policy = RetunePolicy(self.config.policy, self.param_map, vehicle.mass_kg,
                                    originals=originals)
+        self.clock = ClockGuard(max_forward_jump_s=self.config.max_forward_jump_s,
+                                confirm_samples=self.config.clock_confirm_samples)
+        m = self.config.plausibility_current_margin
+        self.limits = PlausibilityLimits.from_vehicle(vehicle, current_margin=m) if m else None
         self._params: dict[str, float] = {}
         self._margin: Margin | None = None
         self._margin_t_s = -math.inf
+        self._last: Step | None = None
         self.steps = 0
+        self.notes: list[str] = []          # time-base changes and other pipeline events, in order
+        self.counts = {"clock_held": 0, "clock_new_base": 0, "implausible": 0, "stale": 0}
 
     @property
     def params(self) -> dict[str, float]:
@@ -115,21 +153,72 @@ class Pipeline:
                       pnon_sup=m.pnon_sup, ok=m.ok, certified_speed_m_s=m.certified_speed_m_s,
                       certified=m.certified, solve_ms=0.0, note="carried forward")
 
+    def _hold(self, sample: Sample, why: str) -> Step | None:
+        """A step that uses nothing of ``sample``: the last estimate (stale), margin not ok, no action."""
+        last = self._last
+        if last is None:
+            return None
+        e = last.estimate
+        reason = f"{e.degraded_reason}; {why}" if e.degraded_reason and why not in e.degraded_reason else why
+        est = dataclasses.replace(e, degraded=True, degraded_reason=reason, inputs_used=())
+        m = last.margin
+        margin = Margin(t_s=m.t_s, upper_bound=m.upper_bound, lower_bound=m.lower_bound, epsilon=m.epsilon,
+                        pnon_sup=m.pnon_sup, ok=False, certified_speed_m_s=m.certified_speed_m_s,
+                        certified=False, solve_ms=0.0, note=f"not ok: {why}")
+        t = sample.t_s if is_finite(sample.t_s) else m.t_s
+        return Step(sample=sample, estimate=est, margin=margin,
+                    decision=Decision(t, Action.NONE, f"holding: {why}"))
+
     def step(self, sample: Sample) -> Step:
-        """Run estimator, OUQ monitor and policy on one sample."""
+        """Run the guards, estimator, OUQ monitor and policy on one sample."""
+        chk = self.clock.check(sample.t_s) if is_finite(sample.t_s) else None
+        if chk is not None and chk.verdict is ClockVerdict.HOLD:
+            self.counts["clock_held"] += 1
+            held = self._hold(sample, "timestamp off the time base (held until confirmed)")
+            if held is not None:
+                self.steps += 1
+                return held
+        elif chk is not None and chk.verdict is ClockVerdict.NEW_BASE:
+            self.counts["clock_new_base"] += 1
+            self.notes.append(f"t = {sample.t_s:.3f} s: {chk.note}; estimator, margin and policy reset")
+            self._reset_stages()
+        if self.limits is not None:
+            sample, why = screen_sample(sample, self.limits)
+            if why:
+                self.counts["implausible"] += 1
         estimate = self.estimator.update(sample)
+        if is_finite(sample.t_s) and not (is_finite(estimate.t_s)
+                                          and sample.t_s - estimate.t_s <= self.config.stale_estimate_s):
+            self.counts["stale"] += 1
+            held = self._hold(sample, f"estimate is stale (last update t = {estimate.t_s:.3f} s)")
+            if held is not None:
+                self.steps += 1
+                return held
         margin = self._margin_for(estimate, sample)
         decision = self.policy.decide(margin, estimate, sample, self._params)
         if self.config.assume_writes_applied and decision.writes:
             self.note_params({w.name: w.value for w in decision.writes})
         self.steps += 1
-        return Step(sample=sample, estimate=estimate, margin=margin, decision=decision)
+        step = Step(sample=sample, estimate=estimate, margin=margin, decision=decision)
+        self._last = step
+        return step
 
-    def reset(self) -> None:
-        """Forget all filter, monitor and policy state (a new flight)."""
+    def _reset_stages(self) -> None:
         self.estimator.reset()
         self.monitor.reset()
         self.policy.reset()
         self._margin = None
         self._margin_t_s = -math.inf
+        self._last = None
+
+    def note_reset(self, why: str, t_s: float | None = None) -> None:
+        """Reset every stage because the source says so (e.g. the link saw the autopilot reboot)."""
+        self.notes.append(f"{'' if t_s is None else f't = {t_s:.3f} s: '}{why}; estimator, margin and policy reset")
+        self._reset_stages()
+        self.clock.reset()
+
+    def reset(self) -> None:
+        """Forget all filter, monitor and policy state (a new flight)."""
+        self._reset_stages()
+        self.clock.reset()
         self.steps = 0

@@ -85,13 +85,13 @@ class SdNotify:
 
 
 def effective_bounds(settings: Settings, autopilot: str) -> dict[str, Bound]:
-    """The configured bounds narrowed by the autopilot's hard bounds (ParamMap), when available."""
+    """The configured bounds narrowed by the autopilot's hard bounds (ParamMap).
+
+    Never falls back to the un-narrowed bounds: a failure here is an error, not
+    a wider envelope."""
+    from flightsw.control.autopilot_params import ParamMap
     out = dict(settings.bounds)
-    try:
-        from flightsw.control.autopilot_params import ParamMap
-        pm = ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4")
-    except Exception:
-        return out
+    pm = ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4")
     for name, b in list(out.items()):
         if name not in pm.names:
             continue
@@ -168,6 +168,20 @@ class ServiceSummary:
     speed_commands: list[tuple[float, bool, str]] = field(default_factory=list)   # speed [m/s], ok, result
     retimes: list[tuple[bool, str]] = field(default_factory=list)                 # ok, reason
     error: str = ""
+    link_up: bool = False                 # the autopilot was reached at least once
+    originals_left: int = 0               # saved originals still not restored at exit
+    conflicts: int = 0                    # times a second MAVLink source was detected
+    pipeline_resets: int = 0              # reboots / time-base changes that reset the pipeline
+
+    @property
+    def exit_code(self) -> int:
+        """0 only when the link came up and no saved original is left on the vehicle unrestored
+        (see deploy/INSTALL.md: 1 link never up, 3 originals not restored)."""
+        if not self.link_up:
+            return 1
+        if self.restored is False or self.originals_left:
+            return 3
+        return 0
 
 
 def format_status(step: Step, mode: str, link_ok: bool, note: str = "") -> str:
@@ -261,6 +275,11 @@ class Service:
             self._spawn(self._after_link_event(kind), f"after-{kind}")
 
     async def _after_link_event(self, kind: str) -> None:
+        if kind == "reboot" and self.pipeline is not None and hasattr(self.pipeline, "note_reset"):
+            # the old estimate, margin and timers describe a vehicle that is gone
+            self.summary.pipeline_resets += 1
+            await asyncio.get_running_loop().run_in_executor(
+                self._pipe_exec, self.pipeline.note_reset, "the link saw the autopilot reboot")
         await asyncio.sleep(0.2)
         if self.writer is not None and self.writer.pending_rollback:
             ok = await self.writer.recover()
@@ -413,8 +432,12 @@ class Service:
                            "info" if res.ok else "warning")
         return res.ok
 
-    async def _handle_decision(self, step: Step) -> bool:
-        """Mode handling; returns True when a transaction was started."""
+    async def _handle_decision(self, step: Step, journal_first: bool = False) -> bool:
+        """Mode handling; returns True when a transaction was started.
+
+        journal_first: record and commit the step (its decision) before the
+        transaction starts (write-ahead: after a kill -9 the journal holds the
+        decision behind every value sent)."""
         d = step.decision
         changed = d.action != self._last_action
         self._last_action = d.action
@@ -437,7 +460,13 @@ class Service:
             return False
         if time.monotonic() - self._last_txn_wall < self.settings.service.min_write_interval_s:
             return False
+        conflict = getattr(self.link, "conflict", "") if self.link is not None else ""
+        if conflict:
+            return False  # the writer would refuse anyway; the conflict is reported once by housekeeping
         self._last_txn_wall = time.monotonic()
+        if journal_first and self.journal is not None:
+            self.journal.record_step(step, mode=self.mode, executed=True)
+            self.journal.flush()
         self._txn = self._spawn(self._execute(step), "retune")
         return True
 
@@ -461,8 +490,18 @@ class Service:
         status = self.settings.service.status_interval_s
         wd = self.notify.watchdog_s
         next_flush = next_status = next_wd = time.monotonic()
+        conflict_was = ""
         while True:
             now = time.monotonic()
+            conflict = getattr(self.link, "conflict", "") if self.link is not None else ""
+            if conflict and not conflict_was:
+                self.summary.conflicts += 1
+                if self.journal is not None:
+                    self.journal.event("conflict", conflict)
+                await self.say(f"{conflict}: no parameter writes until it clears", "critical")
+            elif conflict_was and not conflict:
+                await self.say("second-source conflict cleared", "warning")
+            conflict_was = conflict
             if now >= next_flush and self.journal is not None:
                 try:
                     self.journal.flush()
@@ -503,7 +542,7 @@ class Service:
                 log.exception("pipeline step failed")
                 self.summary.error = repr(exc)
                 continue
-            executed = await self._handle_decision(step)
+            executed = await self._handle_decision(step, journal_first=True)
             latency_ms = (time.perf_counter_ns() - arrival_ns) / 1e6
             self._last_step = step
             self._last_step_wall = time.monotonic()
@@ -517,7 +556,7 @@ class Service:
             if math.isfinite(step.estimate.pnon):
                 sm.max_pnon = max(sm.max_pnon, step.estimate.pnon)
             sm.steps_log.append((step.sample.t_s, u, step.estimate.pnon, step.decision.action.value, executed))
-            if self.journal is not None:
+            if self.journal is not None and not executed:  # an executed step was journalled before its writes
                 self.journal.record_step(step, mode=self.mode, executed=executed)
             if self.on_step is not None:
                 self.on_step(step, arrival_ns)
@@ -560,6 +599,7 @@ class Service:
                 self._print(f"[error] {exc}")
                 self.link = None
                 return self.summary
+            self.summary.link_up = True
             self._print(f"[link] connected to {self.link.autopilot} on {c.url}"
                         f"{' (streams not acknowledged: ' + '; '.join(self.link.stream_errors) + ')' if self.link.stream_errors else ''}")
             if s.can.channel:
@@ -611,6 +651,11 @@ class Service:
             except Exception as exc:
                 self.summary.restored = False
                 self._print(f"[exit] restore failed: {exc}; run `flightsw restore` when the link is back")
+        if self.journal is not None:
+            try:
+                self.summary.originals_left = len(self.journal.originals())
+            except Exception as exc:
+                log.error("journal: %s", exc)
         if self.writer is not None:
             self.summary.rollbacks = max(self.summary.rollbacks, self.writer.rollbacks)
         if self.link is not None:

@@ -42,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--udp", required=True, metavar="ADDR",
                    help="MAVLink address, pymavlink style: udpout:HOST:PORT (MAVSDK listens on "
                         "udpin://HOST:PORT), udpin:HOST:PORT, tcpin:HOST:PORT, tcp:HOST:PORT")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow a non-loopback host in --udp (default: loopback only)")
     p.add_argument("--speed", type=_positive, default=1.0,
                    help="sim seconds per wall second when paced (default 1)")
     p.add_argument("--duration", type=_positive, default=None, metavar="S",
@@ -81,7 +83,7 @@ def build(args):
         closers.append(writer.close)
         sim.add_listener(writer)  # one truth row per sim step
     mv = MavlinkVehicle(sim, args.udp, speed=args.speed, lockstep=args.lockstep, tlog_path=args.tlog,
-                        can_feed=can_feed)
+                        can_feed=can_feed, allow_remote=args.allow_remote)
     return mv, closers
 
 

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import collections
 import errno
+import ipaddress
 import logging
 import math
 import select
@@ -237,8 +238,23 @@ class _Link:
                 pass
 
 
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+    except (OSError, ValueError):
+        return False
+
+
+def _check_exposure(host: str, allow_remote: bool) -> None:
+    """Loopback by default: a wider bind or peer is an explicit choice (``allow_remote``)."""
+    if not allow_remote and not _is_loopback(host):
+        raise AddressError(f"host {host!r} is not a loopback address; the simulator listens on loopback only "
+                           "unless --allow-remote is given")
+
+
 class _UdpLink(_Link):
-    def __init__(self, kind: str, host: str, port: int) -> None:
+    def __init__(self, kind: str, host: str, port: int, allow_remote: bool = False) -> None:
+        _check_exposure(host, allow_remote)
         self.kind = kind
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -249,6 +265,9 @@ class _UdpLink(_Link):
         else:
             self.dest = (socket.gethostbyname(host), port)
             self.peers[self.dest] = True
+            # bind the sending socket too: unbound, the kernel would give it 0.0.0.0 and
+            # anyone on the network could send it commands (PARAM_SET) through its port
+            self.sock.bind(("127.0.0.1" if _is_loopback(host) else "0.0.0.0", 0))
         self.sock.setblocking(False)
         self.local_address = self.sock.getsockname() if kind == "udpin" else None
 
@@ -286,7 +305,8 @@ class _UdpLink(_Link):
 
 
 class _TcpLink(_Link):
-    def __init__(self, kind: str, host: str, port: int) -> None:
+    def __init__(self, kind: str, host: str, port: int, allow_remote: bool = False) -> None:
+        _check_exposure(host, allow_remote)
         self.kind = kind
         self.addr = (host, port)
         self.clients: dict[socket.socket, Any] = {}
@@ -383,13 +403,15 @@ class _TcpLink(_Link):
         return out
 
 
-def open_link(address: str) -> _Link:
-    """Open the transport for a pymavlink-style address (see module doc)."""
+def open_link(address: str, *, allow_remote: bool = False) -> _Link:
+    """Open the transport for a pymavlink-style address (see module doc).
+
+    Loopback only unless ``allow_remote``: a non-loopback host is refused."""
     kind, host, port = parse_address(address)
     try:
         if kind.startswith("udp"):
-            return _UdpLink(kind, host, port)
-        return _TcpLink(kind, host, port)
+            return _UdpLink(kind, host, port, allow_remote)
+        return _TcpLink(kind, host, port, allow_remote)
     except OSError as exc:
         raise AddressError(f"address {address!r}: {exc}") from exc
 
@@ -528,13 +550,16 @@ class MavlinkVehicle:
             ``can_feed.period_s`` of sim time (else at ``can_rate_hz``).
         can_rate_hz: PV/battery CAN frame rate [Hz of sim time] for a feed without ``period_s``.
         step_hook: optional callable(vehicle) after every sim step (truth logging).
+        allow_remote: accept a non-loopback host (refused by default: the
+            simulated vehicle takes PARAM_SET and commands from its peers).
     """
 
     def __init__(self, sim, address: str, *, speed: float = 1.0, lockstep: bool = False,
                  tlog_path=None, tlog_epoch_s: float | None = None,
                  rates_hz: dict[str, float] | None = None,
                  home: tuple[float, float, float] | None = None,
-                 can_feed=None, can_rate_hz: float = 5.0, step_hook: Callable[["MavlinkVehicle"], None] | None = None) -> None:
+                 can_feed=None, can_rate_hz: float = 5.0, step_hook: Callable[["MavlinkVehicle"], None] | None = None,
+                 allow_remote: bool = False) -> None:
         if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
             raise ValueError(f"speed: must be a positive number, got {speed!r}")
         rates = dict(DEFAULT_RATES_HZ)
@@ -559,7 +584,7 @@ class MavlinkVehicle:
         self.stats: collections.Counter = collections.Counter()
         self.rx_by_type: collections.Counter = collections.Counter()
         self.tx_by_type: collections.Counter = collections.Counter()
-        self.link = open_link(address)
+        self.link = open_link(address, allow_remote=allow_remote)
         self.local_address = self.link.local_address
         self.mav = m2.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self._parsers: dict[Any, Any] = {}

@@ -46,6 +46,16 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+def cloud_scenario(tmp_path, transmittance: float = 0.6) -> str:
+    """demo-clouds with a thinner cloud, so that slowing down can keep P_non <= 1."""
+    import pathlib
+    src = (pathlib.Path(__file__).resolve().parents[1] / "sim_hil/scenarios/demo-clouds.toml").read_text()
+    assert "transmittance = 0.25" in src
+    p = tmp_path / "e2e-clouds.toml"
+    p.write_text(src.replace("transmittance = 0.25", f"transmittance = {transmittance}"))
+    return str(p)
+
+
 def make_simulation(vehicle: str = "section7-sphere", scenario: str = "clear-sky", *, seed: int = 0,
                     model: str = "6dof"):
     """S's real Simulation for a shipped vehicle and scenario."""

@@ -19,7 +19,7 @@ import time
 
 import pytest
 
-from sim_fixtures import CutRelay, free_udp_port
+from sim_fixtures import CutRelay, cloud_scenario, free_udp_port
 
 PARAM_SET = 23  # MAVLink message id
 from flightsw.adapters.config import load_settings
@@ -32,15 +32,6 @@ pytestmark = pytest.mark.e2e
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CLOUD_START_S, CLOUD_END_S = 60.0, 150.0
-
-
-def cloud_scenario(tmp_path, transmittance: float = 0.6) -> str:
-    """demo-clouds with a thinner cloud, so that slowing down can keep P_non <= 1."""
-    src = (ROOT / "sim_hil/scenarios/demo-clouds.toml").read_text()
-    assert "transmittance = 0.25" in src
-    p = tmp_path / "e2e-clouds.toml"
-    p.write_text(src.replace("transmittance = 0.25", f"transmittance = {transmittance}"))
-    return str(p)
 
 
 def baseline_pnon(scenario: str, until_s: float) -> list[tuple[float, float]]:
@@ -155,6 +146,7 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
         mv.close()
         feed.close()
     assert summary.steps > 100, summary.error
+    assert summary.conflicts == 0, "one honest vehicle must never look like two sources"
     # the journal holds each step, and every parameter write is within its bound
     r = JournalReader(tmp_path / "svc.sqlite")
     assert r.integrity_check() == "ok"

@@ -16,7 +16,17 @@ What it does:
   ``time.perf_counter_ns`` of that arrival, for latency measurement);
 * tracks the HEARTBEAT (link loss) and the vehicle's boot time (reboot):
   ``generation`` increases on each, so a parameter transaction can tell that
-  the vehicle it talked to may have changed under it;
+  the vehicle it talked to may have changed under it.  The boot time goes
+  through a :class:`~flightsw.estimation.clock_guard.ClockGuard`: one bad
+  timestamp is held, a reboot is believed once confirmed; no sample is
+  emitted before the first timestamped message (else the time would jump
+  from "seconds since connect" to the vehicle's uptime);
+* trusts one autopilot: a :class:`~flightsw.adapters.source_guard.SourceGuard`
+  watches PARAM_VALUE echoes, HEARTBEAT contents and the boot time for a
+  second source answering as the autopilot; ``conflict`` says why while it
+  lasts (the parameter writer sends nothing then);
+* reports armed (HEARTBEAT base mode) and landed (EXTENDED_SYS_STATE) in
+  each sample;
 * parameter get/set with read-back verification, per-call timeouts and a
   bound on concurrent calls;
 * NAMED_VALUE_FLOAT and STATUSTEXT to the ground through mavlink_direct;
@@ -44,6 +54,8 @@ from dataclasses import dataclass, field
 from typing import Any, AsyncIterator, Callable, Sequence
 
 from flightsw.adapters.aiotools import cancel_and_wait, run_in_daemon_thread, with_timeout
+from flightsw.adapters.source_guard import SourceGuard
+from flightsw.estimation.clock_guard import ClockGuard, ClockVerdict
 from flightsw.records import Sample
 
 log = logging.getLogger("flightsw.link")
@@ -191,6 +203,9 @@ class _Telemetry:
     esc_t: float = 0.0
     boot_s: float | None = None       # vehicle time at the last timestamped message [s]
     boot_local: float = 0.0           # local monotonic time of that message [s]
+    armed: bool | None = None         # HEARTBEAT base_mode MAV_MODE_FLAG_SAFETY_ARMED
+    landed: bool | None = None        # EXTENDED_SYS_STATE landed_state (None: undefined)
+    first_battery_local: float | None = None
 
 
 @dataclass(frozen=True)
@@ -243,6 +258,10 @@ class MavsdkLink:
         self.stream_errors: list[str] = []
         self._event_handlers: list[Callable[[str, str], None]] = []
         self._tel = _Telemetry()
+        self._clock = ClockGuard(tol_s=1.0, confirm_samples=3)
+        self.guard = SourceGuard()
+        self.untimed_fallback_s = 5.0     # no timestamped message this long after battery data: local time
+        self._untimed = False
         self._hb_local = 0.0
         self._last_emit = -math.inf
         self._t0 = time.monotonic()
@@ -256,6 +275,11 @@ class MavsdkLink:
         self._pool: _DaemonPool | None = None
         self._sem: asyncio.Semaphore | None = None
         self._closed = False
+
+    @property
+    def conflict(self) -> str:
+        """Why the autopilot is not trusted right now ("" when it is): a second source on its ids."""
+        return self.guard.conflict(time.monotonic())
 
     # ------------------------------------------------------------------ events
     def on_event(self, handler: Callable[[str, str], None]) -> None:
@@ -362,6 +386,8 @@ class MavsdkLink:
             ("esc", direct.subscribe_message("ESC_STATUS"), self._on_esc_status),
             ("servo", direct.subscribe_message("SERVO_OUTPUT_RAW"), self._on_servo),
             ("mission-current", direct.subscribe_message("MISSION_CURRENT"), self._on_mission_current),
+            ("param-value", direct.subscribe_message("PARAM_VALUE"), self._on_param_value),
+            ("ext-sys-state", direct.subscribe_message("EXTENDED_SYS_STATE"), self._on_ext_sys_state),
         ]
         for name, gen, handler in subs:
             self._tasks.append(asyncio.create_task(self._consume(name, gen, handler), name=f"link-sub-{name}"))
@@ -420,6 +446,8 @@ class MavsdkLink:
 
     # ------------------------------------------------------------------ handlers (loop thread)
     def _on_battery(self, b: Any, arrival: int) -> None:
+        if self._tel.first_battery_local is None:
+            self._tel.first_battery_local = time.monotonic()
         rem = _finite(b.remaining_percent)
         self._tel.battery[int(b.id)] = (_finite(b.voltage_v), _finite(b.current_battery_a),
                                         None if rem is None else min(max(rem / 100.0, 0.0), 1.0), time.monotonic())
@@ -435,18 +463,26 @@ class MavsdkLink:
         self._tel.attitude = (math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg))
         ts = int(getattr(e, "timestamp_us", 0) or 0)
         if ts > 0:
-            now = time.monotonic()
-            boot = ts * 1e-6
-            prev = self._tel.boot_s
-            if prev is not None:
-                expected = prev + (now - self._tel.boot_local)
-                if boot < expected - 2.0 and boot < 60.0:  # time went back to near zero: the autopilot rebooted
-                    self.reboots += 1
-                    self.generation += 1
-                    self._param_types.clear()
-                    self._event("reboot", f"autopilot boot time went from {expected:.1f} s to {boot:.1f} s")
-            self._tel.boot_s, self._tel.boot_local = boot, now
+            self._on_boot_time(ts * 1e-6, time.monotonic())
         self._maybe_emit(arrival)
+
+    def _on_boot_time(self, boot: float, now: float) -> None:
+        """One timestamped message: the vehicle's boot time ``boot`` [s] arrived at local ``now``."""
+        prev = self._tel.boot_s
+        chk = self._clock.check(boot, now)
+        if chk.verdict is ClockVerdict.HOLD:
+            self.guard.clock_jump(now)
+            return                       # one bad timestamp never moves the vehicle clock
+        if chk.verdict is ClockVerdict.NEW_BASE and prev is not None:
+            expected = prev + (now - self._tel.boot_local)
+            if chk.backward:             # confirmed: the autopilot's clock restarted
+                self.reboots += 1
+                self.generation += 1
+                self._param_types.clear()
+                self._event("reboot", f"autopilot boot time went from {expected:.1f} s to {boot:.1f} s")
+            else:
+                self._event("clock_step", f"autopilot boot time stepped from {expected:.1f} s to {boot:.1f} s")
+        self._tel.boot_s, self._tel.boot_local = boot, now
 
     def _on_actuators(self, a: Any, arrival: int) -> None:
         vals = [output_to_duty(x) for x in list(a.actuator)[: self.n_motors]]
@@ -483,10 +519,34 @@ class MavsdkLink:
         f = json.loads(m.fields_json)
         self._mission_cur = (int(f.get("seq", 0)), int(f.get("total", 0) or 0), time.monotonic())
 
+    def _on_param_value(self, m: Any, arrival: int) -> None:
+        if m.system_id != self.target_system_id or m.component_id != 1:
+            return
+        f = json.loads(m.fields_json)
+        name = str(f.get("param_id", "")).rstrip("\x00")
+        v = _finite(f.get("param_value"))
+        if name and v is not None:
+            self.guard.param_value(name, v, time.monotonic())
+
+    def _on_ext_sys_state(self, m: Any, arrival: int) -> None:
+        if m.system_id != self.target_system_id or m.component_id != 1:
+            return
+        state = int(json.loads(m.fields_json).get("landed_state", 0))
+        # MAV_LANDED_STATE: 1 on ground, 2 in air, 3 taking off, 4 landing; 0 undefined
+        self._tel.landed = None if state == 0 else state == 1
+
     def _on_heartbeat(self, m: Any, arrival: int) -> None:
         if m.system_id != self.target_system_id or m.component_id != 1:
             return
         now = time.monotonic()
+        try:
+            f = json.loads(m.fields_json)
+            base = int(f.get("base_mode", 0))
+            self._tel.armed = bool(base & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+            self.guard.heartbeat((f.get("type"), f.get("autopilot"), base, f.get("custom_mode"),
+                                  f.get("system_status")), now)
+        except (ValueError, TypeError, AttributeError):
+            pass
         if not self.connected:
             self.connected = True
             self._event("link_back", f"HEARTBEAT again after {now - self._hb_local:.1f} s")
@@ -540,6 +600,8 @@ class MavsdkLink:
             velocity_ned_m_s=t.velocity,
             attitude_rpy_rad=t.attitude,
             source="mavsdk",
+            armed=t.armed,
+            landed=t.landed,
         )
 
     def _maybe_emit(self, arrival: int) -> None:
@@ -550,6 +612,14 @@ class MavsdkLink:
             return
         if not self._tel.battery:
             return  # nothing to estimate from yet
+        if self._tel.boot_s is None and not self._untimed:
+            # Wait for the vehicle's clock: local time since connect would jump to its uptime later.
+            first = self._tel.first_battery_local
+            if first is None or time.monotonic() - first < self.untimed_fallback_s:
+                return
+            self._untimed = True
+            log.warning("no timestamped message from the autopilot in %.0f s: using the companion's clock",
+                        self.untimed_fallback_s)
         self._last_emit = vt
         item = (self.current_sample(), arrival)
         if self._queue.full():
@@ -599,17 +669,23 @@ class MavsdkLink:
         raise ParamCallError(name, op, "FAILED", repr(last))
 
     async def get_param(self, name: str) -> float:
+        self.guard.param_request(name, time.monotonic())
         try:
             return await self._call(self._param_blocking, "get", name, timeout_s=self.param_timeout_s)
         except CallTimeout as exc:
             raise ParamCallError(name, "get", "TIMEOUT", str(exc)) from None
+        finally:
+            self.guard.param_done(name, time.monotonic())
 
     async def set_param(self, name: str, value: float) -> float:
         """Set, then read back; returns the read-back value (the caller compares it with the request)."""
+        self.guard.param_request(name, time.monotonic(), is_set=True)
         try:
             await self._call(self._param_blocking, "set", name, value, timeout_s=self.param_timeout_s)
         except CallTimeout as exc:
             raise ParamCallError(name, "set", "TIMEOUT", str(exc)) from None
+        finally:
+            self.guard.param_done(name, time.monotonic())
         return await self.get_param(name)
 
     def param_is_int(self, name: str) -> bool | None:

@@ -134,4 +134,4 @@ def run(args) -> int:
     if lat:
         print(f"  latency telemetry->decision: p50 {lat[len(lat) // 2]:.2f} ms, p99 {lat[int(len(lat) * 0.99)]:.2f} ms")
     print(f"  journal: {journal}  (flightsw journal {journal})")
-    return 0
+    return summary.exit_code

@@ -57,11 +57,18 @@ def run(args) -> int:
         print(f"vehicle error: {exc}", file=sys.stderr)
         return 2
     summary = asyncio.run(Service(s, vehicle).run(duration_s=args.duration))
-    if summary.error and summary.steps == 0:
-        print(f"flightsw run: {summary.error}", file=sys.stderr)
-        return 1
+    if not summary.link_up:
+        print(f"flightsw run: {summary.error or 'the autopilot link never came up'}", file=sys.stderr)
+        return summary.exit_code
     lat = sorted(summary.latencies_ms)
     p50 = lat[len(lat) // 2] if lat else float("nan")
     print(f"flightsw run: {summary.steps} steps, {summary.transactions_ok}/{summary.transactions} retunes applied, "
           f"{summary.rollbacks} rollbacks, max U {summary.max_upper_bound:.3f}, latency p50 {p50:.2f} ms")
-    return 0
+    if summary.originals_left:
+        kept = not s.service.restore_on_exit
+        print(f"flightsw run: {summary.originals_left} saved original parameter(s) not restored"
+              f"{' (--no-restore / service.restore_on_exit = false)' if kept else ''}; "
+              "`flightsw restore` puts them back", file=sys.stderr)
+        if kept:
+            return 0  # the operator asked to keep the retuned values
+    return summary.exit_code
