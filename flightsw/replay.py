@@ -402,6 +402,11 @@ def summarize(res: ReplayResult, opts: ReplayOptions) -> dict[str, Any]:
         "stale_drops": dict(rep.stale_drops),
         "params_in_log": len(rep.params),
         "writes_assumed_applied": opts.apply_writes,
+        "skipped": dict(rep.skipped),
+        "segments": rep.segments,
+        "clock_steps": list(rep.clock_steps),
+        "timestamps_repaired": rep.timestamps_repaired,
+        "masked_values": dict(rep.masked_values),
         "notes": list(rep.notes),
         "wall_s": wall,
         "log_s_per_wall_s": (duration / wall) if wall > 0 else None,
@@ -426,6 +431,9 @@ def summary_markdown(s: Mapping[str, Any]) -> str:
         f"- format: {s['format']} ({s['clock']}), autopilot: {s['autopilot'] or 'unknown'}",
         f"- read: {s['messages_read']} messages, {s['samples']} samples, {s['bad_messages']} bad records; "
         f"{'complete' if s['complete'] else 'INCOMPLETE'}: {s['stop_reason']} ({s['stopped_at']})",
+        f"- kept what was good: skipped {', '.join(f'{v} {k}' for k, v in s.get('skipped', {}).items()) or 'nothing'}; "
+        f"{s.get('timestamps_repaired', 0)} timestamps repaired, {s.get('segments', 1)} clock segment(s), "
+        f"{sum(s.get('masked_values', {}).values())} impossible values masked",
         f"- duration: {_fmt(s['duration_s'])} s of log, replayed in {_fmt(s['wall_s'])} s "
         f"({_fmt(s['log_s_per_wall_s'])} log s per wall s)",
         f"- parameter writes {'assumed applied (active mode)' if s['writes_assumed_applied'] else 'not applied (monitor mode)'}; "
@@ -550,7 +558,10 @@ def write_outputs(res: ReplayResult, out_dir: str | os.PathLike, *, plots: bool 
     if plots and res.columns["t_s"]:
         from flightsw import replay_plots
 
-        files.update(replay_plots.write_plots(res, out))
+        try:
+            files.update(replay_plots.write_plots(res, out))
+        except Exception as exc:  # the summary is always written, plots or not
+            res.summary.setdefault("notes", []).append(f"plots not written: {type(exc).__name__}: {exc}")
     elif plots:
         res.summary.setdefault("notes", []).append("no plots: no step was replayed")
     res.summary["files"] = sorted(files)

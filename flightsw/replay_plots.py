@@ -3,6 +3,11 @@
 One figure each: P_c; P_g and I_PV with their uncertainty bands; P_non with
 the OUQ bound; battery state; the decisions on the time axis.  Every figure
 marks the acting decisions with vertical lines so they line up across plots.
+
+Values that are not finite or beyond ``PLOT_LIMIT`` in magnitude are masked
+(NaN, a gap in the line): one absurd row must not take the axes (or
+matplotlib's tick arithmetic) with it.  A figure that still fails is skipped
+and named in the summary's notes; the other figures are written.
 """
 from __future__ import annotations
 
@@ -10,6 +15,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 _ACTION_COLORS = {"RETUNE_GAINS": "tab:orange", "LIMIT_SPEED": "tab:red", "RESTORE": "tab:green"}
+#: larger magnitudes are masked in the plots (no plotted quantity is near it: W, A, V, s, -)
+PLOT_LIMIT = 1e12
 
 
 def _plt():
@@ -22,14 +29,22 @@ def _plt():
 
 
 def _arr(c: Mapping[str, list], key: str):
+    """Column ``key`` as floats, with None, non-finite and absurd (> PLOT_LIMIT) values masked to NaN."""
     import numpy as np
 
-    return np.asarray(c[key], dtype=float)
+    a = np.array([np.nan if x is None else x for x in c[key]], dtype=float)
+    with np.errstate(invalid="ignore"):
+        a[~(np.abs(a) <= PLOT_LIMIT)] = np.nan
+    return a
 
 
 def _mark_decisions(ax, decisions: Sequence[Mapping[str, Any]], t0: float, legend: bool = False) -> None:
+    import math
+
     seen = set()
     for d in decisions:
+        if not isinstance(d.get("t_s"), (int, float)) or not math.isfinite(d["t_s"] - t0):
+            continue
         a = d["action"]
         label = a if (legend and a not in seen) else None
         seen.add(a)
@@ -46,18 +61,26 @@ def _band(ax, t, y, s, color, label):
 
 
 def write_plots(res, out: Path) -> dict[str, Path]:
-    """Write the PNGs for ReplayResult ``res`` into ``out``; returns name -> path."""
+    """Write the PNGs for ReplayResult ``res`` into ``out``; returns name -> path.
+
+    Never raises for what the data hold: a figure that fails is skipped and
+    named in ``res.summary["notes"]``.
+    """
     import numpy as np
 
     plt = _plt()
     c = res.columns
     t_abs = _arr(c, "t_s")
-    t0 = float(t_abs[0])
+    fin_t = t_abs[np.isfinite(t_abs)]
+    files: dict[str, Path] = {}
+    if fin_t.size == 0:
+        res.summary.setdefault("notes", []).append("no plots: no finite log time")
+        return files
+    t0 = float(fin_t[0])
     t = t_abs - t0
     xlabel = f"log time - {t0:.1f} s [s]"
     dec = res.decisions
     title = Path(res.path).name
-    files: dict[str, Path] = {}
 
     def save(fig, name):
         p = out / name
@@ -66,7 +89,20 @@ def write_plots(res, out: Path) -> dict[str, Path]:
         plt.close(fig)
         files[name] = p
 
-    # P_c
+    for name, draw in (("pc.png", _fig_pc), ("pg_ipv.png", _fig_pg), ("pnon_ouq.png", _fig_pnon),
+                       ("battery.png", _fig_battery), ("decisions.png", _fig_decisions)):
+        try:
+            fig = draw(plt, c, t, t0, dec, xlabel, title)
+            save(fig, name)
+        except Exception as exc:  # a figure must never cost the summary or the other figures
+            plt.close("all")
+            res.summary.setdefault("notes", []).append(f"plot {name} not drawn: {type(exc).__name__}: {exc}")
+    return files
+
+
+def _fig_pc(plt, c, t, t0, dec, xlabel, title):
+    import numpy as np
+
     fig, ax = plt.subplots(figsize=(10, 3.2))
     _band(ax, t, _arr(c, "pc_w"), _arr(c, "pc_std_w"), "tab:blue", "P_c estimate")
     bp = _arr(c, "battery_power_w")
@@ -77,9 +113,12 @@ def write_plots(res, out: Path) -> dict[str, Path]:
     ax.set_xlabel(xlabel)
     ax.set_title(f"{title}: consumed power P_c")
     ax.legend(loc="upper right", fontsize=7)
-    save(fig, "pc.png")
+    return fig
 
-    # P_g and I_PV
+
+def _fig_pg(plt, c, t, t0, dec, xlabel, title):
+    import numpy as np
+
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
     _band(a1, t, _arr(c, "pg_w"), _arr(c, "pg_std_w"), "tab:orange", "P_g estimate")
     lo, hi = _arr(c, "pg_lo_w"), _arr(c, "pg_hi_w")
@@ -100,9 +139,12 @@ def write_plots(res, out: Path) -> dict[str, Path]:
     for a in (a1, a2):
         _mark_decisions(a, dec, t0)
     a1.set_title(f"{title}: generated power and PV current")
-    save(fig, "pg_ipv.png")
+    return fig
 
-    # P_non and the OUQ bound
+
+def _fig_pnon(plt, c, t, t0, dec, xlabel, title):
+    import numpy as np
+
     fig, a1 = plt.subplots(figsize=(10, 3.6))
     _band(a1, t, _arr(c, "pnon"), _arr(c, "pnon_std"), "tab:blue", "P_non = P_c / P_g")
     a1.axhline(1.0, color="k", lw=0.8)
@@ -126,9 +168,12 @@ def write_plots(res, out: Path) -> dict[str, Path]:
     a1.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=7)
     a1.set_xlabel(xlabel)
     a1.set_title(f"{title}: nondimensional power and its OUQ bound")
-    save(fig, "pnon_ouq.png")
+    return fig
 
-    # battery
+
+def _fig_battery(plt, c, t, t0, dec, xlabel, title):
+    import numpy as np
+
     fig, axs = plt.subplots(3, 1, figsize=(10, 5.5), sharex=True)
     for ax, key, lab in zip(axs, ("battery_voltage_v", "battery_current_a", "battery_remaining_frac"),
                             ("voltage [V]", "current [A]", "remaining [-]")):
@@ -141,21 +186,26 @@ def write_plots(res, out: Path) -> dict[str, Path]:
         _mark_decisions(ax, dec, t0)
     axs[-1].set_xlabel(xlabel)
     axs[0].set_title(f"{title}: battery")
-    save(fig, "battery.png")
+    return fig
 
-    # decisions
+
+def _fig_decisions(plt, c, t, t0, dec, xlabel, title):
+    import numpy as np
+
     fig, ax = plt.subplots(figsize=(10, 2.2))
     levels = {"NONE": 0, "RETUNE_GAINS": 1, "LIMIT_SPEED": 2, "RESTORE": 3}
     acts = c["action"]
     y = np.asarray([levels.get(a, 4) for a in acts], dtype=float)
     ax.step(t, y, where="post", color="0.5", lw=0.8)
     for d in dec:
-        ax.plot(d["t_s"] - t0, levels.get(d["action"], 4), "v", color=_ACTION_COLORS.get(d["action"], "tab:purple"),
-                ms=6)
+        x = d["t_s"] - t0
+        if np.isfinite(x):
+            ax.plot(x, levels.get(d["action"], 4), "v", color=_ACTION_COLORS.get(d["action"], "tab:purple"), ms=6)
     ax.set_yticks(list(levels.values()), list(levels.keys()))
     ax.set_ylim(-0.5, 3.5)
-    ax.set_xlim(t[0], t[-1] if len(t) > 1 and t[-1] > t[0] else t[0] + 1.0)
+    fin = t[np.isfinite(t)]
+    lo, hi = float(fin[0]), float(fin[-1])
+    ax.set_xlim(lo, hi if hi > lo else lo + 1.0)
     ax.set_xlabel(xlabel)
     ax.set_title(f"{title}: policy decisions ({len(dec)} acting)")
-    save(fig, "decisions.png")
-    return files
+    return fig

@@ -49,10 +49,10 @@ def detect_format(path: str | os.PathLike) -> str:
         return "tlog"
     if len(head) >= 9 and head[8] in (0xFD, 0xFE):
         return "tlog"  # 8-byte timestamp then a MAVLink magic byte
-    try:
-        text = head.decode("utf-8")
-    except UnicodeDecodeError:
-        text = ""
+    if head.startswith(b"\xef\xbb\xbf"):
+        head = head[3:]  # UTF-8 byte-order mark (spreadsheets write one)
+    # one bad byte (or a character cut at 4 KiB) must not hide the header
+    text = head.decode("utf-8", errors="replace")
     if text:
         if text.lstrip().startswith("# truth-log"):
             return "truth"  # sim_hil/truth_log.py's first line

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
 from dataclasses import asdict, dataclass, field
+from itertools import islice
 from typing import Any, Callable, Iterator, Mapping
 
 from flightsw.records import Sample
@@ -51,6 +53,46 @@ FIELD_CONSEQUENCE: dict[str, str] = {
 }
 
 
+#: Physically possible range of each field for any vehicle this software flies, in its SI unit.
+#: A value outside it (or +-inf) is a corrupt record or a broken sensor, never a reading: the
+#: readers mask it to NaN (so the estimator counts it as bad data) and count it in
+#: ``LogReport.masked_values``.  The vehicle-specific plausibility check is the pipeline's.
+PLAUSIBLE_RANGE: dict[str, tuple[float, float]] = {
+    "battery_voltage_v": (-1.0, 1000.0),        # V
+    "battery_current_a": (-10000.0, 10000.0),   # A
+    "battery_remaining_frac": (0.0, 1.0),
+    "pv_current_a": (-1000.0, 1000.0),          # A
+    "pv_voltage_v": (-1.0, 1000.0),             # V
+    "motor_duty": (-1.0, 1.5),
+    "rotor_speed_rad_s": (-1.0e5, 1.0e5),       # rad/s (about 1e6 rpm)
+    "esc_current_a": (-1000.0, 1000.0),         # A
+    "position_ned_m": (-1.0e7, 1.0e7),          # m (local frame; more than the Earth's radius is absurd)
+    "velocity_ned_m_s": (-1000.0, 1000.0),      # m/s
+    "attitude_rpy_rad": (-7.0, 7.0),            # rad (Euler angles lie in [-pi, 2 pi])
+    "airspeed_m_s": (-1000.0, 1000.0),          # m/s
+    "irradiance_w_m2": (-100.0, 10000.0),       # W/m^2 (the solar constant is 1361)
+}
+
+
+def mask_absurd(name: str, value: Any) -> tuple[Any, int]:
+    """(value with every element outside ``PLAUSIBLE_RANGE[name]`` or infinite set to NaN, how many).
+
+    NaN stays NaN and is not counted (the source already said "bad"); None passes through.
+    """
+    rng = PLAUSIBLE_RANGE.get(name)
+    if rng is None or value is None:
+        return value, 0
+    lo, hi = rng
+    if isinstance(value, tuple):
+        if all(lo <= x <= hi for x in value):
+            return value, 0
+        bad = sum(1 for x in value if not (lo <= x <= hi) and x == x)
+        return tuple(x if lo <= x <= hi else math.nan for x in value), bad
+    if lo <= value <= hi or value != value:
+        return value, 0
+    return math.nan, 1
+
+
 class LogFormatError(ValueError):
     """The file is not a log this package can read; names the problem."""
 
@@ -83,6 +125,14 @@ class LogReport:
         params: autopilot parameters found in the log (last value per name).
         autopilot: "px4", "ardupilot" or "" when the log does not say.
         notes: anything else worth telling the user.
+        skipped: why -> how many were skipped (each key names its unit: records, rows, bytes);
+            the counts are also in ``bad_messages``.
+        clock_steps: one entry per clock step found (``LogClock``): ``at_s`` the log time where
+            the new segment starts, ``step_s`` the jump of the log's own clock, ``spliced_gap_s``
+            the gap left in log time.  ``segments`` = len + 1.
+        timestamps_repaired: records kept whose own timestamp was out of line with their
+            neighbours; they were placed between them (``LogClock``).
+        masked_values: field -> values set to NaN as physically impossible (``PLAUSIBLE_RANGE``).
     """
 
     path: str
@@ -106,6 +156,20 @@ class LogReport:
     params: dict[str, float] = field(default_factory=dict)
     autopilot: str = ""
     notes: list[str] = field(default_factory=list)
+    skipped: dict[str, int] = field(default_factory=dict)
+    clock_steps: list[dict[str, float]] = field(default_factory=list)
+    timestamps_repaired: int = 0
+    masked_values: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def segments(self) -> int:
+        """Pieces of continuous log clock: 1 + the clock steps found."""
+        return 1 + len(self.clock_steps)
+
+    def skip(self, why: str, n: int = 1) -> None:
+        """Count ``n`` skipped records (or rows, bytes: ``why`` says which) in ``skipped`` and ``bad_messages``."""
+        self.skipped[why] = self.skipped.get(why, 0) + n
+        self.bad_messages += n
 
     @property
     def duration_s(self) -> float:
@@ -125,6 +189,7 @@ class LogReport:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["duration_s"] = self.duration_s
+        d["segments"] = self.segments
         return d
 
 
@@ -165,8 +230,13 @@ class SampleMerger:
         self.pending_t_s: float | None = None
 
     def update(self, t_s: float, name: str, value: Any, msg_type: str) -> None:
+        """Record ``value`` of field ``name`` at ``t_s``; impossible values are masked to NaN and counted."""
         if value is None:
             return
+        value, bad = mask_absurd(name, value)
+        if bad:
+            masked = self.report.masked_values
+            masked[name] = masked.get(name, 0) + bad
         if self.first_t_s is None:
             self.first_t_s = t_s
         self._values[name] = value
@@ -244,6 +314,172 @@ class SampleMerger:
         rep.fields_missing = {f: FIELD_CONSEQUENCE[f] for f in SAMPLE_FIELDS if f not in self._present}
 
 
+class LogClock:
+    """A log's own record times -> monotonic log time, keeping every record it can.
+
+    Records are pushed in file order with their raw time (an integer or float in
+    ``unit_s`` seconds; None for a record without one) and released ``lookahead``
+    records later as ``(t_s, item)``, so each timestamp is judged against the
+    record before it *and* the records after it:
+
+    * in line with both: kept as it is;
+    * out of line with both while its neighbours agree with each other (a flipped
+      bit, a one-off glitch): a bad timestamp, not a bad record.  The record is kept
+      and placed between its neighbours (``report.timestamps_repaired``).  One such
+      record cannot hold the rest of the log hostage, in either direction;
+    * a jump the following records confirm: forward by at most ``gap_limit_s``, a
+      real gap (the link or the logger paused), kept as a gap; backward by more than
+      ``back_tol_s`` or forward by more than ``gap_limit_s``, a clock step (an NTP step
+      on a companion without a real-time clock, a reboot): a new *segment* starts.
+      The recorder kept recording through a step, so the step is removed from log
+      time: the new segment starts one typical record interval after the last record,
+      each segment's samples are kept and log time stays monotonic, so the replay
+      shows the vehicle's flight as one continuous timeline.  Each step is reported in
+      ``report.clock_steps`` (where, how big, the gap left).
+
+    ``origin``: "first" puts log time 0 at the first record (tlog); "raw" keeps the raw
+    clock's own zero (autopilot boot time, a CSV's t_s).
+    Consistency of two records ``j`` apart: ``-back_tol_s <= dt <= j * fwd_step`` with
+    ``fwd_step = max(fwd_tol_s, 4 x`` the median recent interval ``)``.
+    """
+
+    __slots__ = ("report", "unit_s", "back_tol_s", "fwd_tol_s", "gap_limit_s", "lookahead", "origin",
+                 "_q", "_ref", "_base_raw", "_base_t", "last_t", "_dts", "_fast_step_raw", "_fast_left", "_back_raw")
+
+    def __init__(self, report: LogReport, *, unit_s: float = 1.0, back_tol_s: float = 0.0, fwd_tol_s: float = 5.0,
+                 gap_limit_s: float = 3600.0, lookahead: int = 4, origin: str = "raw") -> None:
+        if origin not in ("first", "raw"):
+            raise ValueError(f"origin must be 'first' or 'raw', got {origin!r}")
+        if not (unit_s > 0 and back_tol_s >= 0 and fwd_tol_s > 0 and gap_limit_s > 0 and lookahead >= 1):
+            raise ValueError("LogClock: unit_s, fwd_tol_s, gap_limit_s > 0, back_tol_s >= 0, lookahead >= 1")
+        self.report = report
+        self.unit_s = float(unit_s)
+        self.back_tol_s = float(back_tol_s)
+        self.fwd_tol_s = float(fwd_tol_s)
+        self.gap_limit_s = float(gap_limit_s)
+        self.lookahead = int(lookahead)
+        self.origin = origin
+        self._q: deque = deque()
+        self._ref = None          # raw time of the last record placed by its own timestamp
+        self._base_raw = None     # the current segment: raw time base_raw is log time base_t
+        self._base_t = 0.0
+        self.last_t: float | None = None
+        self._dts: deque = deque(maxlen=32)  # recent positive intervals [s]
+        self._back_raw = self.back_tol_s / self.unit_s
+        self._fast_step_raw = 0.0  # the forward step in raw units, refreshed every 32 records
+        self._fast_left = 0
+
+    def push(self, raw, item) -> list:
+        """Queue one record; the records now decided, as (t_s, item)."""
+        q = self._q
+        q.append((raw, item))
+        if len(q) <= self.lookahead:
+            return []
+        return [self._decide()]
+
+    def flush(self) -> list:
+        """The records still queued at the end of the log."""
+        out = []
+        while self._q:
+            out.append(self._decide())
+        return out
+
+    # -- internals
+    def _step_s(self, fol) -> float:
+        d = list(self._dts)
+        if len(d) < 3:  # early in the log: the intervals between the records queued after this one
+            d += [(b - a) * self.unit_s for (_, a), (_, b) in zip(fol, fol[1:]) if b >= a]
+        if not d:
+            return self.fwd_tol_s
+        return max(self.fwd_tol_s, 4.0 * sorted(d)[len(d) // 2])
+
+    def _ok(self, a, b, j: int, step: float) -> bool:
+        dt = (b - a) * self.unit_s
+        return -self.back_tol_s <= dt <= j * step
+
+    def _map(self, raw) -> float:
+        return self._base_t + (raw - self._base_raw) * self.unit_s
+
+    def _place(self, raw) -> float:
+        t = self._map(raw)
+        last = self.last_t
+        if last is None or t > last:
+            if last is not None:
+                self._dts.append(t - last)
+            self.last_t = t
+        self._ref = raw
+        return t
+
+    def _typical_dt(self) -> float:
+        d = self._dts
+        return sorted(d)[len(d) // 2] if d else 1e-3
+
+    def _decide(self):
+        q = self._q
+        raw, item = q.popleft()
+        if raw is None:
+            return (self.last_t if self.last_t is not None else self._base_t), item
+        ref = self._ref
+        if ref is not None and q and self._fast_left > 0:
+            # the common case, cheaply: in line with the record before and the one after
+            nxt = q[0][0]
+            back = -self._back_raw
+            step = self._fast_step_raw
+            if nxt is not None and back <= raw - ref <= step and back <= nxt - raw <= step:
+                self._fast_left -= 1
+                return self._place(raw), item
+        return self._decide_slow(raw, item)
+
+    def _decide_slow(self, raw, item):
+        fol = [(j, r) for j, (r, _) in enumerate(islice(self._q, 0, None), start=1) if r is not None]
+        step = self._step_s(fol)
+        self._fast_step_raw = step / self.unit_s
+        self._fast_left = 32
+        ref = self._ref
+        ok = self._ok
+        n = len(fol)
+        fc = n == 0 or sum(1 for j, r in fol if ok(raw, r, j, step)) * 2 > n
+        if ref is None:
+            if fc:
+                if self._base_raw is None:
+                    self._base_raw = raw
+                    self._base_t = 0.0 if self.origin == "first" else raw * self.unit_s
+                return self._place(raw), item
+            # the first timestamp is out of line with the records after it: start from those
+            j1, r1 = fol[0]
+            gaps = [(b - a) * self.unit_s for (_, a), (_, b) in zip(fol, fol[1:]) if b > a]
+            dt = sorted(gaps)[len(gaps) // 2] if gaps else 1e-3
+            self._base_raw = r1
+            self._base_t = j1 * dt if self.origin == "first" else r1 * self.unit_s
+            self.report.timestamps_repaired += 1
+            t = self._base_t - j1 * dt
+            self.last_t = t
+            return t, item
+        rc = ok(ref, raw, 1, step)
+        fr = n > 0 and sum(1 for j, r in fol if ok(ref, r, j + 1, step)) * 2 > n
+        if (rc and fc) or (rc and not fr):
+            return self._place(raw), item            # in line (or the last record before a jump)
+        jump_s = (raw - ref) * self.unit_s
+        if not rc and fc and n > 0 and not (fr and jump_s <= 0):
+            if fr or 0 < jump_s <= self.gap_limit_s:
+                return self._place(raw), item        # a long interval or a real gap: kept as a gap
+            # a clock step: a new segment, one typical interval after the last record
+            gap = self._typical_dt()
+            t_new = (self.last_t if self.last_t is not None else 0.0) + gap
+            self._base_raw = raw
+            self._base_t = t_new
+            self.report.clock_steps.append({"at_s": t_new, "step_s": jump_s, "spliced_gap_s": gap})
+            return self._place(raw), item
+        # a bad timestamp on its own: place the record between its neighbours
+        self.report.timestamps_repaired += 1
+        last = self.last_t if self.last_t is not None else self._base_t
+        nxt = next((self._map(r) for j, r in fol if ok(ref, r, j + 1, step)), None)
+        t = last if nxt is None or nxt <= last else 0.5 * (last + nxt)
+        if t > last:
+            self.last_t = t
+        return t, item
+
+
 def file_size(path: str | os.PathLike) -> int:
     try:
         return os.path.getsize(path)
@@ -316,6 +552,17 @@ class LogReader:
                 rep.stop_reason = "end of file"
             if rep.samples == 0:
                 rep.notes.append("no sample could be built from this file")
+            if rep.clock_steps:
+                rep.notes.append(f"{len(rep.clock_steps)} clock step(s) in the log's own clock: "
+                                 f"{rep.segments} segments, each kept and joined in log time ("
+                                 + ", ".join(f"{c['step_s']:+.6g} s at {c['at_s']:.3f} s"
+                                             for c in rep.clock_steps[:5]) + ")")
+            if rep.timestamps_repaired:
+                rep.notes.append(f"{rep.timestamps_repaired} records with a timestamp out of line with their "
+                                 "neighbours kept, placed between them")
+            if rep.masked_values:
+                rep.notes.append("physically impossible values masked to NaN: "
+                                 + ", ".join(f"{k} {v}" for k, v in rep.masked_values.items()))
 
     def __iter__(self) -> Iterator[Sample]:
         return self.samples()

@@ -22,18 +22,22 @@ yaw_rad
 =========================  ==========================================
 
 An empty cell means "not reported" (None); ``nan`` is kept as NaN so the
-estimator counts it as bad data.  Each row is one Sample.  The truth log
+estimator counts it as bad data, and so is a physically impossible value
+(``PLAUSIBLE_RANGE``, counted in the report).  Each row is one Sample.  A
+UTF-8 byte-order mark is skipped; a line that is not UTF-8, not CSV or has
+the wrong number of cells is skipped alone and counted (``report.skipped``);
+the time column goes through ``LogClock`` (a bad time is repaired, a clock
+step splits the log into reported segments).  The truth log
 (``sim_hil/truth_log.py``) is read the same way, by column name.
 """
 from __future__ import annotations
 
 import csv
-import io
 import math
 import re
 from typing import Iterator
 
-from flightsw.adapters.logs.base import LogFormatError, LogReader
+from flightsw.adapters.logs.base import LogClock, LogFormatError, LogReader
 from flightsw.records import Sample
 
 SCALARS = ("battery_voltage_v", "battery_current_a", "battery_remaining_frac", "pv_current_a",
@@ -131,17 +135,17 @@ class CsvReader(LogReader):
     def _iterate(self) -> Iterator[Sample]:
         rep = self.report
         try:
-            fh = open(self.path, "r", newline="", encoding="utf-8", errors="strict")
-            text = fh.read()
-            fh.close()
-        except UnicodeDecodeError as exc:
-            raise LogFormatError(f"{self.path}: not a text CSV ({exc.reason} at byte {exc.start})") from exc
-        lines = io.StringIO(text)
-        reader = csv.reader(lines)
+            with open(self.path, "rb") as fh:
+                raw = fh.read()
+        except OSError as exc:
+            raise LogFormatError(f"{self.path}: cannot read: {exc.strerror}") from exc
+        if raw.startswith(b"\xef\xbb\xbf"):
+            raw = raw[3:]  # the UTF-8 byte-order mark spreadsheets write
+            rep.notes.append("UTF-8 byte-order mark skipped")
+        rows = _rows(raw, rep)
         header = None
         line_no = 0
-        for row in reader:
-            line_no += 1
+        for line_no, row in rows:
             if row and not row[0].lstrip().startswith("#"):
                 header = row
                 break
@@ -155,26 +159,27 @@ class CsvReader(LogReader):
         for name in cmap.fields:
             rep.sources.setdefault(name, [])
         width = len(header)
-        all_fields = cmap.fields
-        merger = self.merger
-        t_prev = -math.inf
         ti = cmap.time_idx
         last_bad = ""
         ended_bad = False
-        for row in reader:
-            line_no += 1
+        clock = LogClock(rep, back_tol_s=0.0, fwd_tol_s=5.0, gap_limit_s=3600.0, origin="raw")
+        for line_no, row in rows:
+            if row is None:  # undecodable bytes: counted by _rows
+                last_bad = f"line {line_no}: not UTF-8 text"
+                ended_bad = True
+                continue
             if not row or row[0].lstrip().startswith("#"):
                 continue
             rep.messages_read += 1
             if len(row) != width:
-                rep.bad_messages += 1
+                rep.skip("rows with the wrong number of cells")
                 last_bad = f"line {line_no}: {len(row)} cells, header has {width}"
                 ended_bad = True
                 continue
             try:
                 t = float(row[ti])
-                if not math.isfinite(t) or t < t_prev:
-                    raise ValueError(f"time {row[ti]!r} not finite / not increasing")
+                if not math.isfinite(t):
+                    raise ValueError(f"time {row[ti]!r} not finite")
                 kw = {}
                 for name, i in cmap.scalars:
                     v = _cell(row[i])
@@ -189,20 +194,18 @@ class CsvReader(LogReader):
                     if any(v is not None for v in vals):
                         kw[name] = tuple(math.nan if v is None else v for v in vals)
             except ValueError as exc:
-                rep.bad_messages += 1
+                rep.skip("rows with a cell that is not a number")
                 last_bad = f"line {line_no}: {exc}"
                 ended_bad = True
                 continue
             ended_bad = False
-            t_prev = t
-            for name in all_fields:
-                v = kw.get(name)
-                if v is None:
-                    merger.forget(name)  # an empty cell is "not reported", not "unchanged"
-                else:
-                    merger.update(t, name, v, "csv column")
             rep.message_counts["row"] = rep.message_counts.get("row", 0) + 1
-            s = merger.emit(t)
+            for tt, kw_ in clock.push(t, kw):
+                s = self._row(tt, kw_, cmap.fields)
+                if s is not None:
+                    yield s
+        for tt, kw_ in clock.flush():
+            s = self._row(tt, kw_, cmap.fields)
             if s is not None:
                 yield s
         rep.bytes_read = rep.file_size_bytes
@@ -215,6 +218,42 @@ class CsvReader(LogReader):
             rep.notes.append(f"{rep.bad_messages} unreadable rows skipped (last: {last_bad})")
         for name in list(rep.sources):
             rep.sources[name] = [f"column(s) for {name}"]
+
+    def _row(self, t: float, kw: dict, fields: list[str]) -> Sample | None:
+        merger = self.merger
+        for name in fields:
+            v = kw.get(name)
+            if v is None:
+                merger.forget(name)  # an empty cell is "not reported", not "unchanged"
+            else:
+                merger.update(t, name, v, "csv column")
+        return merger.emit(t)
+
+
+def _rows(raw: bytes, rep) -> Iterator[tuple[int, list[str] | None]]:
+    """(line number, cells) per line of ``raw``; cells None for a line that is not UTF-8 (counted).
+
+    Line by line, so one bad byte or one unbalanced quote costs its own line only.
+    """
+    for k, line in enumerate(raw.splitlines(), start=1):
+        try:
+            text = line.decode("utf-8")
+        except UnicodeDecodeError:
+            rep.skip("lines that are not UTF-8 text")
+            yield k, None
+            continue
+        if "\x00" in text:
+            rep.skip("lines with NUL bytes")
+            yield k, None
+            continue
+        if '"' in text:
+            try:
+                yield k, next(csv.reader([text]), [])
+            except csv.Error:
+                rep.skip("lines that are not CSV")
+                yield k, None
+            continue
+        yield k, text.split(",") if text else []
 
 
 class TruthLogReader(CsvReader):

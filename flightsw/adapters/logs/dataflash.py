@@ -19,10 +19,10 @@ from __future__ import annotations
 import contextlib
 import io
 import math
-import os
+import struct
 from typing import Iterator
 
-from flightsw.adapters.logs.base import LogFormatError, LogReader, duty_from_outputs
+from flightsw.adapters.logs.base import LogClock, LogFormatError, LogReader, duty_from_outputs
 from flightsw.records import Sample
 
 _DEG = math.pi / 180.0
@@ -55,44 +55,37 @@ class DataflashReader(LogReader):
         self.total_messages = 0
 
     def _open(self):
-        from pymavlink import DFReader
-
         with open(self.path, "rb") as fh:
             head = fh.read(3)
         if len(head) < 3 or head[0] != 0xA3 or head[1] != 0x95:
             raise LogFormatError(f"{self.path}: not an ArduPilot DataFlash log (no 0xA3 0x95 header)")
-        # DFReader prints one line per skipped byte of garbage: capture and count them instead
-        # (the Python indexer prints through sys.stderr, the Cython one from C, so use the former: ~+7 ms/MB)
+        # DFReader prints skipped bytes and clock notes: capture them (the resync is counted by our indexer)
         buf = io.StringIO()
-        saved = os.environ.get("PYMAVLINK_FAST_INDEX")
-        os.environ["PYMAVLINK_FAST_INDEX"] = "0"
         try:
             with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
-                df = DFReader.DFReader_binary(self.path, zero_time_base=False)
+                df = _resync_reader_class()(self.path, zero_time_base=False)
         except Exception as exc:
             raise LogFormatError(f"{self.path}: DFReader cannot index it: {type(exc).__name__}: {exc}") from exc
-        finally:
-            if saved is None:
-                os.environ.pop("PYMAVLINK_FAST_INDEX", None)
-            else:
-                os.environ["PYMAVLINK_FAST_INDEX"] = saved
-        text = buf.getvalue()
-        bad = text.count("bad header")
-        if bad:
-            self.report.bad_messages += bad
-            first = text.splitlines()[0] if text else ""
-            self.report.notes.append(f"{bad} bytes of garbage skipped while indexing (first: {first})")
-        unknown = [ln for ln in text.splitlines() if ln.startswith("unknown msg type")]
-        if unknown:
-            self.report.notes.append(f"indexing stopped: {unknown[0]}")
+        rep = self.report
+        skipped = getattr(df, "resync_skipped", {})
+        for why, n in skipped.items():
+            rep.skip(why, n)
+        garbage = skipped.get(_GARBAGE, 0)
+        if garbage:
+            first = getattr(df, "resync_first", "")
+            rep.notes.append(f"{garbage} bytes of garbage skipped while indexing, resynchronised on the next "
+                             f"0xA3 0x95 header ({df.resync_count} times; first at byte {first})")
         return df
+    #: DataFlash messages are written in time order; a step back larger than this is not jitter [s]
+    BACK_TOLERANCE_S = 0.1
+    #: a confirmed forward jump of the boot clock up to this long is a gap; longer, a clock step [s]
+    GAP_LIMIT_S = 3600.0
 
     def _iterate(self) -> Iterator[Sample]:
         rep = self.report
         merger = self.merger
-        upd = merger.update
         df = self._open()
-        # file-wide counts come from DFReader's index (it scanned every message)
+        # file-wide counts come from the index (it scanned every message)
         try:
             for tnum, n in enumerate(df.counts):
                 if n and tnum in df.formats:
@@ -100,129 +93,42 @@ class DataflashReader(LogReader):
             self.total_messages = int(sum(df.counts))
         except Exception:
             self.total_messages = 0
-        motors = self.motor_count
+        self._st = _State()
+        clock = LogClock(rep, unit_s=1e-6, back_tol_s=self.BACK_TOLERANCE_S, fwd_tol_s=5.0,
+                         gap_limit_s=self.GAP_LIMIT_S, origin="raw")
+        apply = self._apply
         t = 0.0
-        t_prev = -math.inf
-        have_bat = False
-        have_ekf = False
-        have_ntun = False
-        capacity_mah: float | None = None
-        scales: dict[tuple[str, str], float] = {}
-        ctun_alt_m: float | None = None
-        ctun_climb_m_s: float | None = None
-        esc_w: dict[int, float] = {}
-        esc_i: dict[int, float] = {}
         decoded = 0
-        try:
-            for msg in _indexed_messages(df, WANTED):
-                if msg is None:
-                    rep.bad_messages += 1
-                    continue
-                decoded += 1
-                mtype = msg.mtype
-                tus = getattr(msg, "TimeUS", None)
-                if tus is not None:
-                    tn = tus * 1e-6
-                elif mtype == "GPS":
-                    # old GPS.TimeMS is GPS time of week; T is the boot time
-                    tms = getattr(msg, "T", None)
-                    tn = tms * 1e-3 if tms is not None else None
-                else:
-                    tms = getattr(msg, "TimeMS", None)
-                    tn = tms * 1e-3 if tms is not None else None
-                if tn is not None:
-                    if not math.isfinite(tn) or (t_prev > -math.inf and (tn < t_prev - 5.0 or tn > t_prev + 86400.0)):
-                        rep.bad_messages += 1
-                        continue
-                    t = tn
-                    if t > t_prev:
-                        t_prev = t
+
+        def release(items):
+            nonlocal t
+            for t_new, m in items:
+                if t_new != t:
+                    t = t_new
                     s = merger.poll(t)
                     if s is not None:
                         yield s
+                apply(t, m)
 
-                if mtype == "CURR" or (mtype in ("BAT", "BATT") and getattr(msg, "Instance", 0) == 0):
-                    if mtype == "CURR" and have_bat:
-                        continue
-                    if mtype != "CURR":
-                        have_bat = True
-                    key = (mtype, "Volt")
-                    sv = scales.get(key)
-                    if sv is None:
-                        sv = scales[key] = _centi_scale(msg.fmt, "Volt")
-                        scales[(mtype, "Curr")] = _centi_scale(msg.fmt, "Curr")
-                    upd(t, "battery_voltage_v", float(msg.Volt) * sv, mtype)
-                    upd(t, "battery_current_a", float(msg.Curr) * scales[(mtype, "Curr")], mtype)
-                    rem = getattr(msg, "RemPct", None)
-                    if rem is not None and 0 <= rem <= 100:
-                        upd(t, "battery_remaining_frac", rem / 100.0, mtype)
-                    elif capacity_mah:
-                        used = getattr(msg, "CurrTot", None)
-                        if used is not None and math.isfinite(used):
-                            upd(t, "battery_remaining_frac", min(1.0, max(0.0, 1.0 - used / capacity_mah)),
-                                f"{mtype}.CurrTot+BATT_CAPACITY")
-                    merger.trigger(t)
+        try:
+            for msg in _indexed_messages(df, WANTED):
+                if msg is None:
+                    rep.skip("DataFlash records cut by the end of the file")
                     continue
-                if mtype == "ATT":
-                    upd(t, "attitude_rpy_rad", (msg.Roll * _DEG, msg.Pitch * _DEG, msg.Yaw * _DEG), mtype)
-                elif mtype in ("XKF1", "NKF1"):
-                    if getattr(msg, "C", 0) == 0:
-                        have_ekf = True
-                        upd(t, "position_ned_m", (msg.PN, msg.PE, msg.PD), mtype)
-                        upd(t, "velocity_ned_m_s", (msg.VN, msg.VE, msg.VD), mtype)
-                elif mtype == "CTUN":
-                    alt = getattr(msg, "Alt", None)
-                    crt = getattr(msg, "CRt", None)
-                    ctun_alt_m = float(alt) if alt is not None else None
-                    ctun_climb_m_s = float(crt) * 0.01 if crt is not None else None
-                elif mtype == "NTUN" and not have_ekf:
-                    if hasattr(msg, "VelX"):
-                        have_ntun = True
-                        vd = -ctun_climb_m_s if ctun_climb_m_s is not None else math.nan
-                        upd(t, "velocity_ned_m_s", (msg.VelX * 0.01, msg.VelY * 0.01, vd), "NTUN+CTUN")
-                        pd = -ctun_alt_m if ctun_alt_m is not None else math.nan
-                        upd(t, "position_ned_m", (msg.PosX * 0.01, msg.PosY * 0.01, pd), "NTUN+CTUN")
-                elif mtype == "GPS" and not have_ekf and not have_ntun:
-                    spd = getattr(msg, "Spd", None)
-                    crs = getattr(msg, "GCrs", None)
-                    if spd is not None and crs is not None and getattr(msg, "Status", 3) >= 3:
-                        vz = getattr(msg, "VZ", math.nan)
-                        upd(t, "velocity_ned_m_s", (spd * math.cos(crs * _DEG), spd * math.sin(crs * _DEG), vz), mtype)
-                elif mtype == "RCOU":
-                    names = [c for c in msg.fmt.columns if c != "TimeUS" and c != "TimeMS"]
-                    vals = [float(getattr(msg, c)) for c in names]
-                    upd(t, "motor_duty", duty_from_outputs(vals, motors), mtype)
-                elif mtype == "ESC":
-                    inst = int(getattr(msg, "Instance", 0))
-                    esc_w[inst] = abs(float(msg.RPM)) * _RPM_TO_RAD_S
-                    cur = getattr(msg, "Curr", None)
-                    if cur is not None:
-                        esc_i[inst] = float(cur)
-                    n = motors or (max(esc_w) + 1)
-                    if all(k in esc_w for k in range(n)):
-                        upd(t, "rotor_speed_rad_s", tuple(esc_w[k] for k in range(n)), mtype)
-                        if all(k in esc_i for k in range(n)):
-                            upd(t, "esc_current_a", tuple(esc_i[k] for k in range(n)), mtype)
-                elif mtype == "MPPT":
-                    if int(getattr(msg, "Inst", 0)) == 0:
-                        upd(t, "pv_voltage_v", float(msg.InV), mtype)
-                        outc = getattr(msg, "OutC", None)
-                        upd(t, "pv_current_a", float(outc if outc is not None else msg.InC), mtype)
-                elif mtype == "PARM":
-                    name = msg.Name
-                    val = float(msg.Value)
-                    if math.isfinite(val):
-                        self._params({name: val})
-                        if name in ("BATT_CAPACITY",) and val > 0:
-                            capacity_mah = val
-                elif mtype == "MSG":
-                    text = str(getattr(msg, "Message", ""))
-                    if text and len(rep.notes) < 20 and ("Ardu" in text or "PX4" in text):
-                        rep.notes.append(f"firmware: {text}")
+                decoded += 1
+                tus = getattr(msg, "TimeUS", None)
+                if tus is None:
+                    # old GPS.TimeMS is GPS time of week; T is the boot time
+                    tms = getattr(msg, "T", None) if msg.mtype == "GPS" else getattr(msg, "TimeMS", None)
+                    tus = int(tms) * 1000 if isinstance(tms, (int, float)) and math.isfinite(tms) else None
+                elif not isinstance(tus, int) and not (isinstance(tus, float) and math.isfinite(tus)):
+                    tus = None
+                yield from release(clock.push(tus, msg))
+            yield from release(clock.flush())
             s = merger.flush()
             if s is not None:
                 yield s
-            # the type-filtered scan ends where DFReader's index ended; judge the file from it
+            # the type-filtered scan ends where the index ended; judge the file from it
             end, why = _index_end(df)
             size = int(getattr(df, "data_len", rep.file_size_bytes))
             rep.bytes_read = min(end, size)
@@ -239,6 +145,271 @@ class DataflashReader(LogReader):
                 df.close()
             except Exception:
                 pass
+
+    def _apply(self, t: float, msg) -> None:
+        """One decoded message at log time ``t`` into the merger."""
+        st = self._st
+        upd = self.merger.update
+        motors = self.motor_count
+        mtype = msg.mtype
+        if mtype == "CURR" or (mtype in ("BAT", "BATT") and getattr(msg, "Instance", 0) == 0):
+            if mtype == "CURR" and st.have_bat:
+                return
+            if mtype != "CURR":
+                st.have_bat = True
+            scales = st.scales
+            key = (mtype, "Volt")
+            sv = scales.get(key)
+            if sv is None:
+                sv = scales[key] = _centi_scale(msg.fmt, "Volt")
+                scales[(mtype, "Curr")] = _centi_scale(msg.fmt, "Curr")
+            upd(t, "battery_voltage_v", float(msg.Volt) * sv, mtype)
+            upd(t, "battery_current_a", float(msg.Curr) * scales[(mtype, "Curr")], mtype)
+            rem = getattr(msg, "RemPct", None)
+            if rem is not None and 0 <= rem <= 100:
+                upd(t, "battery_remaining_frac", rem / 100.0, mtype)
+            elif st.capacity_mah:
+                used = getattr(msg, "CurrTot", None)
+                if used is not None and math.isfinite(used):
+                    upd(t, "battery_remaining_frac", min(1.0, max(0.0, 1.0 - used / st.capacity_mah)),
+                        f"{mtype}.CurrTot+BATT_CAPACITY")
+            self.merger.trigger(t)
+        elif mtype == "ATT":
+            upd(t, "attitude_rpy_rad", (msg.Roll * _DEG, msg.Pitch * _DEG, msg.Yaw * _DEG), mtype)
+        elif mtype in ("XKF1", "NKF1"):
+            if getattr(msg, "C", 0) == 0:
+                st.have_ekf = True
+                upd(t, "position_ned_m", (msg.PN, msg.PE, msg.PD), mtype)
+                upd(t, "velocity_ned_m_s", (msg.VN, msg.VE, msg.VD), mtype)
+        elif mtype == "CTUN":
+            alt = getattr(msg, "Alt", None)
+            crt = getattr(msg, "CRt", None)
+            st.ctun_alt_m = float(alt) if alt is not None else None
+            st.ctun_climb_m_s = float(crt) * 0.01 if crt is not None else None
+        elif mtype == "NTUN" and not st.have_ekf:
+            if hasattr(msg, "VelX"):
+                st.have_ntun = True
+                vd = -st.ctun_climb_m_s if st.ctun_climb_m_s is not None else math.nan
+                upd(t, "velocity_ned_m_s", (msg.VelX * 0.01, msg.VelY * 0.01, vd), "NTUN+CTUN")
+                pd = -st.ctun_alt_m if st.ctun_alt_m is not None else math.nan
+                upd(t, "position_ned_m", (msg.PosX * 0.01, msg.PosY * 0.01, pd), "NTUN+CTUN")
+        elif mtype == "GPS" and not st.have_ekf and not st.have_ntun:
+            spd = getattr(msg, "Spd", None)
+            crs = getattr(msg, "GCrs", None)
+            if spd is not None and crs is not None and getattr(msg, "Status", 3) >= 3:
+                vz = getattr(msg, "VZ", math.nan)
+                upd(t, "velocity_ned_m_s", (spd * math.cos(crs * _DEG), spd * math.sin(crs * _DEG), vz), mtype)
+        elif mtype == "RCOU":
+            names = [c for c in msg.fmt.columns if c != "TimeUS" and c != "TimeMS"]
+            vals = [float(getattr(msg, c)) for c in names]
+            upd(t, "motor_duty", duty_from_outputs(vals, motors), mtype)
+        elif mtype == "ESC":
+            esc_w, esc_i = st.esc_w, st.esc_i
+            inst = int(getattr(msg, "Instance", 0))
+            if not 0 <= inst < 32:
+                self.report.skip("ESC records with an impossible Instance")
+                return
+            esc_w[inst] = abs(float(msg.RPM)) * _RPM_TO_RAD_S
+            cur = getattr(msg, "Curr", None)
+            if cur is not None:
+                esc_i[inst] = float(cur)
+            n = motors or (max(esc_w) + 1)
+            if all(k in esc_w for k in range(n)):
+                upd(t, "rotor_speed_rad_s", tuple(esc_w[k] for k in range(n)), mtype)
+                if all(k in esc_i for k in range(n)):
+                    upd(t, "esc_current_a", tuple(esc_i[k] for k in range(n)), mtype)
+        elif mtype == "MPPT":
+            if int(getattr(msg, "Inst", 0)) == 0:
+                upd(t, "pv_voltage_v", float(msg.InV), mtype)
+                outc = getattr(msg, "OutC", None)
+                upd(t, "pv_current_a", float(outc if outc is not None else msg.InC), mtype)
+        elif mtype == "PARM":
+            name = msg.Name
+            val = float(msg.Value)
+            if math.isfinite(val):
+                self._params({name: val})
+                if name in ("BATT_CAPACITY",) and val > 0:
+                    st.capacity_mah = val
+        elif mtype == "MSG":
+            text = str(getattr(msg, "Message", ""))
+            notes = self.report.notes
+            if text and len(notes) < 20 and ("Ardu" in text or "PX4" in text):
+                notes.append(f"firmware: {text}")
+
+
+class _State:
+    """What the DataFlash reader carries between messages."""
+
+    __slots__ = ("have_bat", "have_ekf", "have_ntun", "capacity_mah", "scales", "ctun_alt_m", "ctun_climb_m_s",
+                 "esc_w", "esc_i")
+
+    def __init__(self) -> None:
+        self.have_bat = self.have_ekf = self.have_ntun = False
+        self.capacity_mah: float | None = None
+        self.scales: dict[tuple[str, str], float] = {}
+        self.ctun_alt_m: float | None = None
+        self.ctun_climb_m_s: float | None = None
+        self.esc_w: dict[int, float] = {}
+        self.esc_i: dict[int, float] = {}
+
+
+_GARBAGE = "bytes of garbage (no 0xA3 0x95 header where one should be)"
+_UNKNOWN = "records of an unknown type (no FMT for it): skipped to the next header"
+_MISFRAMED = "records whose length runs over the next header (misframed): skipped"
+_RESYNC_CLS = None
+
+
+def _resync_reader_class():
+    """pymavlink's DFReader_binary with an indexer that resynchronises instead of stopping.
+
+    pymavlink's indexer stops at the first record of an unknown type (one flipped
+    type byte ends the log) and prints a line per garbage byte.  This one skips to
+    the next 0xA3 0x95 header that starts a record of a known type, checks that
+    each record is followed by another header (a record whose length runs over a
+    header is misframed and skipped) and counts what it skipped, by reason.
+    """
+    global _RESYNC_CLS
+    if _RESYNC_CLS is not None:
+        return _RESYNC_CLS
+    from pymavlink import DFReader
+
+    class ResyncDFReader(DFReader.DFReader_binary):
+        def init_arrays_fast(self, progress_callback=None):
+            self.init_arrays(progress_callback)
+
+        def init_arrays(self, progress_callback=None):
+            self.resync_skipped = {}
+            self.resync_count = 0
+            self.resync_first = None
+            offsets: list[list[int]] = [[] for _ in range(256)]
+            counts = [0] * 256
+            formats = self.formats
+            self._count = 0
+            self.name_to_id = {}
+            self.id_to_name = {}
+            lengths = [-1] * 256
+            special: dict[int, str] = {}
+            data = self.data_map
+            size = self.data_len
+            skipped = self.resync_skipped
+            first_of_type: set[int] = set()
+
+            def known(mt: int) -> int:
+                """Record length of type ``mt`` (0: unknown)."""
+                n = lengths[mt]
+                if n == -1:
+                    f = formats.get(mt)
+                    if f is None or f.len < 3:
+                        return 0
+                    n = lengths[mt] = int(f.len)
+                return n
+
+            def header_at(r: int) -> bool:
+                return r + 3 <= size and data[r] == 0xA3 and data[r + 1] == 0x95 and known(data[r + 2]) > 0
+
+            def next_header(k: int, limit: int) -> int:
+                """Next offset in [k, limit) where a record of a known type starts and is followed by a
+                header (or the end of the file); -1 if none."""
+                while True:
+                    r = data.find(b"\xa3\x95", k, limit + 1)
+                    if r < 0:
+                        return -1
+                    if header_at(r):
+                        e = r + lengths[data[r + 2]]
+                        if e >= size or header_at(e) or (size - e < 256 and _padding(data[e:size])):
+                            return r
+                    k = r + 1
+
+            def note(why: str, n: int, at: int) -> None:
+                skipped[why] = skipped.get(why, 0) + n
+                self.resync_count += 1
+                if self.resync_first is None:
+                    self.resync_first = at
+
+            ofs = 0
+            while ofs + 3 <= size:
+                if data[ofs] != 0xA3 or data[ofs + 1] != 0x95:
+                    if size - ofs < 256 and _padding(data[ofs:size]):
+                        break  # block logs pad their last page
+                    nxt = next_header(ofs + 1, size)
+                    nxt = size if nxt < 0 else nxt
+                    note(_GARBAGE, nxt - ofs, ofs)
+                    ofs = nxt
+                    continue
+                mtype = data[ofs + 2]
+                mlen = known(mtype)
+                if mlen == 0:
+                    nxt = next_header(ofs + 1, size)
+                    nxt = size if nxt < 0 else nxt
+                    note(_UNKNOWN, 1, ofs)
+                    ofs = nxt
+                    continue
+                end = ofs + mlen
+                if end > size:
+                    offsets[mtype].append(ofs)  # cut by the end of the file: indexed, not counted
+                    break
+                if end + 2 <= size and not (data[end] == 0xA3 and data[end + 1] == 0x95):
+                    # not followed by a header: misframed if a header starts inside it
+                    inner = next_header(ofs + 3, end - 1)
+                    if inner >= 0:
+                        note(_MISFRAMED, 1, ofs)
+                        ofs = inner
+                        continue
+                if mtype not in first_of_type:
+                    first_of_type.add(mtype)
+                    self.offset = ofs
+                    try:
+                        self._parse_next()  # as pymavlink does for the first record of each type
+                    except Exception:
+                        pass
+                offsets[mtype].append(ofs)
+                counts[mtype] += 1
+                kind = special.get(mtype)
+                if mtype == 0x80 or kind is not None:
+                    try:
+                        self._meta(mtype, kind, bytes(data[ofs + 3:end]), special)
+                    except Exception:
+                        note("FMT / FMTU / UNIT / MULT records that do not unpack", 1, ofs)
+                ofs = end
+            self.offsets = offsets
+            self.counts = counts
+            self._count = sum(counts)
+            self.offset = 0
+
+        def _meta(self, mtype: int, kind: str | None, body: bytes, special: dict[int, str]) -> None:
+            """FMT (a new format), FMTU (units, multipliers), UNIT, MULT: as pymavlink's indexer."""
+            fmt = self.formats[mtype]
+            el = list(struct.unpack(fmt.msg_struct, body))
+            if mtype == 0x80:
+                ftype = el[0]
+                if ftype == 0x80:
+                    return  # FMT describes itself; a corrupt copy must not replace it
+                mfmt = DFReader.DFFormat(ftype, DFReader.null_term(el[2]), el[1], DFReader.null_term(el[3]),
+                                         DFReader.null_term(el[4]), oldfmt=self.formats.get(ftype, None))
+                self.formats[ftype] = mfmt
+                self.name_to_id[mfmt.name] = mfmt.type
+                self.id_to_name[mfmt.type] = mfmt.name
+                if mfmt.name in ("FMTU", "UNIT", "MULT"):
+                    special[mfmt.type] = mfmt.name
+            elif kind == "FMTU":
+                ftype = int(el[1])
+                if ftype in self.formats:
+                    fmt2 = self.formats[ftype]
+                    if "UnitIds" in fmt.colhash:
+                        fmt2.set_unit_ids(DFReader.null_term(el[fmt.colhash["UnitIds"]]), self.unit_lookup)
+                    if "MultIds" in fmt.colhash:
+                        fmt2.set_mult_ids(DFReader.null_term(el[fmt.colhash["MultIds"]]), self.mult_lookup)
+            elif kind == "UNIT":
+                self.unit_lookup[chr(el[1])] = DFReader.null_term(el[2])
+            elif kind == "MULT":
+                self.mult_lookup[chr(el[1])] = float("%.7g" % (el[2]))
+
+    _RESYNC_CLS = ResyncDFReader
+    return ResyncDFReader
+
+
+def _padding(b) -> bool:
+    return bytes(b).strip(b"\x00\xff") == b""
 
 
 class _Rec:

@@ -23,7 +23,7 @@ import math
 import struct
 from typing import Iterator, Mapping
 
-from flightsw.adapters.logs.base import LogReader, duty_from_outputs
+from flightsw.adapters.logs.base import LogClock, LogReader, duty_from_outputs
 from flightsw.records import Sample
 
 _UINT16_MAX = 65535
@@ -66,13 +66,20 @@ class TlogReader(LogReader):
     length, so messages the replay does not need are skipped without decoding
     (a QGroundControl tlog carries dozens of types).  Wanted packets are
     decoded by pymavlink with their CRC checked.  A record that does not line
-    up (bad magic byte, timestamp out of range, bad CRC) is counted and the
-    scanner resynchronises on the next plausible record.
+    up (bad magic byte, bad CRC, a record not followed by another) is counted
+    and the scanner resynchronises on the next record whose CRC is right.
+    Timestamps go through :class:`~flightsw.adapters.logs.base.LogClock`: a
+    bad timestamp is repaired from its neighbours, a clock step starts a new
+    segment (reported) instead of ending the log.
     """
 
     format = "tlog"
-    #: timestamps further than this from the previous record are corruption [us]
+    #: while resynchronising, a record without a known CRC needs a timestamp this close to the last one [us]
     MAX_TIME_JUMP_US = 3 * 24 * 3600 * 1_000_000
+    #: the recorder's clock may step back this much without it being a clock step [s]
+    BACK_TOLERANCE_S = 0.05
+    #: a confirmed forward jump up to this long is a real gap in the recording; longer, a clock step [s]
+    GAP_LIMIT_S = 3600.0
 
     def __init__(self, path, *, pv_battery_id: int = 1, named_values: Mapping[str, tuple[str, float]] | None = None,
                  **kw) -> None:
@@ -100,8 +107,6 @@ class TlogReader(LogReader):
 
     def _scan(self, data, size: int, mav2) -> Iterator[Sample]:
         rep = self.report
-        merger = self.merger
-        upd = merger.update
         parser = mav2.MAVLink(None)
         parser.robust_parsing = True
         decode = parser.decode
@@ -114,21 +119,54 @@ class TlogReader(LogReader):
         unpack_ts = struct.Struct(">Q").unpack_from
         counts: dict[int, int] = {}
         max_jump = self.MAX_TIME_JUMP_US
-        t0_us: int | None = None
-        prev_us: int | None = None
-        t_prev = -math.inf
-        have_batt0 = False
-        motors = self.motor_count
-        pv_id = self.pv_battery_id
-        named = self.named_values
+        clock = LogClock(rep, unit_s=1e-6, back_tol_s=self.BACK_TOLERANCE_S, fwd_tol_s=5.0,
+                         gap_limit_s=self.GAP_LIMIT_S, origin="first")
+        push = clock.push
+        handle = self._handle
+        self._have_batt0 = False
         vehicle_sysid: int | None = None
+        prev_us: int | None = None
         ofs = 0
         end_good = 0
         bad_bytes = 0
         resyncs = 0
 
+        def frame(r: int):
+            """(frame length, msgid, sysid) of the MAVLink packet of the record at ``r``, or None."""
+            magic = data[r + 8]
+            if magic == 0xFD:
+                if r + 18 > size:
+                    return None
+                return (12 + data[r + 9] + (13 if data[r + 10] & 0x01 else 0),
+                        data[r + 15] | (data[r + 16] << 8) | (data[r + 17] << 16), data[r + 13])
+            if magic == 0xFE:
+                if r + 14 > size:
+                    return None
+                return 8 + data[r + 9], data[r + 13], data[r + 11]
+            return None
+
+        def chained(rec_end: int) -> bool:
+            """The next record lines up (or the file ends)."""
+            return rec_end + 9 > size or data[rec_end + 8] in (0xFD, 0xFE)
+
+        def crc_ok(r: int, flen: int, msgid: int) -> bool | None:
+            """The packet's CRC is right (None: no CRC_EXTRA known for ``msgid``)."""
+            if msgid == _ESC_STATUS_ID:
+                extra = _ESC_STATUS_CRC_EXTRA
+            else:
+                cls = mav_map.get(msgid)
+                if cls is None:
+                    return None
+                extra = cls.crc_extra
+            pkt = data[r + 8:r + 8 + flen]
+            sig = 13 if pkt[0] == 0xFD and pkt[2] & 0x01 else 0
+            body_end = len(pkt) - 2 - sig
+            crc = mav2.x25crc(bytearray(pkt[1:body_end]) + bytes([extra]))
+            return crc.crc == (pkt[body_end] | (pkt[body_end + 1] << 8))
+
         def resync(start: int) -> int:
-            """Offset of the next record whose magic byte and timestamp look right, or size."""
+            """Offset of the next record that is provably one: its CRC is right (or, for a message
+            without a known CRC_EXTRA, its timestamp is plausible and the next record lines up); or size."""
             nonlocal resyncs
             resyncs += 1
             k = start
@@ -140,46 +178,47 @@ class TlogReader(LogReader):
                     return size
                 m = min(cands)
                 r = m - 8
-                if r >= start and m + 1 < size:
+                k = r + 1
+                if r < start:
+                    continue
+                f = frame(r)
+                if f is None or r + 8 + f[0] > size:
+                    continue
+                good = crc_ok(r, f[0], f[1])
+                if good is None:
                     ts = unpack_ts(data, r)[0]
-                    if prev_us is None or abs(ts - prev_us) <= max_jump:
-                        return r
-                k = m - 7
+                    anchors = [x for x in (prev_us, clock_ref()) if x is not None]
+                    good = chained(r + 8 + f[0]) and any(abs(ts - x) <= max_jump for x in anchors)
+                if good:
+                    return r
+
+        def clock_ref():
+            return clock._ref
+
+        def skip_to(nxt: int) -> int:
+            nonlocal bad_bytes
+            bad_bytes += nxt - ofs
+            rep.skip("undecodable tlog records (bad magic byte, length or CRC)")
+            return nxt
 
         while ofs + 9 < size:
-            magic = data[ofs + 8]
-            if magic == 0xFD:
-                if ofs + 18 > size:
-                    break
-                plen = data[ofs + 9]
-                flen = 12 + plen + (13 if data[ofs + 10] & 0x01 else 0)
-                msgid = data[ofs + 15] | (data[ofs + 16] << 8) | (data[ofs + 17] << 16)
-                sysid = data[ofs + 13]
-            elif magic == 0xFE:
-                if ofs + 14 > size:
-                    break
-                plen = data[ofs + 9]
-                flen = 8 + plen
-                msgid = data[ofs + 13]
-                sysid = data[ofs + 11]
-            else:
-                nxt = resync(ofs + 1)
-                bad_bytes += nxt - ofs
-                rep.bad_messages += 1
-                ofs = nxt
+            f = frame(ofs)
+            if f is None:
+                if data[ofs + 8] in (0xFD, 0xFE):
+                    break  # a header cut by the end of the file
+                ofs = skip_to(resync(ofs + 1))
                 continue
-            ts_us = unpack_ts(data, ofs)[0]
-            if prev_us is not None and abs(ts_us - prev_us) > max_jump:
-                nxt = resync(ofs + 1)
-                bad_bytes += nxt - ofs
-                rep.bad_messages += 1
-                ofs = nxt
-                continue
+            flen, msgid, sysid = f
             rec_end = ofs + 8 + flen
             if rec_end > size:
                 break  # truncated last record
-            counts[msgid] = counts.get(msgid, 0) + 1
+            ts_us = unpack_ts(data, ofs)[0]
             if msgid not in wanted or (vehicle_sysid is not None and sysid != vehicle_sysid):
+                # not decoded: its framing must be confirmed by the next record (or its CRC)
+                if not chained(rec_end) and not crc_ok(ofs, flen, msgid):
+                    ofs = skip_to(resync(ofs + 1))
+                    continue
+                counts[msgid] = counts.get(msgid, 0) + 1
                 prev_us = ts_us
                 end_good = rec_end
                 ofs = rec_end
@@ -187,106 +226,37 @@ class TlogReader(LogReader):
             pkt = data[ofs + 8:rec_end]
             if msgid == _ESC_STATUS_ID and msgid not in mav_map:
                 msg = None
+                ok = crc_ok(ofs, flen, msgid)
             else:
                 try:
                     msg = decode(bytearray(pkt))
+                    ok = True
                 except Exception:
-                    # bad CRC / length: this record is not what its header says
-                    counts[msgid] -= 1
-                    nxt = resync(ofs + 1)
-                    bad_bytes += nxt - ofs
-                    rep.bad_messages += 1
-                    ofs = nxt
-                    continue
+                    ok = False
+            if not ok:
+                # bad CRC / length: this record is not what its header says
+                ofs = skip_to(resync(ofs + 1))
+                continue
+            counts[msgid] = counts.get(msgid, 0) + 1
             prev_us = ts_us
             end_good = rec_end
             ofs = rec_end
-            if t0_us is None:
-                t0_us = ts_us
-            t = (ts_us - t0_us) * 1e-6
-            if t < t_prev - 1.0:
-                rep.bad_messages += 1  # a record from the past: out of order, not usable in log time
-                continue
-            if t > t_prev:
-                t_prev = t
-            s = merger.poll(t)
-            if s is not None:
-                yield s
-
-            if msgid == 147:  # BATTERY_STATUS
-                mtype = "BATTERY_STATUS"
-                bid = msg.id
-                if bid == 0:
-                    have_batt0 = True
-                    upd(t, "battery_voltage_v", _battery_voltage_v(msg), mtype)
-                    if msg.current_battery == -1:
-                        merger.forget("battery_current_a")
-                    else:
-                        upd(t, "battery_current_a", msg.current_battery * 0.01, mtype)
-                    if 0 <= msg.battery_remaining <= 100:
-                        upd(t, "battery_remaining_frac", msg.battery_remaining / 100.0, mtype)
-                    merger.trigger(t)
-                elif bid == pv_id:
-                    src = f"BATTERY_STATUS[id={bid}]"
-                    upd(t, "pv_voltage_v", _battery_voltage_v(msg), src)
-                    if msg.current_battery != -1:
-                        # sim_hil convention: negative current = charging = PV into the bus
-                        upd(t, "pv_current_a", -msg.current_battery * 0.01, src)
-            elif msgid == 1:  # SYS_STATUS: the first battery again, often faster than BATTERY_STATUS
-                mtype = "SYS_STATUS"
-                if msg.voltage_battery not in (_UINT16_MAX, 0):
-                    upd(t, "battery_voltage_v", msg.voltage_battery / 1000.0, mtype)
-                if msg.current_battery != -1:
-                    upd(t, "battery_current_a", msg.current_battery * 0.01, mtype)
-                if not have_batt0 and 0 <= msg.battery_remaining <= 100:
-                    upd(t, "battery_remaining_frac", msg.battery_remaining / 100.0, mtype)
-                merger.trigger(t)
-            elif msgid == 30:
-                upd(t, "attitude_rpy_rad", (msg.roll, msg.pitch, msg.yaw), "ATTITUDE")
-            elif msgid == 32:
-                upd(t, "position_ned_m", (msg.x, msg.y, msg.z), "LOCAL_POSITION_NED")
-                upd(t, "velocity_ned_m_s", (msg.vx, msg.vy, msg.vz), "LOCAL_POSITION_NED")
-            elif msgid == 36:
-                if getattr(msg, "port", 0) == 0:
-                    vals = [getattr(msg, f"servo{i}_raw", 0) for i in range(1, 17)]
-                    upd(t, "motor_duty", duty_from_outputs(vals, motors), "SERVO_OUTPUT_RAW")
-            elif msgid == 375:
-                n = min(int(msg.active), len(msg.actuator)) if msg.active else None
-                vals = list(msg.actuator[: n or len(msg.actuator)])
-                upd(t, "motor_duty", duty_from_outputs(vals, motors or n), "ACTUATOR_OUTPUT_STATUS")
-            elif msgid == _ESC_STATUS_ID:
-                if msg is not None:
-                    base, rpm, cur = int(msg.index), list(msg.rpm), list(msg.current)
-                else:
-                    dec = _decode_esc_status_payload(bytes(pkt))
-                    if dec is None:
-                        rep.bad_messages += 1
-                        continue
-                    base, rpm, cur = dec
-                self._esc(t, base, rpm, cur)
-            elif msgid == 251:  # NAMED_VALUE_FLOAT
-                name = msg.name
-                if isinstance(name, bytes):
-                    name = name.decode("ascii", "replace")
-                name = name.rstrip("\x00").strip().upper()
-                hit = named.get(name)
-                if hit is not None and math.isfinite(msg.value):
-                    upd(t, hit[0], msg.value * hit[1], f"NAMED_VALUE_FLOAT[{name}]")
-            elif msgid == 22:  # PARAM_VALUE
-                pid = msg.param_id
-                if isinstance(pid, bytes):
-                    pid = pid.decode("ascii", "replace")
-                pid = pid.rstrip("\x00")
-                if pid and math.isfinite(msg.param_value):
-                    self._params({pid: float(msg.param_value)})
-            elif msgid == 0:  # HEARTBEAT
+            if msgid == 0:  # HEARTBEAT: the vehicle's system id and autopilot, at once
                 ap = _MAV_AUTOPILOT.get(int(msg.autopilot))
                 if ap:
                     if not rep.autopilot:
                         rep.autopilot = ap
                     if vehicle_sysid is None:
                         vehicle_sysid = sysid  # ignore other systems (GCS, companions) from here on
-        s = merger.flush()
+            for t, rec in push(ts_us, (msgid, msg, pkt)):
+                s = handle(t, *rec)
+                if s is not None:
+                    yield s
+        for t, rec in clock.flush():
+            s = handle(t, *rec)
+            if s is not None:
+                yield s
+        s = self.merger.flush()
         if s is not None:
             yield s
         # report
@@ -309,6 +279,80 @@ class TlogReader(LogReader):
         if resyncs:
             rep.notes.append(f"{rep.bad_messages} undecodable records skipped ({bad_bytes} bytes, "
                              f"{resyncs} resynchronisations)")
+
+    def _handle(self, t: float, msgid: int, msg, pkt) -> Sample | None:
+        """Apply one decoded message at log time ``t``; the Sample that became due before it, if any."""
+        rep = self.report
+        merger = self.merger
+        upd = merger.update
+        s = merger.poll(t)
+        if msgid == 147:  # BATTERY_STATUS
+            mtype = "BATTERY_STATUS"
+            bid = msg.id
+            if bid == 0:
+                self._have_batt0 = True
+                upd(t, "battery_voltage_v", _battery_voltage_v(msg), mtype)
+                if msg.current_battery == -1:
+                    merger.forget("battery_current_a")
+                else:
+                    upd(t, "battery_current_a", msg.current_battery * 0.01, mtype)
+                if 0 <= msg.battery_remaining <= 100:
+                    upd(t, "battery_remaining_frac", msg.battery_remaining / 100.0, mtype)
+                merger.trigger(t)
+            elif bid == self.pv_battery_id:
+                src = f"BATTERY_STATUS[id={bid}]"
+                upd(t, "pv_voltage_v", _battery_voltage_v(msg), src)
+                if msg.current_battery != -1:
+                    # sim_hil convention: negative current = charging = PV into the bus
+                    upd(t, "pv_current_a", -msg.current_battery * 0.01, src)
+        elif msgid == 1:  # SYS_STATUS: the first battery again, often faster than BATTERY_STATUS
+            mtype = "SYS_STATUS"
+            if msg.voltage_battery not in (_UINT16_MAX, 0):
+                upd(t, "battery_voltage_v", msg.voltage_battery / 1000.0, mtype)
+            if msg.current_battery != -1:
+                upd(t, "battery_current_a", msg.current_battery * 0.01, mtype)
+            if not self._have_batt0 and 0 <= msg.battery_remaining <= 100:
+                upd(t, "battery_remaining_frac", msg.battery_remaining / 100.0, mtype)
+            merger.trigger(t)
+        elif msgid == 30:
+            upd(t, "attitude_rpy_rad", (msg.roll, msg.pitch, msg.yaw), "ATTITUDE")
+        elif msgid == 32:
+            upd(t, "position_ned_m", (msg.x, msg.y, msg.z), "LOCAL_POSITION_NED")
+            upd(t, "velocity_ned_m_s", (msg.vx, msg.vy, msg.vz), "LOCAL_POSITION_NED")
+        elif msgid == 36:
+            if getattr(msg, "port", 0) == 0:
+                vals = [getattr(msg, f"servo{i}_raw", 0) for i in range(1, 17)]
+                upd(t, "motor_duty", duty_from_outputs(vals, self.motor_count), "SERVO_OUTPUT_RAW")
+        elif msgid == 375:
+            n = min(int(msg.active), len(msg.actuator)) if msg.active else None
+            vals = list(msg.actuator[: n or len(msg.actuator)])
+            upd(t, "motor_duty", duty_from_outputs(vals, self.motor_count or n), "ACTUATOR_OUTPUT_STATUS")
+        elif msgid == _ESC_STATUS_ID:
+            if msg is not None:
+                base, rpm, cur = int(msg.index), list(msg.rpm), list(msg.current)
+            else:
+                dec = _decode_esc_status_payload(bytes(pkt))
+                if dec is None:
+                    rep.skip("ESC_STATUS payloads that do not decode")
+                    return s
+                base, rpm, cur = dec
+            self._esc(t, base, rpm, cur)
+        elif msgid == 251:  # NAMED_VALUE_FLOAT
+            name = msg.name
+            if isinstance(name, bytes):
+                name = name.decode("ascii", "replace")
+            name = name.rstrip("\x00").strip().upper()
+            hit = self.named_values.get(name)
+            if hit is not None and math.isfinite(msg.value):
+                upd(t, hit[0], msg.value * hit[1], f"NAMED_VALUE_FLOAT[{name}]")
+        elif msgid == 22:  # PARAM_VALUE
+            pid = msg.param_id
+            if isinstance(pid, bytes):
+                pid = pid.decode("ascii", "replace")
+            pid = pid.rstrip("\x00")
+            if pid and math.isfinite(msg.param_value):
+                self._params({pid: float(msg.param_value)})
+        return s
 
     def _esc(self, t: float, base: int, rpm: list, cur: list) -> None:
         merger = self.merger

@@ -18,7 +18,7 @@ from typing import Iterator
 
 import numpy as np
 
-from flightsw.adapters.logs.base import LogFormatError, LogReader, duty_from_outputs
+from flightsw.adapters.logs.base import LogClock, LogFormatError, LogReader, duty_from_outputs
 from flightsw.records import Sample
 
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
@@ -44,22 +44,47 @@ class UlogReader(LogReader):
         self.report.autopilot = "px4"
 
     def _open(self):
+        """pyulog's parse of the file; on an exception, of the intact part before the damage."""
+        import contextlib
+        import io
+
         from pyulog import ULog
 
         with open(self.path, "rb") as fh:
-            head = fh.read(7)
-        if head[:4] != b"ULog":
+            data = fh.read()
+        if data[:4] != b"ULog":
             raise LogFormatError(f"{self.path}: not a PX4 ULog file (no 'ULog' magic)")
+        rep = self.report
+        out = io.StringIO()  # pyulog prints its corruption warnings: keep them for the report
         try:
-            return ULog(self.path, message_name_filter_list=TOPICS)
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+                try:
+                    ulog = ULog(io.BytesIO(data), message_name_filter_list=TOPICS)
+                except Exception as exc:
+                    end, why = _message_walk_end(data)
+                    if end <= 16:
+                        raise
+                    try:
+                        ulog = ULog(io.BytesIO(data[:end]), message_name_filter_list=TOPICS)
+                    except Exception:
+                        raise exc from None
+                    rep.notes.append(f"pyulog could not parse the whole file ({type(exc).__name__}: {exc}); "
+                                     f"read the {end} bytes before the damage ({why})")
+                    rep.skip("bytes after the damage pyulog could not parse", len(data) - end)
+                    self._cut_at = end
         except Exception as exc:
             raise LogFormatError(f"{self.path}: pyulog cannot parse it: {type(exc).__name__}: {exc}") from exc
+        text = out.getvalue()
+        missing = text.count("no subscription found")
+        if missing:
+            rep.skip("ULog data messages of an unknown message id (corrupt header)", missing)
+        if "corruption" in text.lower() and not getattr(ulog, "file_corruption", False):
+            rep.notes.append("pyulog: " + text.strip().splitlines()[0][:200])
+        return ulog
 
     def _iterate(self) -> Iterator[Sample]:
         rep = self.report
         ulog = self._open()
-        if getattr(ulog, "file_corruption", False):
-            rep.notes.append("pyulog detected file corruption; data up to it were read")
         self._params({k: float(v) for k, v in ulog.initial_parameters.items()
                       if isinstance(v, (int, float)) and math.isfinite(v)})
         changes = sorted((int(ts), name, float(val)) for ts, name, val in getattr(ulog, "changed_parameters", []))
@@ -90,6 +115,8 @@ class UlogReader(LogReader):
         upd = merger.update
         motors = self.motor_count
         ci = 0
+        # sorted by timestamp, a corrupt one lands at either end of the log: the clock places it
+        clock = LogClock(rep, unit_s=1e-6, back_tol_s=0.0, fwd_tol_s=5.0, gap_limit_s=3600.0, origin="raw")
         # pre-pull columns once: attribute lookups per row would dominate
         cols = []
         for name, data, _ in streams:
@@ -121,9 +148,13 @@ class UlogReader(LogReader):
             elif name == "airspeed_validated":
                 c = {"tas": data.get("true_airspeed_m_s")}
             cols.append((name, c))
-        for k in order:
+        def events():
+            for k in order.tolist():
+                yield from clock.push(int(all_ts[k]), k)
+            yield from clock.flush()
+
+        for t, k in events():
             ts = int(all_ts[k])
-            t = ts * 1e-6
             while ci < len(changes) and changes[ci][0] <= ts:
                 self._params({changes[ci][1]: changes[ci][2]})
                 ci += 1
@@ -179,28 +210,40 @@ class UlogReader(LogReader):
         s = merger.flush()
         if s is not None:
             yield s
-        end, why = _message_walk_end(self.path)
-        rep.bytes_read = end
-        if why:
+        with open(self.path, "rb") as fh:
+            end, why = _message_walk_end(fh.read())
+        cut = getattr(self, "_cut_at", None)
+        rep.bytes_read = cut if cut is not None else end
+        corrupt = getattr(ulog, "file_corruption", False)
+        if why and corrupt and "corrupt" in why:
+            rep.stop_reason = (f"{why}; pyulog skipped the damage and kept the data it could "
+                               "resynchronise on after it")
+        elif why:
             rep.stop_reason = why
-        elif getattr(ulog, "file_corruption", False):
+        elif corrupt:
             rep.stop_reason = "pyulog reported corruption; read up to the last intact message"
         else:
             rep.complete = True
+        if corrupt:
+            rep.notes.append("pyulog detected file corruption: the damaged messages were skipped")
         rep.stopped_at = f"timestamp {int(all_ts.max())} us"
 
 
-def _message_walk_end(path: str) -> tuple[int, str]:
+#: ULog message types (the spec's single letters)
+_ULOG_TYPES = frozenset(b"BFIMPQALRDCSO")
+
+
+def _message_walk_end(data: bytes) -> tuple[int, str]:
     """Walk the ULog message headers: (end of the last whole message, why it is not the file end or "")."""
     import struct
 
-    with open(path, "rb") as fh:
-        data = fh.read()
     size = len(data)
     ofs = 16  # file header
     unpack = struct.Struct("<HB").unpack_from
     while ofs + 3 <= size:
-        msg_size, _ = unpack(data, ofs)
+        msg_size, mtype = unpack(data, ofs)
+        if mtype not in _ULOG_TYPES:
+            return ofs, f"corrupt message header (type 0x{mtype:02x}) at byte {ofs} of {size}"
         nxt = ofs + 3 + msg_size
         if nxt > size:
             return ofs, f"truncated message at byte {ofs} of {size} (file ends mid-message)"
