@@ -26,6 +26,28 @@ COMMANDS: dict[str, str] = {
 }
 
 
+#: Error types that mean "the input the user gave is wrong" (module, class): main turns them into
+#: ``error: ...`` lines on stderr and exit status 2, never a traceback.  Looked up in sys.modules
+#: only, so nothing is imported for this (an exception of a class never imported cannot occur).
+INPUT_ERRORS: tuple[tuple[str, str], ...] = (
+    ("flightsw.adapters.config", "ConfigError"),
+    ("flightsw.ouq.problems", "ProblemError"),
+    ("flightsw.vehicle", "VehicleError"),
+    ("flightsw.adapters.journal", "JournalError"),
+    ("flightsw.userfiles", "UserFileError"),
+    ("sim_hil.scenario", "ScenarioError"),
+)
+
+
+def input_error_lines(exc: BaseException) -> list[str] | None:
+    """The message lines of a known input error, or None for any other exception."""
+    for mod_name, cls_name in INPUT_ERRORS:
+        cls = getattr(sys.modules.get(mod_name), cls_name, None)
+        if cls is not None and isinstance(exc, cls):
+            return str(exc).splitlines() or [type(exc).__name__]
+    return None
+
+
 def _load(name: str):
     return importlib.import_module(f"flightsw.commands.{COMMANDS[name]}")
 
@@ -65,6 +87,13 @@ def main(argv: list[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except Exception as exc:  # noqa: BLE001 - only the known input errors are reported, the rest re-raised
+        lines = input_error_lines(exc)
+        if lines is None:
+            raise
+        for line in lines:
+            print(f"flightsw {args.command}: error: {line}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

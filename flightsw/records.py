@@ -27,6 +27,19 @@ def is_finite(x: float | None) -> bool:
     return x is not None and isinstance(x, (int, float)) and math.isfinite(x)
 
 
+def finite_number(x: object, max_magnitude: float = math.inf) -> bool:
+    """True when ``x`` is a real number (not a bool), finite, with ``|x| <= max_magnitude``.
+
+    Never raises: an integer too large for a float (a file can hold 10**400) is simply not finite.
+    """
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        return math.isfinite(x) and abs(x) <= max_magnitude
+    except OverflowError:
+        return False
+
+
 @dataclass(frozen=True, slots=True)
 class Sample:
     """One telemetry sample, as the autopilot and the power sensors report it.

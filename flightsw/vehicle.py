@@ -9,11 +9,12 @@ names the offending key.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass, make_dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
+
+from flightsw.records import finite_number
 
 #: Air density the paper's Section VI numbers imply [kg/m^3] (derived in
 #: ``flightsw.physics.envelope``: 7.9, 5.07, 16.82 and 21.19 m/s all give 1.20).
@@ -177,6 +178,25 @@ _NONNEGATIVE = {
     "irradiance_w_m2", "buoyancy_fraction", "volume_m3",
 }
 _FRACTION = {"efficiency", "mppt_efficiency", "esc_efficiency"}
+#: Largest magnitude of any number in a vehicle file (SI units; the shipped files stay below 1e4).
+MAX_MAGNITUDE = 1e6
+#: Upper limits tighter than MAX_MAGNITUDE: rotor and cell counts, irradiance [W/m^2], air density
+#: [kg/m^3], temperature coefficients [1/K, V/K], thrust tilt [deg].
+_UPPER = {"count": 64, "cells_series": 100_000, "strings_parallel": 100_000, "irradiance_w_m2": 2000.0,
+          "air_density_kg_m3": 10.0, "ideality": 2.0, "cell_voltage_full_v": 10.0, "cell_voltage_empty_v": 10.0}
+_MAGNITUDE_LIMIT = {"temp_coeff_isc_per_k": 0.1, "temp_coeff_voc_v_per_k": 0.1, "tilt_deg": 360.0}
+
+
+def _number_problem(name: str, value: Any) -> str | None:
+    """Why a vehicle number is unusable (not finite, or beyond its magnitude limit), else None."""
+    if not finite_number(value):  # also an integer beyond float range
+        return f"must be finite, got {value!r}"
+    limit = _MAGNITUDE_LIMIT.get(name, MAX_MAGNITUDE)
+    if abs(value) > limit:
+        return f"magnitude must be at most {limit:g}, got {value!r}"
+    if name in _UPPER and value > _UPPER[name]:
+        return f"must be <= {_UPPER[name]:g}, got {value!r}"
+    return None
 
 
 def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
@@ -198,8 +218,9 @@ def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
         if ftype in ("float", "int"):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise VehicleError(f"{key}: expected a number, got {value!r}")
-            if not math.isfinite(value):
-                raise VehicleError(f"{key}: must be finite, got {value!r}")
+            why = _number_problem(name, value)
+            if why:
+                raise VehicleError(f"{key}: {why}")
             if ftype == "int":
                 if int(value) != value:
                     raise VehicleError(f"{key}: expected an integer, got {value!r}")
@@ -221,10 +242,12 @@ def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
             value = tuple(value)
         elif ftype.startswith("tuple"):
             if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                for v in value
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
             ):
                 raise VehicleError(f"{key}: expected a list of finite numbers, got {value!r}")
+            why = next((w for w in (_number_problem(name, v) for v in value) if w), None)
+            if why:
+                raise VehicleError(f"{key}: {why}")
             value = tuple(float(v) for v in value)
         kwargs[name] = value
     return cls(**kwargs)
@@ -232,6 +255,8 @@ def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
 
 def vehicle_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Vehicle:
     """Build and validate a :class:`Vehicle` from a parsed TOML mapping."""
+    if not isinstance(data, Mapping):
+        raise VehicleError(f"{source}: expected a table, got {type(data).__name__}")
     data = dict(data)
     sections = {"hull": Hull, "pv": PVArray, "motor": Motor, "rotors": Rotors, "battery": Battery}
     top = {k: v for k, v in data.items() if k not in sections}
@@ -323,10 +348,11 @@ def load_vehicle(name_or_path: str | Path) -> Vehicle:
         raise VehicleError(
             f"{name_or_path}: no such vehicle file (shipped vehicles: {', '.join(SHIPPED)})"
         )
+    from flightsw.userfiles import UserFileError, load_document
     try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise VehicleError(f"{p}: not valid TOML: {exc}") from None
+        data = load_document(p, "toml")
+    except UserFileError as exc:
+        raise VehicleError(f"{p}: {exc}") from None
     return vehicle_from_dict(data, source=str(p))
 
 

@@ -108,12 +108,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
+from flightsw.records import finite_number
 from sim_hil.environment import (
     Cloud, EnvironmentConfig, Gust, IrradianceConfig, RandomClouds, SunConfig, WindConfig,
 )
@@ -269,16 +269,25 @@ def _table(tab, t):
 
 # --- parsing ----------------------------------------------------------------------
 
+#: Largest magnitude of any number in a scenario (times [s], positions [m], ...); a week is 6e5 s.
+MAX_MAGNITUDE = 1e7
+
+
+def _finite(c: Any) -> bool:
+    """A real number (not a bool), finite, of magnitude at most MAX_MAGNITUDE."""
+    return finite_number(c, MAX_MAGNITUDE)
+
+
 def _num(d: Mapping, key: str, where: str, default: Any = None, *, lo: float | None = None,
-         hi: float | None = None, integer: bool = False) -> Any:
+         hi: float | None = None, integer: bool = False, allow_inf: bool = False) -> Any:
     if key not in d:
         return default
     v = d[key]
     name = f"{where}.{key}" if where else key
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ScenarioError(f"{name}: expected a number, got {v!r}")
-    if not math.isfinite(v) and not (v == math.inf and hi is None):
-        raise ScenarioError(f"{name}: must be finite, got {v!r}")
+    if not _finite(v) and not (allow_inf and v == math.inf):
+        raise ScenarioError(f"{name}: must be finite with magnitude at most {MAX_MAGNITUDE:g}, got {v!r}")
     if integer:
         if int(v) != v:
             raise ScenarioError(f"{name}: expected an integer, got {v!r}")
@@ -318,9 +327,7 @@ def _vec(d, key, where, n, default):
         return default
     v = d[key]
     name = f"{where}.{key}"
-    if not isinstance(v, list) or len(v) != n or not all(
-        isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in v
-    ):
+    if not isinstance(v, list) or len(v) != n or not all(_finite(c) for c in v):
         raise ScenarioError(f"{name}: expected a list of {n} finite numbers, got {v!r}")
     return tuple(float(c) for c in v)
 
@@ -331,10 +338,9 @@ def _pairs(d, key, where, default=()):
     v = d[key]
     name = f"{where}.{key}"
     if not isinstance(v, list) or not v or not all(
-        isinstance(p, list) and len(p) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
-        for p in v
+        isinstance(p, list) and len(p) == 2 and all(_finite(c) for c in p) for p in v
     ):
-        raise ScenarioError(f"{name}: expected a non-empty list of [t, value] pairs, got {v!r}")
+        raise ScenarioError(f"{name}: expected a non-empty list of [t, value] pairs of finite numbers, got {v!r}")
     out = tuple((float(a), float(b)) for a, b in v)
     if any(b[0] < a[0] for a, b in zip(out, out[1:])):
         raise ScenarioError(f"{name}: times must not decrease")
@@ -373,6 +379,8 @@ def _axis(d: Mapping, where: str) -> AxisReference:
 
 def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<dict>", name: str = "") -> Scenario:
     """Build and validate a Scenario; ScenarioError names the key."""
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f"{source}: expected a table, got {type(data).__name__}")
     try:
         return _parse(data, source, name)
     except ScenarioError as exc:
@@ -389,9 +397,9 @@ def _parse(d: Mapping[str, Any], source: str, stem: str) -> Scenario:
     desc = _str(d, "description", "", "")
     vehicle = _str(d, "vehicle", "", "section7-sphere")
     model = _str(d, "model", "", "6dof", ("6dof", "3dof"))
-    seed = _num(d, "seed", "", 0, lo=0, integer=True)
+    seed = _num(d, "seed", "", 0, lo=0, hi=2**32 - 1, integer=True)
     dt = _num(d, "dt_s", "", 0.005, lo=1e-4, hi=0.05)
-    dur = _num(d, "duration_s", "", 600.0, lo=0.0)
+    dur = _num(d, "duration_s", "", 600.0, lo=0.0, hi=1e6)
     h = _table_of(d, "home", "")
     _only(h, {"latitude_deg", "longitude_deg", "altitude_m"}, "home")
     home = Home(_num(h, "latitude_deg", "home", 51.5327, lo=-90, hi=90),
@@ -416,15 +424,20 @@ def _parse(d: Mapping[str, Any], source: str, stem: str) -> Scenario:
     for k in ("rotor_positions_m", "rotor_axes"):
         if k in p:
             v = p[k]
-            if not isinstance(v, list) or not all(isinstance(r, list) and len(r) == 3 for r in v):
-                raise ScenarioError(f"plant.{k}: expected a list of [x, y, z] rows")
+            if not isinstance(v, list) or not all(isinstance(r, list) and len(r) == 3 and all(_finite(c) for c in r)
+                                                  for r in v):
+                raise ScenarioError(f"plant.{k}: expected a list of [x, y, z] rows of finite numbers")
             pk[k] = tuple(tuple(float(c) for c in r) for r in v)
     if "rotor_torque_sign" in p:
         v = p["rotor_torque_sign"]
-        if not isinstance(v, list):
-            raise ScenarioError("plant.rotor_torque_sign: expected a list of numbers")
+        if not isinstance(v, list) or not all(_finite(c) for c in v):
+            raise ScenarioError("plant.rotor_torque_sign: expected a list of finite numbers")
         pk["rotor_torque_sign"] = tuple(float(c) for c in v)
-    plant = PlantConfig(**pk)
+    try:
+        plant = PlantConfig(**pk)
+    except (TypeError, ValueError) as exc:
+        msg = str(exc)
+        raise ScenarioError(msg if msg.startswith("plant.") else f"plant: {msg}") from None
     # environment
     e = _table_of(d, "environment", "")
     _only(e, {"ambient_temp_c"}, "environment")
@@ -447,9 +460,9 @@ def _parse(d: Mapping[str, Any], source: str, stem: str) -> Scenario:
     rc = _table_of(ir, "random_clouds", "irradiance")
     _only(rc, {"rate_per_min", "duration_s", "transmittance", "ramp_s", "horizon_s"}, "irradiance.random_clouds")
     w = "irradiance.random_clouds"
-    rclouds = RandomClouds(_num(rc, "rate_per_min", w, 0.0, lo=0.0), _range2(rc, "duration_s", w, (20.0, 60.0)),
+    rclouds = RandomClouds(_num(rc, "rate_per_min", w, 0.0, lo=0.0, hi=60.0), _range2(rc, "duration_s", w, (20.0, 60.0)),
                            _range2(rc, "transmittance", w, (0.2, 0.6)), _num(rc, "ramp_s", w, 5.0, lo=1e-3),
-                           _num(rc, "horizon_s", w, 3600.0, lo=0.0))
+                           _num(rc, "horizon_s", w, 3600.0, lo=0.0, hi=86400.0))
     prof = _str(ir, "profile", "irradiance", "constant", ("constant", "clear-sky", "table"))
     tab = _pairs(ir, "table", "irradiance")
     if prof == "table" and not tab:
@@ -483,8 +496,8 @@ def _parse(d: Mapping[str, Any], source: str, stem: str) -> Scenario:
     wind = WindConfig(
         _vec(wd, "mean_ned_m_s", "wind", 3, (0.0, 0.0, 0.0)), _num(wd, "turbulence_std_m_s", "wind", 0.0, lo=0.0),
         _num(wd, "turbulence_modes", "wind", 8, lo=1, hi=64, integer=True), tuple(gusts),
-        _num(wd, "random_gust_rate_per_min", "wind", 0.0, lo=0.0), _num(wd, "random_gust_amplitude_m_s", "wind", 2.0, lo=0.0),
-        _range2(wd, "random_gust_duration_s", "wind", (2.0, 8.0)), _num(wd, "horizon_s", "wind", 3600.0, lo=0.0),
+        _num(wd, "random_gust_rate_per_min", "wind", 0.0, lo=0.0, hi=60.0), _num(wd, "random_gust_amplitude_m_s", "wind", 2.0, lo=0.0),
+        _range2(wd, "random_gust_duration_s", "wind", (2.0, 8.0)), _num(wd, "horizon_s", "wind", 3600.0, lo=0.0, hi=86400.0),
     )
     env = EnvironmentConfig(irr, sun, wind, _num(e, "ambient_temp_c", "environment", 20.0, lo=-60, hi=60))
     # params
@@ -550,7 +563,7 @@ def _parse(d: Mapping[str, Any], source: str, stem: str) -> Scenario:
         if kind != "pv_string_loss" and fld not in MEASURED_FIELDS:
             raise ScenarioError(f"{w}.field: must name a measured field ({', '.join(MEASURED_FIELDS)}), got {fld!r}")
         t0 = _num(f, "t_start_s", w, 0.0, lo=0.0)
-        t1 = _num(f, "t_end_s", w, math.inf)
+        t1 = _num(f, "t_end_s", w, math.inf, allow_inf=True)
         if t1 <= t0:
             raise ScenarioError(f"{w}.t_end_s: must be after t_start_s")
         faults.append(Fault(kind, t0, t1, _num(f, "strings", w, 1, lo=1, integer=True), fld))
@@ -571,8 +584,9 @@ def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
         p = shipped_scenario_path(str(name_or_path))
     if not p.exists():
         raise ScenarioError(f"{name_or_path}: no such scenario file (shipped: {', '.join(SHIPPED)})")
+    from flightsw.userfiles import UserFileError, load_document
     try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
+        data = load_document(p, "toml")
+    except UserFileError as exc:
+        raise ScenarioError(f"{p}: {exc}") from None
     return scenario_from_dict(data, source=str(p), name=p.stem)

@@ -17,6 +17,7 @@ import collections.abc
 import dataclasses
 import importlib
 import math
+import re
 import tomllib
 import types
 import typing
@@ -25,16 +26,28 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
+from flightsw.records import finite_number
+
 MODES = ("monitor", "advise", "active")
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://", "udp://", "tcp://")
 
 
 class ConfigError(ValueError):
-    """A configuration value is wrong; the message starts with its dotted key."""
+    """One or more configuration values are wrong; each line of the message starts with its dotted key.
 
-    def __init__(self, key: str, problem: str):
-        self.key = key
-        super().__init__(f"{key}: {problem}")
+    ``problems`` is the list of ``(key, problem)``; ``key`` is the first one's.  Validation
+    collects every problem of a file before raising, so one run of ``config --check`` lists them all.
+    """
+
+    def __init__(self, key: str, problem: str = "", *, problems: list[tuple[str, str]] | None = None):
+        self.problems: list[tuple[str, str]] = list(problems) if problems else [(key, problem)]
+        self.key = self.problems[0][0]
+        super().__init__("\n".join(f"{k}: {p}" for k, p in self.problems))
+
+    @classmethod
+    def combine(cls, errors: "list[ConfigError]") -> "ConfigError":
+        """One error holding every problem of ``errors`` (in order)."""
+        return cls("", problems=[p for e in errors for p in e.problems])
 
 
 @dataclass(frozen=True)
@@ -150,6 +163,7 @@ class Settings:
             else:
                 new = {**cur, **values}
             out = dataclasses.replace(out, **{sec: new})
+        _validate(out)  # an override is held to the same limits as the file
         return out
 
 
@@ -187,7 +201,10 @@ def _check_type(value: Any, tp: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(key, f"expected a number, got {value!r}")
-        v = float(value)
+        try:
+            v = float(value)
+        except OverflowError:
+            raise ConfigError(key, f"{value!r} is out of range") from None
         if math.isnan(v):
             raise ConfigError(key, "NaN is not allowed")
         return v
@@ -225,28 +242,68 @@ def _check_type(value: Any, tp: Any, key: str) -> Any:
     return value
 
 
-def _build(cls: type, table: Mapping[str, Any], section: str) -> Any:
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
-    kwargs = {}
-    for k, v in table.items():
-        key = f"{section}.{k}" if section else k
-        if k not in names:
-            raise ConfigError(key, f"unknown key (known: {', '.join(names)})")
-        kwargs[k] = _check_type(v, hints.get(k, Any), key)
-    for f in dataclasses.fields(cls):
-        if (f.init and f.name not in kwargs and f.default is dataclasses.MISSING
-                and f.default_factory is dataclasses.MISSING):
-            raise ConfigError(f"{section}.{f.name}" if section else f.name, "required key is missing")
+def _field_named(msg: str, names: list[str], cls: type) -> str | None:
+    """The field a dataclass' error message is about: ``Class.field`` first, else a whole-word field name."""
+    m = re.search(rf"\b{re.escape(cls.__name__)}\.(\w+)", msg)
+    if m and m.group(1) in names:
+        return m.group(1)
+    return next((n for n in sorted(names, key=len, reverse=True) if re.search(rf"\b{re.escape(n)}\b", msg)), None)
+
+
+def _construct(cls: type, kwargs: Mapping[str, Any], section: str, names: list[str]) -> Any:
     try:
         return cls(**kwargs)
     except ConfigError:
         raise
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         # The dataclass' own validation: name the offending key when it says which.
         msg = str(exc)
-        bad = next((n for n in names if n in msg), None)
+        bad = _field_named(msg, names, cls)
         raise ConfigError(f"{section}.{bad}" if bad else section, msg) from None
+
+
+def _build(cls: type, table: Mapping[str, Any], section: str) -> Any:
+    """``cls(**table)`` with every key checked; one ConfigError listing all the bad keys."""
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    kwargs = {}
+    errors: list[ConfigError] = []
+    for k, v in table.items():
+        key = f"{section}.{k}" if section else k
+        if k not in names:
+            errors.append(ConfigError(key, f"unknown key (known: {', '.join(names)})"))
+            continue
+        try:
+            kwargs[k] = _check_type(v, hints.get(k, Any), key)
+        except ConfigError as exc:
+            errors.append(exc)
+    for f in dataclasses.fields(cls):
+        if (f.init and f.name not in kwargs and f.name not in table and f.default is dataclasses.MISSING
+                and f.default_factory is dataclasses.MISSING):
+            errors.append(ConfigError(f"{section}.{f.name}" if section else f.name, "required key is missing"))
+    if errors:
+        raise ConfigError.combine(errors)
+    try:
+        return _construct(cls, kwargs, section, names)
+    except ConfigError as whole:
+        # The class' own checks stop at the first problem: try each key alone on the defaults
+        # to report every key that is wrong by itself, then the whole error if none is.
+        if len(kwargs) < 2:
+            raise
+        required = {f.name for f in dataclasses.fields(cls) if f.init and f.default is dataclasses.MISSING
+                    and f.default_factory is dataclasses.MISSING}
+        base = {k: v for k, v in kwargs.items() if k in required}
+        alone = []
+        for k, v in kwargs.items():
+            try:
+                _construct(cls, {**base, k: v}, section, names)
+            except ConfigError as exc:
+                alone.append(exc)
+        if not alone:
+            raise
+        if whole.key not in {e.key for e in alone}:
+            alone.append(whole)
+        raise ConfigError.combine(alone) from None
 
 
 def build_params(cls: type, table: Mapping[str, Any] | None, section: str) -> Any:
@@ -311,57 +368,136 @@ def _deep_merge(base: dict, over: Mapping) -> dict:
     return out
 
 
+#: Valid range of every numeric key of the dataclass sections: (low, high, low_exclusive), inclusive high.
+#: Timeouts and rates are finite and bounded above, thread and call counts small: a value out of these
+#: cannot switch a safety function off (an infinite heartbeat timeout never declares the link lost)
+#: or exhaust the host (a huge executor_workers spawns threads until the kernel kills the process).
+LIMITS: dict[str, tuple[float, float, bool]] = {
+    "connection.system_wait_s": (0.0, 3600.0, True),
+    "connection.telemetry_rate_hz": (0.0, 200.0, True),
+    "connection.param_timeout_s": (0.0, 60.0, True),
+    "connection.command_timeout_s": (0.0, 120.0, True),
+    "connection.max_concurrent_calls": (1, 16, False),
+    "connection.executor_workers": (5, 64, False),
+    "connection.heartbeat_timeout_s": (0.0, 60.0, True),
+    "connection.main_battery_id": (0, 255, False),
+    "connection.pv_battery_id": (-1, 255, False),
+    "connection.n_motors": (0, 32, False),
+    "connection.mission_timeout_s": (0.0, 600.0, True),
+    "can.node_id": (0, 127, False),
+    "can.stale_s": (0.0, 60.0, True),
+    "service.status_interval_s": (0.0, 3600.0, True),
+    "service.ground_report_interval_s": (0.0, 3600.0, True),
+    "service.min_write_interval_s": (0.0, 3600.0, False),
+    "service.margin_period_s": (0.0, 60.0, False),
+    "service.speed_floor_m_s": (0.0, 100.0, True),
+    "journal.flush_interval_s": (0.0, 60.0, True),
+    "write.verify_rel_tol": (0.0, 0.1, True),
+    "write.verify_abs_tol": (0.0, 0.1, True),
+    "write.retries": (0, 10, False),
+}
+#: Largest magnitude of a [bounds] min / max / max_step (autopilot units; WPNAV_SPEED's 2000 cm/s is the largest shipped).
+BOUND_MAGNITUDE_MAX = 1e6
+#: Largest [bounds] max_frac (a change of 100 x the original); inf = no limit.
+BOUND_MAX_FRAC_MAX = 100.0
+
+
+def _show(v: Any) -> str:
+    """repr of a value, shortened (an integer of 400 digits stays one readable line)."""
+    r = repr(v)
+    return r if len(r) <= 40 else f"{r[:20]}...{r[-8:]} ({len(r)} characters)"
+
+
+def _range_problem(v: float, lo: float, hi: float, lo_open: bool) -> str | None:
+    """Why ``v`` is outside [lo, hi] (or (lo, hi] with ``lo_open``), or None."""
+    if not finite_number(v):  # also an integer beyond float range
+        return f"must be a finite number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {_show(v)}"
+    if (v <= lo if lo_open else v < lo) or v > hi:
+        return f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {_show(v)}"
+    return None
+
+
+def _bound_problems(name: str, b: Bound, known: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """Problems of one [bounds] entry; ``known``: the autopilots' own parameter specs by name."""
+    out: list[tuple[str, str]] = []
+    key = f"bounds.{name}"
+    if not name or len(name) > 16 or not all(ch.isascii() and (ch.isalnum() or ch == "_") for ch in name):
+        out.append((key, "a MAVLink parameter name: 1 to 16 characters A-Z, 0-9, _"))
+    ok = True
+    for f in ("min", "max"):
+        v = getattr(b, f)
+        if not (math.isfinite(v) and abs(v) <= BOUND_MAGNITUDE_MAX):
+            out.append((f"{key}.{f}", f"must be finite with |{f}| <= {BOUND_MAGNITUDE_MAX:g}, got {v!r}"))
+            ok = False
+    if ok and b.min > b.max:
+        out.append((key, f"need min <= max, got min={b.min} max={b.max}"))
+        ok = False
+    spec = known.get(name)
+    if ok and spec is not None:
+        if spec.lo >= 0 and b.min < 0:
+            out.append((f"{key}.min", f"must be >= 0 ({name} is never negative), got {b.min!r}"))
+        elif b.max < spec.lo or b.min > spec.hi:
+            out.append((key, f"[{b.min:g}, {b.max:g}] does not overlap the autopilot's range "
+                             f"[{spec.lo:g}, {spec.hi:g}] {spec.unit}"))
+    if not (b.max_step == math.inf or (b.max_step > 0 and b.max_step <= BOUND_MAGNITUDE_MAX)):
+        out.append((f"{key}.max_step", f"must be in (0, {BOUND_MAGNITUDE_MAX:g}] (omit it for no limit), "
+                                       f"got {b.max_step!r}"))
+    if not (b.max_frac == math.inf or (b.max_frac > 0 and b.max_frac <= BOUND_MAX_FRAC_MAX)):
+        out.append((f"{key}.max_frac", f"must be in (0, {BOUND_MAX_FRAC_MAX:g}] (omit it for no limit), "
+                                       f"got {b.max_frac!r}"))
+    return out
+
+
+def _known_param_specs() -> dict[str, Any]:
+    """The PX4 and ArduPilot parameter specs the control layer knows (empty if it cannot be imported)."""
+    try:
+        from flightsw.control.autopilot_params import ParamMap
+        return {n: pm.spec(n) for pm in (ParamMap("px4"), ParamMap("ardupilot")) for n in pm.names}
+    except Exception:  # noqa: BLE001 - the generic checks still apply
+        return {}
+
+
 def _validate(s: Settings) -> None:
+    """Every range and consistency check; one ConfigError listing all the problems."""
+    out: list[tuple[str, str]] = []
+    for key, (lo, hi, lo_open) in LIMITS.items():
+        sec, name = key.split(".")
+        why = _range_problem(getattr(getattr(s, sec), name), lo, hi, lo_open)
+        if why:
+            out.append((key, why))
     c = s.connection
     if not any(c.url.startswith(p) for p in URL_SCHEMES):
-        raise ConfigError("connection.url", f"{c.url!r} is not a MAVSDK URL (udpin://HOST:PORT, "
-                                            "udpout://, tcpin://, tcpout://, serial:///dev/ttyX:BAUD)")
+        out.append(("connection.url", f"{c.url!r} is not a MAVSDK URL (udpin://HOST:PORT, "
+                                      "udpout://, tcpin://, tcpout://, serial:///dev/ttyX:BAUD)"))
     if c.autopilot not in ("auto", "px4", "ardupilot"):
-        raise ConfigError("connection.autopilot", f"must be auto, px4 or ardupilot, not {c.autopilot!r}")
-    for k in ("system_wait_s", "telemetry_rate_hz", "param_timeout_s", "command_timeout_s",
-              "heartbeat_timeout_s", "mission_timeout_s"):
-        if not getattr(c, k) > 0:
-            raise ConfigError(f"connection.{k}", f"must be > 0, got {getattr(c, k)}")
-    if c.max_concurrent_calls < 1:
-        raise ConfigError("connection.max_concurrent_calls", "must be >= 1")
+        out.append(("connection.autopilot", f"must be auto, px4 or ardupilot, not {c.autopilot!r}"))
     if c.executor_workers < c.max_concurrent_calls + 4:
-        raise ConfigError("connection.executor_workers",
-                          f"must be >= max_concurrent_calls + 4 (= {c.max_concurrent_calls + 4}) so "
-                          "pending param calls cannot starve telemetry getters")
+        out.append(("connection.executor_workers",
+                    f"must be >= max_concurrent_calls + 4 (= {c.max_concurrent_calls + 4}) so "
+                    "pending param calls cannot starve telemetry getters"))
     if c.pv_current_sign not in (1.0, -1.0):
-        raise ConfigError("connection.pv_current_sign", "must be 1 or -1")
+        out.append(("connection.pv_current_sign", "must be 1 or -1"))
+    if c.main_battery_id == c.pv_battery_id:
+        out.append(("connection.pv_battery_id", f"must differ from main_battery_id ({c.main_battery_id})"))
     if s.can.channel:
         from flightsw.adapters.can_bus import parse_channel  # local: python-can only when CAN is used
         try:
             parse_channel(s.can.channel)
         except ValueError as exc:
-            raise ConfigError("can.channel", str(exc)) from None
-    if not 0 <= s.can.node_id <= 127:
-        raise ConfigError("can.node_id", "must be in 0..127")
+            out.append(("can.channel", str(exc)))
     if s.service.mode not in MODES:
-        raise ConfigError("service.mode", f"must be one of {', '.join(MODES)}, not {s.service.mode!r}")
-    if not (math.isfinite(s.service.margin_period_s) and s.service.margin_period_s >= 0):
-        raise ConfigError("service.margin_period_s", "must be a finite number >= 0")
-    for k in ("status_interval_s", "ground_report_interval_s"):
-        if not getattr(s.service, k) > 0:
-            raise ConfigError(f"service.{k}", "must be > 0")
-    if not (math.isfinite(s.service.speed_floor_m_s) and s.service.speed_floor_m_s > 0):
-        raise ConfigError("service.speed_floor_m_s", f"must be a finite number > 0, got {s.service.speed_floor_m_s}")
+        out.append(("service.mode", f"must be one of {', '.join(MODES)}, not {s.service.mode!r}"))
     if s.journal.synchronous.upper() not in ("FULL", "NORMAL", "EXTRA"):
-        raise ConfigError("journal.synchronous", f"must be FULL or NORMAL, not {s.journal.synchronous!r}")
+        out.append(("journal.synchronous", f"must be FULL or NORMAL, not {s.journal.synchronous!r}"))
     if not s.journal.path:
-        raise ConfigError("journal.path", "must not be empty")
-    if s.write.retries < 0:
-        raise ConfigError("write.retries", "must be >= 0")
+        out.append(("journal.path", "must not be empty"))
+    elif "\0" in s.journal.path:
+        out.append(("journal.path", "must not contain a NUL character"))
+    known = _known_param_specs() if s.bounds else {}
     for name, b in s.bounds.items():
-        if not (math.isfinite(b.min) and math.isfinite(b.max)) or b.min > b.max:
-            raise ConfigError(f"bounds.{name}", f"need finite min <= max, got min={b.min} max={b.max}")
-        if not b.max_step > 0:
-            raise ConfigError(f"bounds.{name}.max_step", "must be > 0")
-        if not b.max_frac > 0:
-            raise ConfigError(f"bounds.{name}.max_frac", "must be > 0")
-        if len(name) > 16:
-            raise ConfigError(f"bounds.{name}", "MAVLink parameter names have at most 16 characters")
+        out.extend(_bound_problems(name, b, known))
+    if out:
+        raise ConfigError("", problems=out)
 
 
 _SECTIONS = {"connection": ConnectionConfig, "can": CanConfig, "service": ServiceConfig,
@@ -370,30 +506,51 @@ _SECTIONS = {"connection": ConnectionConfig, "can": CanConfig, "service": Servic
 
 def settings_from_mapping(data: Mapping[str, Any], *, source: str = "<mapping>",
                           check_core: bool = True) -> Settings:
-    """Validate a parsed TOML document (merged over the defaults)."""
+    """Validate a parsed TOML document (merged over the defaults); one ConfigError lists every problem."""
+    if not isinstance(data, Mapping):
+        raise ConfigError("(top level)", f"expected a table, got {type(data).__name__}")
     merged = _deep_merge(tomllib.loads(default_text()), data)
     kw: dict[str, Any] = {"source": source}
+    errors: list[ConfigError] = []
     for sec, value in merged.items():
-        if sec in _SECTIONS:
-            if not isinstance(value, Mapping):
-                raise ConfigError(sec, "must be a table")
-            kw[sec] = _build(_SECTIONS[sec], value, sec)
-        elif sec in ("estimator", "monitor", "policy"):
-            if not isinstance(value, Mapping):
-                raise ConfigError(sec, "must be a table")
-            kw[sec] = dict(value)
-        elif sec == "bounds":
-            if not isinstance(value, Mapping):
-                raise ConfigError(sec, "must be a table")
-            kw["bounds"] = {n: _check_type(b, Bound, f"bounds.{n}") for n, b in value.items()}
-        else:
-            raise ConfigError(sec, "unknown section (known: connection, can, service, journal, write, "
-                                   "estimator, monitor, policy, bounds)")
+        if sec not in _SECTIONS and sec not in ("estimator", "monitor", "policy", "bounds"):
+            errors.append(ConfigError(str(sec) or '""', "unknown section (known: connection, can, service, journal, "
+                                                "write, estimator, monitor, policy, bounds)"))
+            continue
+        if not isinstance(value, Mapping):
+            errors.append(ConfigError(sec, "must be a table"))
+            continue
+        try:
+            if sec in _SECTIONS:
+                kw[sec] = _build(_SECTIONS[sec], value, sec)
+            elif sec == "bounds":
+                bounds, bad = {}, []
+                for n, b in value.items():
+                    try:
+                        bounds[n] = _check_type(b, Bound, f"bounds.{n}")
+                    except ConfigError as exc:
+                        bad.append(exc)
+                if bad:
+                    raise ConfigError.combine(bad)
+                kw["bounds"] = bounds
+            else:
+                kw[sec] = dict(value)
+        except ConfigError as exc:
+            errors.append(exc)  # the section's defaults stand in, so the others are still checked
     s = Settings(**kw)
-    _validate(s)
+    try:
+        _validate(s)
+    except ConfigError as exc:
+        errors.append(exc)
     if check_core:
         for sec in ("estimator", "monitor", "policy"):
-            core_params(s, sec)
+            if sec in kw:
+                try:
+                    core_params(s, sec)
+                except ConfigError as exc:
+                    errors.append(exc)
+    if errors:
+        raise ConfigError.combine(errors)
     return s
 
 
@@ -401,13 +558,10 @@ def load_settings(path: str | Path | None = None, *, check_core: bool = True) ->
     """Defaults, overridden by the TOML file at ``path`` when given."""
     if path is None:
         return settings_from_mapping({}, source="<defaults>", check_core=check_core)
+    from flightsw.userfiles import UserFileError, load_document
     p = Path(path)
     try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(str(p), f"cannot read: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(p), f"not valid TOML: {exc}") from None
+        data = load_document(p, "toml")
+    except UserFileError as exc:
+        raise ConfigError(str(p), str(exc)) from None
     return settings_from_mapping(data, source=str(p), check_core=check_core)

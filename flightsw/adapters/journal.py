@@ -230,6 +230,24 @@ class Journal:
         self.close()
 
 
+def _expected_columns() -> dict[str, list[str]]:
+    """Column names of every table of the schema (from an in-memory copy of it)."""
+    con = sqlite3.connect(":memory:")
+    try:
+        con.executescript(_SCHEMA)
+        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")
+                  if not r[0].startswith("sqlite_")]
+        return {t: [r[1] for r in con.execute(f"PRAGMA table_info({t})")] for t in tables}
+    finally:
+        con.close()
+
+
+def _ok_row(row: Any, json_col: bool) -> None:
+    """Raise ValueError when a fetched row's JSON record does not parse."""
+    if json_col and row is not None:
+        json.loads(row["json"] if isinstance(row, sqlite3.Row) else row[-1])
+
+
 class JournalReader:
     """Read-only view of a journal file (safe while a writer is running)."""
 
@@ -237,6 +255,8 @@ class JournalReader:
         self.path = Path(path)
         if not self.path.exists():
             raise JournalError(f"{self.path}: no such journal file")
+        if not self.path.is_file():  # a directory, FIFO or device: SQLite would fail obscurely or block
+            raise JournalError(f"{self.path}: not a journal file (a directory or special file)")
         try:
             self._con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=5.0)
             self._con.row_factory = sqlite3.Row
@@ -294,6 +314,45 @@ class JournalReader:
 
     def events(self) -> list[dict[str, Any]]:
         return [dict(r) for r in self._con.execute("SELECT * FROM events ORDER BY id")]
+
+    def salvage(self) -> dict[str, dict[str, Any]]:
+        """What a damaged journal still holds, per table, never raising (for ``journal`` and ``restore``).
+
+        Each table maps to ``{"rows": readable rows, "bad_rows": rows that cannot be read (text
+        that is not UTF-8, JSON that does not parse), "missing_columns": [...], "error": None or
+        why the table cannot be read at all}``.  Rows are read one by one only when the whole
+        table cannot be read in one go.
+        """
+        expected = _expected_columns()
+        out: dict[str, dict[str, Any]] = {}
+        for table, cols in expected.items():
+            info: dict[str, Any] = {"rows": 0, "bad_rows": 0, "missing_columns": [], "error": None}
+            out[table] = info
+            try:
+                have = {r[1] for r in self._con.execute(f"PRAGMA table_info({table})")}
+                if not have:
+                    info["error"] = "table missing"
+                    continue
+                info["missing_columns"] = [c for c in cols if c not in have]
+                json_col = "json" in have
+                try:
+                    rows = self._con.execute(f"SELECT * FROM {table}").fetchall()
+                    for r in rows:
+                        _ok_row(r, json_col)
+                    info["rows"] = len(rows)
+                    continue
+                except (sqlite3.DatabaseError, ValueError):
+                    pass
+                for (rowid,) in self._con.execute(f"SELECT rowid FROM {table}").fetchall():
+                    try:
+                        _ok_row(self._con.execute(f"SELECT * FROM {table} WHERE rowid=?", (rowid,)).fetchone(),
+                                json_col)
+                        info["rows"] += 1
+                    except (sqlite3.DatabaseError, ValueError):
+                        info["bad_rows"] += 1
+            except sqlite3.DatabaseError as exc:
+                info["error"] = str(exc)
+        return out
 
     def close(self) -> None:
         self._con.close()

@@ -20,7 +20,10 @@ def run(args) -> int:
     try:
         s = load_settings(args.check)
     except ConfigError as exc:
-        print(f"config error: {exc}", file=sys.stderr)
+        for key, problem in exc.problems:  # every problem of the file, one line each
+            print(f"config error: {key}: {problem}", file=sys.stderr)
+        if len(exc.problems) > 1:
+            print(f"config error: {args.check}: {len(exc.problems)} problems", file=sys.stderr)
         return 2
     print(f"{args.check}: ok (mode={s.service.mode}, url={s.connection.url}, "
           f"{len(s.bounds)} parameter bounds, journal={s.journal.path})")

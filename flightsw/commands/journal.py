@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sqlite3
 import sys
 
 HELP = "show the decision journal (steps, parameter writes, originals, events)"
@@ -12,6 +13,21 @@ def add_arguments(p) -> None:
     p.add_argument("--config", help="config file whose journal.path to read")
     p.add_argument("--tail", type=int, default=20, metavar="N", help="last N steps (default 20; 0 = all)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+
+def report_damage(reader, exc: BaseException, *, out=sys.stderr) -> int:
+    """Print what a damaged journal still holds (tables, readable rows) and return exit status 2."""
+    print(f"journal error: {reader.path}: damaged ({type(exc).__name__}: {exc}); what could be recovered:",
+          file=out)
+    for table, info in reader.salvage().items():
+        if info["error"]:
+            line = f"unreadable ({info['error']})"
+        else:
+            line = f"{info['rows']} rows readable" + (f", {info['bad_rows']} unreadable" if info["bad_rows"] else "")
+            if info["missing_columns"]:
+                line += f"; missing columns {', '.join(info['missing_columns'])}"
+        print(f"  {table}: {line}", file=out)
+    return 2
 
 
 def _f(x, fmt="{:.3f}"):
@@ -28,6 +44,9 @@ def run(args) -> int:
         except ConfigError as exc:
             print(f"config error: {exc}", file=sys.stderr)
             return 2
+    if args.tail < 0:
+        print(f"journal error: --tail: must be >= 0, got {args.tail}", file=sys.stderr)
+        return 2
     try:
         r = JournalReader(path)
     except JournalError as exc:
@@ -35,10 +54,13 @@ def run(args) -> int:
         return 2
     with r:
         tail = None if args.tail == 0 else args.tail
-        steps = r.steps(tail=tail)
-        data = {"file": str(path), "integrity": r.integrity_check(), "counts": r.counts(), "steps": steps,
-                "param_writes": r.param_writes(), "originals": r.originals(),
-                "events": r.events()[-(tail or 10**9):]}
+        try:
+            steps = r.steps(tail=tail)
+            data = {"file": str(path), "integrity": r.integrity_check(), "counts": r.counts(), "steps": steps,
+                    "param_writes": r.param_writes(), "originals": r.originals(),
+                    "events": r.events()[-(tail or 10**9):]}
+        except (sqlite3.DatabaseError, ValueError) as exc:  # damaged: say what is still there
+            return report_damage(r, exc)
     if args.json:
         json.dump(data, sys.stdout, default=str)
         sys.stdout.write("\n")

@@ -56,13 +56,23 @@ def run(args: argparse.Namespace) -> int:
         try:
             load_settings(args.config)
         except ConfigError as exc:
-            print(f"flightsw replay: --config: {exc}", file=sys.stderr)
+            print(f"flightsw replay: error: --config: {exc}", file=sys.stderr)
             return 2
     missing = [x for x in args.logs if not Path(x).exists()]
     if missing:
         print(f"flightsw replay: no such file or directory: {', '.join(missing)}", file=sys.stderr)
         return 2
     logs = expand_logs(args.logs)
+    special = [str(x) for x in logs if not Path(x).is_file()]  # a FIFO or device would block the reader forever
+    if special:
+        print(f"flightsw replay: error: not a regular file (a FIFO, socket or device): {', '.join(special)}",
+              file=sys.stderr)
+        return 2
+    if args.scheduler:
+        why = scheduler_unreachable(args.scheduler)
+        if why:
+            print(f"flightsw replay: error: --scheduler {args.scheduler}: {why}", file=sys.stderr)
+            return 2
     if not logs:
         print(f"flightsw replay: no log files (.tlog .bin .ulg .csv) in {', '.join(args.logs)}", file=sys.stderr)
         return 1
@@ -86,6 +96,31 @@ def run(args: argparse.Namespace) -> int:
         if not r["readable"]:
             print(f"  unreadable: {r['log']}: {r['stop_reason']}", file=sys.stderr)
     return 0 if fleet["readable_logs"] > 0 else 1
+
+
+def scheduler_unreachable(url: str, timeout_s: float = 3.0) -> str | None:
+    """Why the Dask scheduler at ``url`` (tcp://host:port, tls://...) cannot be reached, or None.
+
+    A plain TCP connect first, so a closed port or a wrong host is reported in at most ``timeout_s``
+    instead of after the Dask client's own 20 s retry loop.  Other schemes are left to Dask.
+    """
+    import socket
+    from urllib.parse import urlsplit
+
+    try:
+        u = urlsplit(url if "://" in url else f"tcp://{url}")
+        host, port = u.hostname, u.port
+    except ValueError as exc:
+        return f"not a scheduler address ({exc}); expected tcp://HOST:PORT"
+    if u.scheme not in ("tcp", "tls"):
+        return None
+    if not host or port is None:
+        return "not a scheduler address; expected tcp://HOST:PORT"
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return None
+    except OSError as exc:
+        return f"cannot connect ({exc.strerror or exc})"
 
 
 def _print_one(s: dict) -> None:

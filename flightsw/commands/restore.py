@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import asyncio
+import math
+import sqlite3
 import sys
 
 HELP = "restore the original autopilot parameters saved in the journal"
@@ -13,12 +15,38 @@ def add_arguments(p) -> None:
     p.add_argument("--journal", metavar="FILE", help="journal file (default: the config's journal.path)")
 
 
+def saved_originals(path) -> dict[str, float]:
+    """The journal's saved, not yet restored originals, read before anything is connected or written.
+
+    A missing, special or damaged file raises JournalError saying what could be read of it (the
+    originals table's readable and unreadable rows), so nothing is restored from a guess.
+    """
+    from flightsw.adapters.journal import JournalError, JournalReader
+    with JournalReader(path) as r:  # JournalError: missing, not a file, not a SQLite / flightsw journal
+        try:
+            held = r.originals()
+        except (sqlite3.DatabaseError, ValueError) as exc:
+            info = r.salvage()["originals"]
+            got = (f"unreadable ({info['error']})" if info["error"] else
+                   f"{info['rows']} rows readable, {info['bad_rows']} unreadable"
+                   + (f", missing columns {', '.join(info['missing_columns'])}" if info["missing_columns"] else ""))
+            raise JournalError(f"{path}: the originals table cannot be read ({type(exc).__name__}: {exc}); "
+                               f"originals: {got}; nothing restored") from None
+    bad = sorted(n for n, v in held.items() if not (isinstance(v, (int, float)) and math.isfinite(v)))
+    if bad:
+        raise JournalError(f"{path}: saved originals that are not finite numbers: {', '.join(bad)}; nothing restored")
+    return held
+
+
 async def restore(settings, url: str | None = None, out=sys.stdout) -> int:
     from flightsw.adapters.journal import Journal
     from flightsw.adapters.mavsdk_link import LinkError, MavsdkLink
     from flightsw.adapters.param_writer import ParamWriter
     from flightsw.service import effective_bounds
     c = settings.connection
+    if not saved_originals(settings.journal.path):
+        print("no saved originals: nothing to restore", file=out)
+        return 0
     journal = Journal(settings.journal.path, synchronous=settings.journal.synchronous)
     try:
         originals = journal.originals()

@@ -98,30 +98,44 @@ class PolicyParams:
 
     def __post_init__(self) -> None:
         self._check_discipline()
-        def nonneg(name):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"PolicyParams.{name} must be a finite number >= 0, got {v!r}")
 
-        for name in ("epsilon_fail", "epsilon_recover", "fail_confirm_s", "recover_dwell_s", "min_restore_step_frac",
-                     "min_action_interval_s", "low_soc_frac", "min_speed_m_s"):
-            nonneg(name)
-        if not self.epsilon_recover < self.epsilon_fail <= 1:
-            raise ValueError(f"PolicyParams: need epsilon_recover < epsilon_fail <= 1 for hysteresis, got "
+        from flightsw.records import finite_number as number  # never raises, even on a 400-digit int
+
+        # Every value finite and inside its range (seconds, m/s; fractions and scales [-]).
+        for name, lo, hi in (("epsilon_fail", 0.0, 1.0), ("epsilon_recover", 0.0, 1.0),
+                             ("fail_confirm_s", 0.0, 3600.0), ("recover_dwell_s", 0.0, 86400.0),
+                             ("min_action_interval_s", 0.0, 3600.0), ("low_soc_frac", 0.0, 1.0),
+                             ("min_restore_step_frac", 0.0, 1.0), ("min_speed_m_s", 0.0, 100.0),
+                             ("low_soc_recover_scale", 1.0, 100.0)):
+            v = getattr(self, name)
+            if not (number(v) and lo <= v <= hi):
+                raise ValueError(f"PolicyParams.{name} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
+        if not self.epsilon_fail < 1:
+            raise ValueError(f"PolicyParams.epsilon_fail must be < 1 (at 1 the margin never fails), "
+                             f"got {self.epsilon_fail!r}")
+        if not self.epsilon_recover < self.epsilon_fail:
+            raise ValueError(f"PolicyParams: need epsilon_recover < epsilon_fail for hysteresis, got "
                              f"{self.epsilon_recover} and {self.epsilon_fail}")
         for name in ("low_soc_epsilon_scale", "low_soc_interval_scale", "speed_margin", "retune_kp_scale"):
             v = getattr(self, name)
-            if not (0 < v <= 1):
+            if not (number(v) and 0 < v <= 1):
                 raise ValueError(f"PolicyParams.{name} must be in (0, 1], got {v!r}")
-        if not self.low_soc_recover_scale >= 1:
-            raise ValueError(f"PolicyParams.low_soc_recover_scale must be >= 1, got {self.low_soc_recover_scale!r}")
         if self.axis not in ("xy", "z"):
             raise ValueError(f"PolicyParams.axis must be 'xy' or 'z', got {self.axis!r}")
         if self.low_power_gains is not None:
             g = self.low_power_gains
-            if len(g) != 3 or not all(math.isfinite(x) and x >= 0 for x in g) or g[2] <= 0:
-                raise ValueError(f"PolicyParams.low_power_gains must be (kp >= 0, ki >= 0, kd > 0), got {g!r}")
-
+            if not (isinstance(g, (tuple, list)) and len(g) == 3 and all(number(x) and 0 <= x <= 1e6 for x in g)
+                    and g[2] > 0):
+                raise ValueError(f"PolicyParams.low_power_gains must be (kp >= 0, ki >= 0, kd > 0), "
+                                 f"each at most 1e6, got {g!r}")
+        for name, b in dict(self.bounds).items():
+            if not (isinstance(b, (tuple, list)) and len(b) == 2 and all(number(x) and abs(x) <= 1e6 for x in b)
+                    and b[0] <= b[1]):
+                raise ValueError(f"PolicyParams.bounds: {name!r} needs finite (lo, hi) with lo <= hi and "
+                                 f"|x| <= 1e6, got {b!r}")
+        for name, c in dict(self.max_change).items():
+            if not (number(c) and 0 < c <= 1e6):
+                raise ValueError(f"PolicyParams.max_change: {name!r} must be in (0, 1e6], got {c!r}")
 
     def _check_discipline(self) -> None:
         """Validate the write-discipline and information fields (names the field)."""

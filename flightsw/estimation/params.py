@@ -133,9 +133,7 @@ class EstimatorParams:
                 raise ValueError(f"EstimatorParams.{f.name}: expected a number, got {v!r}")
             if math.isnan(v):
                 raise ValueError(f"EstimatorParams.{f.name}: must not be NaN")
-            # Timeouts and windows may be inf (= never); everything else finite.
-            if math.isinf(v) and f.name not in ("stale_timeout_s", "pv_stale_timeout_s",
-                                                "stuck_window_s", "max_dt_s", "gate_chi2"):
+            if math.isinf(v):  # a timeout or gate of inf would switch its check off for good
                 raise ValueError(f"EstimatorParams.{f.name}: must be finite, got {v!r}")
             if f.name in ("prior_ipv_a", "prior_load_a"):
                 if v < 0:
@@ -145,9 +143,23 @@ class EstimatorParams:
                     raise ValueError(f"EstimatorParams.{f.name}: must be >= 0, got {v!r}")
             elif v <= 0:
                 raise ValueError(f"EstimatorParams.{f.name}: must be > 0, got {v!r}")
+            hi = _UPPER.get(f.name, DEFAULT_UPPER)
+            if v > hi:
+                raise ValueError(f"EstimatorParams.{f.name}: must be <= {hi:g}, got {v!r}")
         if int(self.gate_reset_count) != self.gate_reset_count:
             raise ValueError("EstimatorParams.gate_reset_count: must be an integer")
-        if int(self.stuck_min_samples) != self.stuck_min_samples:
-            raise ValueError("EstimatorParams.stuck_min_samples: must be an integer")
+        if int(self.stuck_min_samples) != self.stuck_min_samples or self.stuck_min_samples < 2:
+            raise ValueError("EstimatorParams.stuck_min_samples: must be an integer >= 2")
         if int(self.converge_min_updates) != self.converge_min_updates:
             raise ValueError("EstimatorParams.converge_min_updates: must be an integer")
+
+
+#: Upper limit of every EstimatorParams value unless listed in _UPPER (noise, priors, limits in SI units).
+DEFAULT_UPPER = 1e6
+#: Tighter upper limits: timeouts and windows [s], gates, fractions and multiples [-].
+_UPPER = {
+    "stale_timeout_s": 3600.0, "pv_stale_timeout_s": 3600.0, "stuck_window_s": 86400.0, "max_dt_s": 3600.0,
+    "gate_chi2": 1e6, "gate_reset_count": 1e6, "stuck_min_samples": 1e6, "bounds_k_sigma": 100.0,
+    "pv_power_margin": 100.0, "prior_ipv_std_frac_isc": 100.0, "prior_scale_std": 10.0, "duty_std": 1.0,
+    "motor_model_rel_std": 10.0, "irradiance_rel_std": 10.0, "duty_path_frac": 10.0, "pnon_max": 1e9,
+}

@@ -75,11 +75,66 @@ class MonitorParams:
     calibration_speed_m_s: float = 1.0
 
     def __post_init__(self) -> None:
-        if not (0.0 < self.min_drag_efficiency <= 1.0):
-            raise ValueError(f"MonitorParams.min_drag_efficiency must be in (0, 1], got {self.min_drag_efficiency!r}")
-        if not (math.isfinite(self.calibration_speed_m_s) and self.calibration_speed_m_s > 0):
-            raise ValueError("MonitorParams.calibration_speed_m_s must be a finite number > 0, "
-                             f"got {self.calibration_speed_m_s!r}")
+        problems = _monitor_params_problems(self)
+        if problems:
+            raise ValueError("; ".join(f"MonitorParams.{k} {why}" for k, why in problems))
+
+
+#: Largest irradiance accepted in the monitor's model support [W/m^2] (the solar constant is 1361).
+MAX_IRRADIANCE_W_M2 = 2000.0
+#: Largest speed the certified-speed search may look at [m/s].
+MAX_SPEED_M_S = 200.0
+
+
+def _monitor_params_problems(p: "MonitorParams") -> list[tuple[str, str]]:
+    """(field, why) for every MonitorParams value out of its range."""
+    out: list[tuple[str, str]] = []
+
+    def num(name: str, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> None:
+        v = getattr(p, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi):
+            out.append((name, f"must be a finite number in {'(' if lo_open else '['}{lo:g}, {hi:g}"
+                              f"{')' if hi_open else ']'}, got {v!r}"))
+
+    def interval(name: str, lo: float, hi: float, *, strict: bool) -> tuple[float, float] | None:
+        v = getattr(p, name)
+        if not (isinstance(v, (tuple, list)) and len(v) == 2 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+            out.append((name, f"must be two finite numbers (low, high), got {v!r}"))
+            return None
+        a, b = v
+        if not (lo <= a <= hi and lo <= b <= hi):
+            out.append((name, f"must lie in [{lo:g}, {hi:g}], got {v!r}"))
+            return None
+        if a > b or (strict and a == b):
+            out.append((name, f"must be ordered low {'<' if strict else '<='} high, got {v!r}"))
+            return None
+        return float(a), float(b)
+
+    # epsilon = 0 is the strictest (and meaningful: pnon_sup <= 1); 1 or more would switch the margin off
+    num("epsilon", 0.0, 1.0, hi_open=True)
+    num("sigma_multiple", 0.0, 100.0, lo_open=True)
+    if p.pg_source not in ("estimate", "model"):
+        out.append(("pg_source", f"must be 'estimate' or 'model', got {p.pg_source!r}"))
+    num("eta_rel_uncertainty", 0.0, 1.0, hi_open=True)
+    irr = interval("irradiance_bounds_w_m2", 0.0, MAX_IRRADIANCE_W_M2, strict=False)
+    num("irradiance_mean_w_m2", 0.0, MAX_IRRADIANCE_W_M2)
+    if irr is not None and isinstance(p.irradiance_mean_w_m2, (int, float)) \
+            and not irr[0] <= p.irradiance_mean_w_m2 <= irr[1]:
+        out.append(("irradiance_mean_w_m2", f"must lie in irradiance_bounds_w_m2 {irr}, "
+                                            f"got {p.irradiance_mean_w_m2!r}"))
+    br = interval("speed_bracket_m_s", 0.0, MAX_SPEED_M_S, strict=True)
+    num("speed_tol_m_s", 0.0, MAX_SPEED_M_S, lo_open=True)
+    if br is not None and isinstance(p.speed_tol_m_s, (int, float)) and p.speed_tol_m_s >= br[1] - br[0]:
+        out.append(("speed_tol_m_s", f"must be below the speed_bracket_m_s width {br[1] - br[0]:g}, "
+                                     f"got {p.speed_tol_m_s!r}"))
+    if not isinstance(p.compute_certified_speed, bool):
+        out.append(("compute_certified_speed", f"must be true or false, got {p.compute_certified_speed!r}"))
+    num("min_pg_w", 0.0, 1e6)
+    num("min_drag_efficiency", 0.0, 1.0, lo_open=True)
+    num("calibration_speed_m_s", 0.0, MAX_SPEED_M_S, lo_open=True)
+    return out
 
 
 def _finite(*xs: float) -> bool:

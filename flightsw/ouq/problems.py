@@ -21,22 +21,35 @@ Optional top-level keys: ``name``, ``description``, ``epsilon`` (admissible
 failure probability of Eq. 21), ``monotone`` (table argument -> +1/-1/0 for a
 user response) and an ``[inverse]`` table (``variable``, ``direction`` =
 "max"|"min", ``bracket`` = [lo, hi], ``tol``) for the certified-speed
-question.  ``response`` may also be ``"package.module:function"`` for a user
-callable taking keyword arrays.  Every error names the offending key.
+question.  ``response`` names a response of the shipped library
+(:data:`flightsw.ouq.responses.RESPONSES`) or one registered by an installed
+package under the entry-point group ``flightsw.ouq_responses`` (a
+:class:`Response` or a callable taking keyword arrays); a file can never make
+the program import an arbitrary module or call an arbitrary function.  Every
+number is finite with magnitude at most :data:`MAX_MAGNITUDE`, at least one
+input is uncertain, and a response's own limits (e.g. the trajectory's number
+of steps) are checked before solving.  Every error names the offending key.
 """
 from __future__ import annotations
 
-import importlib
-import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from flightsw.ouq.responses import RESPONSES, Response, response_from_callable
+from flightsw.records import finite_number
 
 RELATIONS = ("==", "<=", ">=")
+#: Largest magnitude of any number in a problem (SI units: 1e12 W is far above any vehicle).
+MAX_MAGNITUDE = 1e12
+#: Entry-point group under which installed packages register extra responses by name.
+ENTRY_POINT_GROUP = "flightsw.ouq_responses"
+
+
+def _finite(v: Any) -> bool:
+    """A finite real number of magnitude at most MAX_MAGNITUDE (not a bool)."""
+    return finite_number(v, MAX_MAGNITUDE)
 
 
 class ProblemError(ValueError):
@@ -61,15 +74,15 @@ class Input:
     def __post_init__(self) -> None:
         key = f"inputs.{self.name}"
         for label, v in (("bounds", self.lower), ("bounds", self.upper)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ProblemError(f"{key}.{label}: expected finite numbers, got {v!r}")
+            if not _finite(v):
+                raise ProblemError(f"{key}.{label}: expected finite numbers (|x| <= {MAX_MAGNITUDE:g}), got {v!r}")
         if self.lower > self.upper:
             raise ProblemError(f"{key}.bounds: lower {self.lower!r} is above upper {self.upper!r}")
         if self.relation not in RELATIONS:
             raise ProblemError(f"{key}.relation: must be one of {RELATIONS}, got {self.relation!r}")
         if self.mean is not None:
             m = self.mean
-            if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m):
+            if not _finite(m):
                 raise ProblemError(f"{key}.mean: expected a finite number, got {m!r}")
             if self.relation == "==" and not (self.lower <= m <= self.upper):
                 raise ProblemError(f"{key}.mean: {m!r} is outside bounds [{self.lower!r}, {self.upper!r}]")
@@ -119,18 +132,19 @@ class OUQProblem:
         object.__setattr__(self, "inputs", tuple(self.inputs))
         object.__setattr__(self, "constants", dict(self.constants))
         names = [i.name for i in self.inputs]
+        if not names:
+            raise ProblemError("inputs: at least one uncertain input is needed (none given)")
         if len(set(names)) != len(names):
             dup = sorted({n for n in names if names.count(n) > 1})[0]
             raise ProblemError(f"inputs.{dup}: defined twice")
         for k, v in self.constants.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ProblemError(f"constants.{k}: expected a finite number, got {v!r}")
+            if not _finite(v):
+                raise ProblemError(f"constants.{k}: expected a finite number (|x| <= {MAX_MAGNITUDE:g}), got {v!r}")
             if k in names:
                 raise ProblemError(f"constants.{k}: also defined as an input")
-        if isinstance(self.threshold, bool) or not isinstance(self.threshold, (int, float)) \
-                or not math.isfinite(self.threshold):
+        if not _finite(self.threshold):
             raise ProblemError(f"threshold: expected a finite number, got {self.threshold!r}")
-        if not (0.0 <= self.epsilon <= 1.0):
+        if not (_finite(self.epsilon) and 0.0 <= self.epsilon <= 1.0):
             raise ProblemError(f"epsilon: must be in [0, 1], got {self.epsilon!r}")
         args = self.response.arguments
         if args is not None:
@@ -143,14 +157,20 @@ class OUQProblem:
             if missing:
                 raise ProblemError(f"constants.{missing[0]}: missing (response {self.response.name!r} "
                                    f"needs it as a constant or an input)")
+        check = getattr(self.response, "check", None)
+        if check is not None:
+            for arg, why in check({**dict(self.response.defaults), **self.constants}, tuple(names)):
+                raise ProblemError(f"{'inputs' if arg in names else 'constants'}.{arg}: {why}")
         if self.inverse is not None:
             if self.inverse.direction not in ("max", "min"):
                 raise ProblemError(f"inverse.direction: must be 'max' or 'min', got {self.inverse.direction!r}")
             if self.inverse.variable not in set(names) | set(self.constants):
                 raise ProblemError(f"inverse.variable: {self.inverse.variable!r} is neither a constant nor an input")
             lo, hi = self.inverse.bracket
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            if not (_finite(lo) and _finite(hi) and lo < hi):
                 raise ProblemError(f"inverse.bracket: need finite lo < hi, got {self.inverse.bracket!r}")
+            if not (_finite(self.inverse.tol) and self.inverse.tol > 0):
+                raise ProblemError(f"inverse.tol: must be a finite number > 0, got {self.inverse.tol!r}")
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -200,26 +220,43 @@ _INVERSE_KEYS = {"variable", "direction", "bracket", "tol"}
 def _number(value: Any, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ProblemError(f"{key}: expected a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ProblemError(f"{key}: must be finite, got {value!r}")
+    if not _finite(value):
+        raise ProblemError(f"{key}: must be finite with magnitude at most {MAX_MAGNITUDE:g}, got {value!r}")
     return float(value)
 
 
+def registered_responses() -> dict[str, Any]:
+    """Entry points of the group ``flightsw.ouq_responses`` by name (installed packages' responses)."""
+    from importlib.metadata import entry_points
+    try:
+        return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    except Exception:  # noqa: BLE001 - a broken distribution's metadata: no registered responses
+        return {}
+
+
 def _resolve_response(spec: Any, key: str = "response") -> Response:
+    """The library's response ``spec`` or a registered entry point's: never an arbitrary import."""
     if not isinstance(spec, str) or not spec:
         raise ProblemError(f"{key}: expected a response name, got {spec!r}")
     if spec in RESPONSES:
         return RESPONSES[spec]
-    if ":" in spec:
-        mod_name, _, attr = spec.partition(":")
-        try:
-            mod = importlib.import_module(mod_name)
-            func: Callable[..., Any] = getattr(mod, attr)
-        except (ImportError, AttributeError) as exc:
-            raise ProblemError(f"{key}: cannot import {spec!r}: {exc}") from None
-        return func if isinstance(func, Response) else response_from_callable(func, name=spec)
-    raise ProblemError(f"{key}: unknown response {spec!r} (library: {', '.join(sorted(RESPONSES))}; "
-                       "or 'package.module:function')")
+    registered = registered_responses()
+    ep = registered.get(spec)
+    if ep is None:
+        extra = f"; registered: {', '.join(sorted(registered))}" if registered else ""
+        raise ProblemError(f"{key}: unknown response {spec!r} (library: {', '.join(sorted(RESPONSES))}{extra}; "
+                           f"a package can register more under the entry-point group {ENTRY_POINT_GROUP!r}; "
+                           "a problem file cannot name a module or function)")
+    try:
+        func: Callable[..., Any] = ep.load()
+    except Exception as exc:  # noqa: BLE001 - the registering package is broken: say so, do not crash
+        raise ProblemError(f"{key}: registered response {spec!r} ({ep.value}) cannot be loaded: "
+                           f"{type(exc).__name__}: {exc}") from None
+    if isinstance(func, Response):
+        return func
+    if not callable(func):
+        raise ProblemError(f"{key}: registered response {spec!r} ({ep.value}) is not callable")
+    return response_from_callable(func, name=spec)
 
 
 def problem_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> OUQProblem:
@@ -308,15 +345,12 @@ def _problem_from_dict(data: Mapping[str, Any]) -> OUQProblem:
 
 def load_problem(path: str | Path) -> OUQProblem:
     """Load a problem from a ``.toml`` or ``.json`` file (errors name the file and the key)."""
+    from flightsw.userfiles import UserFileError, load_document  # the file side; the rest stays pure
     p = Path(path)
     if not p.exists():
         raise ProblemError(f"{p}: no such problem file")
-    text = p.read_text()
     try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            data = tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise ProblemError(f"{p}: not valid {p.suffix.lstrip('.').upper() or 'TOML'}: {exc}") from None
+        data = load_document(p)
+    except UserFileError as exc:
+        raise ProblemError(f"{p}: {exc}") from None
     return problem_from_dict(data, source=str(p))

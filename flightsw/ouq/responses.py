@@ -23,6 +23,7 @@ Library:
 from __future__ import annotations
 
 import inspect
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -60,6 +61,9 @@ class Response:
     solver: Callable[[str, float, Mapping[str, Any]], Any] | None = None
     description: str = ""
     vectorized: bool = True
+    #: optional ``check(constants, input_names) -> [(argument, why), ...]``: problems a problem's
+    #: constants or inputs would cause (a zero time step, unbounded work), found before solving
+    check: Callable[[Mapping[str, float], tuple[str, ...]], list[tuple[str, str]]] | None = None
 
     def __call__(self, kw: Mapping[str, Any]) -> np.ndarray:
         args = dict(self.defaults)
@@ -298,6 +302,29 @@ def trajectory_peak_power(*, kp_f, kd_f, ki_f=0.0, mass_kg=11.3, step_m=1.0, rho
         return np.where(pg > 0, (peak + av) / pg, np.inf)
 
 
+#: Most integration steps (t_end_s / dt_s) trajectory_peak_power may take per evaluation: the solver
+#: evaluates it many times (the shipped default, 2,000 steps, solves a one-input problem in about 2 s;
+#: 100,000 steps took 2.5 min), so 20,000 keeps ``flightsw ouq`` under about half a minute.
+MAX_TRAJECTORY_STEPS = 20_000
+
+
+def _trajectory_check(constants: Mapping[str, float], inputs: tuple[str, ...]) -> list[tuple[str, str]]:
+    """t_end_s and dt_s fixed, positive and finite, at most MAX_TRAJECTORY_STEPS steps."""
+    out = [(k, "must be a constant, not an uncertain input (it sets the number of integration steps)")
+           for k in ("t_end_s", "dt_s") if k in inputs]
+    if out:
+        return out
+    t_end, dt = float(constants.get("t_end_s", 10.0)), float(constants.get("dt_s", 0.005))
+    if not (math.isfinite(dt) and dt > 0):
+        return [("dt_s", f"must be a finite time step > 0 [s], got {dt!r}")]
+    if not (math.isfinite(t_end) and t_end > 0):
+        return [("t_end_s", f"must be a finite duration > 0 [s], got {t_end!r}")]
+    if t_end / dt > MAX_TRAJECTORY_STEPS:
+        return [("t_end_s", f"t_end_s / dt_s = {t_end / dt:.3g} integration steps, more than the "
+                            f"{MAX_TRAJECTORY_STEPS} allowed per evaluation (shorten t_end_s or raise dt_s)")]
+    return []
+
+
 RESPONSES: dict[str, Response] = {
     "steady_flight": Response("steady_flight", steady_flight, _SF_ARGS, {}, _sf_signs, _sf_solve,
                               "(0.5 rho cd area v^3 + mass accel v + avionics) / (eta irradiance pv_area)"),
@@ -316,5 +343,5 @@ RESPONSES: dict[str, Response] = {
         {"ki_f": 0.0, "mass_kg": 11.3, "step_m": 1.0, "rho_kg_m3": 1.2, "cd": 1.0, "area_m2": 4.909,
          "eta": 0.10, "irradiance_w_m2": 1000.0, "pv_area_m2": 4.909, "avionics_w": 0.0,
          "t_end_s": 10.0, "dt_s": 0.005},
-        None, None, "max_t (|F v| + avionics) / (eta G A_PV), PID step response"),
+        None, None, "max_t (|F v| + avionics) / (eta G A_PV), PID step response", check=_trajectory_check),
 }
