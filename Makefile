@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench fault clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# The whole fault campaign (issue 16): 100 kill -9 trials, a one-hour soak, the full fuzzers;
+# prints the campaign table.  CI runs a short seeded subset of the same tests inside `make test`.
+fault: $(STAMP)
+	FLIGHTSW_FAULT_FULL=1 $(PY) -m pytest -q tests/fault
 
 bench: $(STAMP)
 	$(PY) -m pip install -q -e '.[test,bench]'   # mystic, the OUQ reference, for bench/ouq_vs_mystic.py

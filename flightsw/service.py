@@ -20,6 +20,7 @@ protocol, plain datagram socket, no extra dependency).
 from __future__ import annotations
 
 import asyncio
+import collections
 import concurrent.futures
 import dataclasses
 import logging
@@ -147,6 +148,9 @@ def merge_can(sample: Sample, reader: Any, use_battery_info: bool = False) -> Sa
 # the service
 
 
+SUMMARY_KEEP = 100_000   # steps kept in the in-memory summary (the journal keeps them all)
+
+
 @dataclass
 class ServiceSummary:
     steps: int = 0
@@ -159,9 +163,10 @@ class ServiceSummary:
     max_pnon: float = 0.0
     first_t_s: float | None = None
     last_t_s: float | None = None
-    latencies_ms: list[float] = field(default_factory=list)
-    steps_log: list[tuple[float, float, float, str, bool]] = field(default_factory=list)  # t, U, pnon, action, exec
-    events: list[str] = field(default_factory=list)
+    # Bounded: the service runs for days (10 Hz x 1 day = 864,000 steps); the newest are kept.
+    latencies_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SUMMARY_KEEP))
+    steps_log: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SUMMARY_KEEP))  # t, U, pnon, action, exec
+    events: collections.deque = field(default_factory=lambda: collections.deque(maxlen=1000))
     link_losses: int = 0
     reboots: int = 0
     writes: list[dict[str, float]] = field(default_factory=list)

@@ -174,7 +174,7 @@ def test_service_limit_speed_commands_live_speed_and_retimes(tmp_path):
     finally:
         mv.close()
     ok_cmds = [(v, why) for v, ok, why in summary.speed_commands if ok]
-    assert ok_cmds, (summary.speed_commands, summary.events[-5:], summary.error)
+    assert ok_cmds, (summary.speed_commands, list(summary.events)[-5:], summary.error)
     speed = ok_cmds[0][0]
     assert 1.0 <= speed < 2.8
     # the DO_CHANGE_SPEED reached the autopilot: its speed override is the commanded speed,

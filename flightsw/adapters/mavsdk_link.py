@@ -258,7 +258,10 @@ class MavsdkLink:
         self.stream_errors: list[str] = []
         self._event_handlers: list[Callable[[str, str], None]] = []
         self._tel = _Telemetry()
-        self._clock = ClockGuard(tol_s=1.0, confirm_samples=3)
+        # Sequence mode, not paced by the companion's clock: a simulator (or SITL --speedup)
+        # runs the vehicle clock faster than real time, and MAVSDK may drop callbacks in bursts.
+        self._clock = ClockGuard(max_forward_jump_s=5.0, confirm_samples=3)
+        self._clock_held = False
         self.guard = SourceGuard()
         self.untimed_fallback_s = 5.0     # no timestamped message this long after battery data: local time
         self._untimed = False
@@ -469,13 +472,18 @@ class MavsdkLink:
     def _on_boot_time(self, boot: float, now: float) -> None:
         """One timestamped message: the vehicle's boot time ``boot`` [s] arrived at local ``now``."""
         prev = self._tel.boot_s
-        chk = self._clock.check(boot, now)
+        chk = self._clock.check(boot)
         if chk.verdict is ClockVerdict.HOLD:
-            self.guard.clock_jump(now)
+            self._clock_held = True
             return                       # one bad timestamp never moves the vehicle clock
+        if chk.verdict is ClockVerdict.ACCEPT and self._clock_held:
+            # off the base and straight back: a glitch, or a second clock interleaved with ours
+            self.guard.clock_jump(now)
+        self._clock_held = False
         if chk.verdict is ClockVerdict.NEW_BASE and prev is not None:
             expected = prev + (now - self._tel.boot_local)
-            if chk.backward:             # confirmed: the autopilot's clock restarted
+            if chk.backward and prev - boot > self._clock.max_forward_jump_s:
+                # confirmed: the autopilot's clock restarted (a small step back is a correction)
                 self.reboots += 1
                 self.generation += 1
                 self._param_types.clear()

@@ -17,8 +17,9 @@ evidence is what two sources cannot hide:
 * **heartbeats**: the HEARTBEAT contents (type, autopilot, base mode, custom
   mode, system status) flipping back to an earlier state again and again
   (one autopilot changes mode now and then; two interleave);
-* **clocks**: the boot time in timestamped messages jumping back and forth
-  (one autopilot's clock runs on; a reboot is one jump back).
+* **clocks**: the boot time in timestamped messages leaving its time base
+  and coming straight back, again and again (one autopilot's clock runs on;
+  a reboot or a gap is one confirmed change, not a return).
 
 Any evidence marks a conflict that lasts ``hold_s`` after the last evidence;
 the link reports it (``MavsdkLink.conflict``) and the parameter writer sends
@@ -123,7 +124,7 @@ class SourceGuard:
 
     # ---- clocks --------------------------------------------------------------
     def clock_jump(self, now: float) -> None:
-        """The link saw the vehicle's boot time off its time base (held by its ClockGuard)."""
+        """The link saw the vehicle's boot time leave its time base and return (ClockGuard HOLD, then ACCEPT)."""
         self._jump_times.append(now)
         recent = [t for t in self._jump_times if now - t <= self.window_s]
         if len(recent) >= self.clock_jumps:

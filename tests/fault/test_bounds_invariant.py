@@ -24,6 +24,8 @@ from flightsw.adapters.mavsdk_link import ParamCallError
 from flightsw.adapters.param_writer import ParamWriter
 from sim_hil.params import ParamStore
 
+CAMPAIGN = ('tracebacks', 'out_of_bounds_writes', 'lost_journal_records')  # checked invariants: tests/fault/conftest.py
+
 BOUNDS = {"MPC_XY_VEL_MAX": Bound(1.0, 12.0, max_step=4.0, step_limits_raise_only=True),
           "MPC_XY_CRUISE": Bound(1.0, 12.0, max_step=4.0, step_limits_raise_only=True),
           "MPC_XY_P": Bound(0.2, 2.0, max_step=0.5),

@@ -20,6 +20,8 @@ from flightsw.pipeline import Pipeline, PipelineConfig
 from flightsw.records import Action
 from flightsw.vehicle import load_vehicle
 
+CAMPAIGN = ('tracebacks', 'nan')  # checked invariants: tests/fault/conftest.py
+
 PARAMS = {"MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_I_ACC": 0.4, "MPC_XY_VEL_D_ACC": 0.2,
           "MPC_XY_VEL_MAX": 12.0, "MPC_XY_CRUISE": 5.0}
 DURATION_S = 150.0

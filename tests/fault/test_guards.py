@@ -14,6 +14,8 @@ from hypothesis import strategies as st
 from flightsw.adapters.source_guard import SourceGuard
 from flightsw.estimation.clock_guard import ClockGuard, ClockVerdict as V
 
+CAMPAIGN = ('tracebacks', 'nan')  # checked invariants: tests/fault/conftest.py
+
 
 def verdicts(g, ts, locals_=None):
     return [g.check(t, None if locals_ is None else locals_[i]).verdict for i, t in enumerate(ts)]

@@ -41,6 +41,8 @@ from flightsw.ouq.problems import OUQProblem, ProblemError, load_problem, proble
 from flightsw.vehicle import VehicleError, load_vehicle, shipped_vehicle_path, vehicle_from_dict
 from sim_hil.scenario import ScenarioError, load_scenario, scenario_from_dict
 
+CAMPAIGN = ('tracebacks', 'hangs', 'nan')  # checked invariants: tests/fault/conftest.py
+
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 #: per-example ceiling of the fuzzers [ms]: a parse and a validation take a few ms

@@ -40,6 +40,8 @@ from flightsw.adapters.logs.tlog import TlogWriter
 from flightsw.records import Sample
 from test_logs import _dataflash, _px4_ulog, flight_samples
 
+CAMPAIGN = ('tracebacks', 'hangs', 'nan')  # checked invariants: tests/fault/conftest.py
+
 FULL = os.environ.get("FLIGHTSW_FAULT_FULL") == "1"
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 REAL_LOGS = sorted(p for p in SHARED.glob("*") if p.suffix in (".bin", ".ulg")) if SHARED.is_dir() else []

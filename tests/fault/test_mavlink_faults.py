@@ -23,6 +23,8 @@ from flightsw.adapters.journal import JournalReader
 
 from .mavlink_peers import SecondSource
 
+CAMPAIGN = ('tracebacks', 'hangs', 'out_of_bounds_writes', 'nan', 'lost_journal_records')  # checked invariants: tests/fault/conftest.py
+
 pytestmark = pytest.mark.e2e
 UNTIL_S = 150.0
 SPEED = 10.0
