@@ -269,6 +269,7 @@ class MavsdkLink:
         self._last_emit = -math.inf
         self._t0 = time.monotonic()
         self._param_types: dict[str, str] = {}
+        self._no_current_ids: set[int] = set()   # battery ids reported once as having no current sensor
         self._mission_cur: tuple[int, int, float] | None = None   # MISSION_CURRENT seq, total, local time
         self._mav = None
         self._system = None
@@ -413,13 +414,16 @@ class MavsdkLink:
             ("battery", tel.set_rate_battery, (rate_hz,)),
             ("position_velocity_ned", tel.set_rate_position_velocity_ned, (rate_hz,)),
             ("attitude_euler", tel.set_rate_attitude_euler, (rate_hz,)),
-            ("actuator_output_status", tel.set_rate_actuator_output_status, (rate_hz,)),
         ]
         extra = ["ESC_STATUS"]
         if self.autopilot == "ardupilot":
-            # ArduPilot streams nothing until asked; its ESC telemetry has its own messages.
+            # ArduPilot streams nothing until asked; its motor outputs are SERVO_OUTPUT_RAW (it denies
+            # ACTUATOR_OUTPUT_STATUS: COMMAND_DENIED on ArduCopter SITL) and its ESC telemetry has
+            # its own messages, 5-8 only for more than four motors (else result 2, DENIED).
             extra = ["BATTERY_STATUS", "ATTITUDE", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", "SYS_STATUS",
-                     "ESC_TELEMETRY_1_TO_4", "ESC_TELEMETRY_5_TO_8"]
+                     "ESC_TELEMETRY_1_TO_4"] + (["ESC_TELEMETRY_5_TO_8"] if self.n_motors > 4 else [])
+        else:
+            calls.append(("actuator_output_status", tel.set_rate_actuator_output_status, (rate_hz,)))
         for m in extra:
             calls.append((m, self._set_message_interval_blocking, (MSG_ID[m], rate_hz)))
 
@@ -452,7 +456,15 @@ class MavsdkLink:
         if self._tel.first_battery_local is None:
             self._tel.first_battery_local = time.monotonic()
         rem = _finite(b.remaining_percent)
-        self._tel.battery[int(b.id)] = (_finite(b.voltage_v), _finite(b.current_battery_a),
+        cur = _finite(b.current_battery_a)
+        if cur is not None and self.autopilot == "px4" and abs(cur + 1.0) < 1e-4:
+            # PX4's battery_status.current_a = -1 means "no current sensor" (its SITL battery does
+            # this) and BATTERY_STATUS carries it as -100 cA: not a 1 A charge.  Say so once.
+            cur = None
+            if int(b.id) not in self._no_current_ids:
+                self._no_current_ids.add(int(b.id))
+                log.warning("battery %d reports no current (PX4 sends -1 A): estimating without it", int(b.id))
+        self._tel.battery[int(b.id)] = (_finite(b.voltage_v), cur,
                                         None if rem is None else min(max(rem / 100.0, 0.0), 1.0), time.monotonic())
         self._maybe_emit(arrival)
 
