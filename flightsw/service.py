@@ -106,6 +106,12 @@ def effective_bounds(settings: Settings, autopilot: str) -> dict[str, Bound]:
     return out
 
 
+def firmware_clamps(autopilot: str) -> dict[str, tuple[str, ...]]:
+    """{cap: parameters the autopilot lowers to it by itself} from the one parameter table."""
+    from flightsw.control.autopilot_params import ParamMap
+    return ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4").firmware_clamps()
+
+
 def relevant_params(settings: Settings, autopilot: str) -> list[str]:
     """Parameter names the policy reads (the autopilot's map, else the configured bounds)."""
     try:
@@ -615,7 +621,8 @@ class Service:
             self.pipeline = self.pipeline_factory(self.vehicle, s, self.link.autopilot)
             bounds = effective_bounds(s, self.link.autopilot)
             self.writer = ParamWriter(self.link, self.journal, bounds, s.write, say=self.say,
-                                      rollback_wait_s=max(5.0, 2 * c.heartbeat_timeout_s + c.param_timeout_s))
+                                      rollback_wait_s=max(5.0, 2 * c.heartbeat_timeout_s + c.param_timeout_s),
+                                      dependents=firmware_clamps(self.link.autopilot))
             await self._refresh_params()
             held = self.journal.originals()
             if held and hasattr(self.pipeline, "set_originals"):

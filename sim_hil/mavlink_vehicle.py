@@ -1078,6 +1078,8 @@ class MavlinkVehicle:
         if not ok:
             self.stats["param_set_refused"] += 1
         self._send_param(name)  # echo: MAVSDK accepts only when value and type match
+        for other in getattr(self.sim.params, "last_side_effects", ()):
+            self._send_param(other)  # PX4 announces the parameters it changed itself
 
     # ----- commands
     def _ack(self, command: int, result: int, src, progress: int = 0) -> None:

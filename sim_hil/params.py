@@ -64,6 +64,7 @@ def default_specs() -> list[ParamSpec]:
         _r("MPC_Z_VEL_D_ACC", 0.0, 0.0, 100.0, "-", "Vertical velocity D gain on measured acceleration (PX4 range 0-2)"),
         _r("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, "m/s", "Maximum horizontal velocity (all modes)"),
         _r("MPC_XY_CRUISE", 5.0, 0.0, 20.0, "m/s", "Default horizontal cruise speed in missions (PX4 range 3-20)"),
+        _r("MPC_VEL_MANUAL", 10.0, 0.0, 20.0, "m/s", "Maximum horizontal velocity setpoint in position mode"),
         _r("MPC_ACC_HOR", 3.0, 0.1, 100.0, "m/s^2", "Horizontal acceleration limit in auto modes"),
         _r("MPC_ACC_HOR_MAX", 5.0, 0.1, 100.0, "m/s^2", "Maximum horizontal acceleration (velocity controller output)"),
         _r("MPC_Z_VEL_MAX_UP", 3.0, 0.1, 20.0, "m/s", "Maximum vertical ascent velocity"),
@@ -142,6 +143,11 @@ class ParamStore:
         self._order = list(self._specs)
         self.values: dict[str, float] = {n: s.value for n, s in self._specs.items()}
         self.version = 0
+        # PX4's own side effects (flightsw's parameter table says which): names changed by the last set()
+        from flightsw.control.autopilot_params import ParamMap
+        self._clamps = {c: tuple(d for d in ds if d in self._specs)
+                        for c, ds in ParamMap("px4").firmware_clamps().items() if c in self._specs}
+        self.last_side_effects: list[str] = []
 
     # -- lookup --------------------------------------------------------------
     def __contains__(self, name: object) -> bool:
@@ -197,10 +203,17 @@ class ParamStore:
     def set(self, name: str, value: float) -> float:
         """Set and return the stored value; ParamError when unknown or out of range."""
         v = self.check(name, value)
+        self.last_side_effects = []
         if self.values[name] != v:
             self.values[name] = v
             self._specs[name].value = v
             self.version += 1
+        for cap, deps in self._clamps.items():   # as PX4 does on any parameter update
+            for d in deps:
+                if self.values[d] > self.values[cap]:
+                    self.values[d] = self._specs[d].value = self.values[cap]
+                    self.version += 1
+                    self.last_side_effects.append(d)
         return v
 
     def update(self, mapping: Mapping[str, float]) -> None:

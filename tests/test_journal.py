@@ -137,3 +137,17 @@ def test_consistent_after_sigkill(tmp_path, sync):
     assert c["samples"] // 25 - 1 <= c["param_writes"] <= c["samples"] // 25
     last = r.steps(tail=1)[0]
     assert json.loads(json.dumps(last))["step_id"] == c["samples"]
+
+
+def test_writer_refuses_a_damaged_journal_instead_of_writing_over_it(tmp_path):
+    from flightsw.adapters.journal import Journal, JournalError
+    p = tmp_path / "j.sqlite"
+    with Journal(p, synchronous="NORMAL") as j:
+        j.event("start")
+    raw = bytearray(p.read_bytes())
+    raw[100:4096] = b"\xff" * (4096 - 100)          # the schema page destroyed, header kept
+    p.write_bytes(bytes(raw))
+    before = p.read_bytes()
+    with pytest.raises(JournalError, match="journal"):
+        Journal(p, synchronous="NORMAL")
+    assert p.read_bytes() == before

@@ -169,7 +169,7 @@ def test_quantize_rounds_to_the_resolution_inside_the_bounds():
     m = ParamMap("px4")
     assert m.quantize("MPC_XY_VEL_D_ACC", 1.49012e-09) == 0.0
     assert m.quantize("MPC_XY_VEL_MAX", 2.1266) == 2.13
-    assert m.quantize("MPC_XY_CRUISE", 1.0) == 3.0  # below the bound: the bound
+    assert m.quantize("MPC_XY_VEL_P_ACC", 1.0) == 1.2  # below the bound: the bound
     assert m.quantize("MPC_XY_VEL_MAX", -1e-12) == 0.0 and math.copysign(1, m.quantize("MPC_XY_VEL_MAX", -1e-12)) > 0
     # rounding never takes a change past max_step (0.25 for MPC_XY_P): 0.5 -> 0.2496 stays 0.25
     assert m.quantize("MPC_XY_P", 0.2496, previous=0.5) == 0.25

@@ -123,10 +123,16 @@ class Journal:
         if self.path.parent and not self.path.parent.exists():
             self.path.parent.mkdir(parents=True, exist_ok=True)
         self._con = _connect(self.path, synchronous.upper())
-        self._con.executescript(_SCHEMA)
-        self._con.execute(
-            "INSERT OR IGNORE INTO meta(key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        row = self._con.execute("SELECT COALESCE(MAX(step_id), 0) FROM samples").fetchone()
+        try:
+            self._con.executescript(_SCHEMA)
+            self._con.execute(
+                "INSERT OR IGNORE INTO meta(key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+            row = self._con.execute("SELECT COALESCE(MAX(step_id), 0) FROM samples").fetchone()
+        except sqlite3.DatabaseError as exc:
+            # a damaged file is evidence: never write over it; `flightsw journal` says what it still holds
+            self._con.close()
+            raise JournalError(f"{path}: damaged journal ({exc}); move it aside (`flightsw journal {path}` "
+                               "lists what it still holds) and start again") from exc
         self._next_step = int(row[0]) + 1
         self.session = session or time.strftime("%Y%m%dT%H%M%S")
         self._pending: list[tuple[int, Step, str, bool, float]] = []

@@ -360,6 +360,9 @@ class MavsdkLink:
         ap = await system.autopilot_type()
         detected = {Autopilot.PX4: "px4", Autopilot.ARDUPILOT: "ardupilot"}.get(ap, "generic")
         self.autopilot = detected if self.autopilot_hint == "auto" else self.autopilot_hint
+        if self.autopilot in ("px4", "ardupilot"):
+            from flightsw.control.autopilot_params import ParamMap
+            self.guard.side_effects = ParamMap(self.autopilot).firmware_clamps()
         if self.autopilot_hint != "auto" and detected not in (self.autopilot_hint, "generic"):
             log.warning("configured autopilot %s but the HEARTBEAT says %s", self.autopilot_hint, detected)
         self._plugins = {"telemetry": TelemetryAsync(system), "param": ParamAsync(system),
@@ -699,7 +702,7 @@ class MavsdkLink:
 
     async def set_param(self, name: str, value: float) -> float:
         """Set, then read back; returns the read-back value (the caller compares it with the request)."""
-        self.guard.param_request(name, time.monotonic(), is_set=True)
+        self.guard.param_request(name, time.monotonic(), set_value=float(value))
         try:
             await self._call(self._param_blocking, "set", name, value, timeout_s=self.param_timeout_s)
         except CallTimeout as exc:

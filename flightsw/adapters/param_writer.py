@@ -28,6 +28,14 @@ reported by the link), so a false PARAM_VALUE echo cannot poison them.  While
 the link reports a second source on the autopilot's ids (``target.conflict``)
 no write is sent at all; rollbacks wait for it to clear.
 
+**The firmware's own side effects** (``dependents``: PX4 lowers ``MPC_XY_CRUISE``
+and ``MPC_VEL_MANUAL`` to ``MPC_XY_VEL_MAX`` whenever a parameter changes):
+the dependents' originals are saved with the cap's, a raised cap is written
+before its dependents and a lowered one after them, the expected side effect
+is journalled as an intent before the cap is sent, and the dependents are read
+back afterwards; a change the writer did not make is journalled
+(``side_effect``) and reported, and a restore re-checks every value it wrote.
+
 Every write, rollback and restore is journalled (before, requested, read-back,
 result), and its intent is committed *before* the value is sent (write-ahead),
 so after a kill -9 the journal explains every value on the vehicle.
@@ -113,7 +121,8 @@ Say = Callable[[str, str], Awaitable[None] | None]
 class ParamWriter:
     def __init__(self, target: ParamTarget, journal: Any, bounds: Mapping[str, Bound],
                  write: WriteConfig | None = None, *, say: Say | None = None,
-                 clock: Callable[[], float] | None = None, rollback_wait_s: float = 10.0):
+                 clock: Callable[[], float] | None = None, rollback_wait_s: float = 10.0,
+                 dependents: Mapping[str, Sequence[str]] | None = None):
         self.target = target
         self.journal = journal
         self.bounds = dict(bounds)
@@ -121,6 +130,8 @@ class ParamWriter:
         self.say_cb = say
         self.clock = clock
         self.rollback_wait_s = rollback_wait_s
+        # cap -> the parameters the firmware lowers to it (only those we may hold originals for)
+        self.dependents = {c: tuple(d for d in ds if d in self.bounds) for c, ds in (dependents or {}).items()}
         self.known_good: dict[str, float] = {}
         self.pending_rollback: dict[str, float] = {}   # name -> value still to put back
         self._ids = itertools.count(1)
@@ -286,10 +297,11 @@ class ParamWriter:
             return TxnResult(txn, False, f"not writing: {self.conflict()}")
         gen0 = self.target.generation
         names = [w.name for w in items]
+        deps = [d for n in names for d in self.dependents.get(n, ()) if d not in names]
         # 2-3: present values, originals saved before any change
         try:
-            originals = await self.save_originals(names)
-            before = {n: await self.target.get_param(n) for n in names}
+            originals = await self.save_originals(names + deps)
+            before = {n: await self.target.get_param(n) for n in names + deps}
         except Exception as exc:
             return TxnResult(txn, False, f"cannot read present values: {exc}")
         if self.target.generation != gen0:
@@ -297,7 +309,7 @@ class ParamWriter:
         if self.conflict():
             return TxnResult(txn, False, f"not writing: {self.conflict()}")
         originals = {n: v for n, v in originals.items() if self.in_bounds(n, v)}
-        untrusted = [n for n in names if not self.in_bounds(n, before[n])]
+        untrusted = [n for n in names + deps if not self.in_bounds(n, before[n])]
         if untrusted:
             # A present value outside the bound cannot be a rollback target; touching such a
             # parameter would leave no known-good value to return to.  Report, write nothing.
@@ -321,27 +333,51 @@ class ParamWriter:
             if not self._close(v, w.value, w.is_int):
                 clamped[w.name] = (w.value, v)
             plan.append((w, v))
+        # A raised cap lifts the parameters the firmware had lowered to it back toward their
+        # originals (never above the cap: the firmware would clamp them straight back).
+        for w, v in list(plan):
+            if v <= before[w.name]:
+                continue
+            for d in self.dependents.get(w.name, ()):
+                o = originals.get(d)
+                if d in names or o is None or before.get(d) is None:
+                    continue
+                target = min(o, v)
+                if target > before[d] and not self._close(target, before[d]):
+                    plan.append((ParamWrite(d, target, previous=before[d]), target))
+        plan.sort(key=lambda wv: self._order_key(wv[0].name, before[wv[0].name], wv[1]))
         # 5: write, read back, verify
         outcomes: list[WriteOutcome] = []
         touched: list[str] = []
+        present = dict(before)            # what the vehicle holds now, as far as our writes go
         failure = ""
         for w, v in plan:
             if self._close(before[w.name], v, w.is_int):
                 outcomes.append(WriteOutcome(w.name, w.value, v, before[w.name], before[w.name], True, "unchanged"))
                 continue
             touched.append(w.name)
-            # write-ahead: the intent is committed before the value leaves
+            # write-ahead: the intent is committed before the value leaves, with the side effects it causes
             self._journal_write(txn, "intent", w.name, before[w.name], v, None, False, "sending")
+            for d in self.dependents.get(w.name, ()):
+                if d in present and present[d] > v:
+                    self._journal_write(txn, "intent", d, present[d], v, None, False,
+                                        f"expected side effect of {w.name}={v:g}")
             ok, after, result = await self._write_verify(w.name, v, gen0, w.is_int)
             self._journal_write(txn, "write", w.name, before[w.name], v, after, ok, result)
             outcomes.append(WriteOutcome(w.name, w.value, v, before[w.name], after, ok, result))
+            if ok and after is not None:
+                present[w.name] = after
             if not ok:
                 failure = f"{w.name}: {result}"
                 break
         if not failure and self.target.generation != gen0:
             failure = "link dropped or autopilot rebooted during the transaction"
+        side: dict[str, float] = {}
+        if not failure:
+            side = await self._check_side_effects(txn, [n for n in touched], present)
         if not failure:
             applied = {o.name: (o.after if o.after is not None else o.value) for o in outcomes}
+            applied.update(side)
             self.known_good.update(applied)
             res = TxnResult(txn, True, "verified", tuple(outcomes), clamped=clamped, applied=applied)
             if self.journal is not None:
@@ -349,7 +385,10 @@ class ParamWriter:
             return res
         # 6: roll back everything touched to the known-good values read at the start
         await self._say(f"retune failed ({failure}): rolling back {', '.join(touched)}", "warning")
-        rb_ok = await self._rollback(txn, {n: before[n] for n in touched}, bool_int={w.name: w.is_int for w in items})
+        back = {n: before[n] for n in touched}
+        # what the firmware lowered by itself when a touched cap went down goes back too
+        back.update({d: before[d] for n in touched for d in self.dependents.get(n, ()) if d in before})
+        rb_ok = await self._rollback(txn, back, bool_int={w.name: w.is_int for w in items})
         self.rollbacks += 1
         res = TxnResult(txn, False, failure, tuple(outcomes), rolled_back=True, rollback_ok=rb_ok, clamped=clamped)
         if self.journal is not None:
@@ -358,9 +397,37 @@ class ParamWriter:
                          "ROLLBACK INCOMPLETE: will retry when the link is back"), "warning" if rb_ok else "critical")
         return res
 
+    def _order_key(self, name: str, present: float | None, target: float) -> int:
+        """Raised caps first, lowered caps last, the rest between (see the module docstring)."""
+        if name not in self.dependents:
+            return 1
+        return 0 if present is None or target >= present else 2
+
+    async def _check_side_effects(self, txn: str, written: Sequence[str], before: Mapping[str, float]
+                                  ) -> dict[str, float]:
+        """Read the dependents of the written caps; journal and report what the firmware changed."""
+        out: dict[str, float] = {}
+        for cap in written:
+            for d in self.dependents.get(cap, ()):
+                try:
+                    now = await self.target.get_param(d)
+                except Exception as exc:
+                    log.warning("side effect check %s: %s", d, exc)
+                    continue
+                was = before.get(d)
+                if was is not None and not self._close(now, was):
+                    self._journal_write(txn, "side_effect", d, was, None, now, self.in_bounds(d, now),
+                                        f"changed by the firmware after {cap} was written")
+                    await self._say(f"the autopilot changed {d} {was:g} -> {now:g} itself (after {cap})", "notice")
+                    out[d] = now
+                    if self.in_bounds(d, now):
+                        self.known_good[d] = now
+        return out
+
     async def _rollback(self, txn: str, values: Mapping[str, float], *, bool_int: Mapping[str, bool] | None = None,
                         kind: str = "rollback") -> bool:
-        """Write ``values`` back until each is verified or ``rollback_wait_s`` passes."""
+        """Write ``values`` back until each is verified and still holds after the others
+        (a firmware side effect may undo an earlier one), or ``rollback_wait_s`` passes."""
         remaining = {}
         for n, v in values.items():
             if self.in_bounds(n, v):
@@ -369,8 +436,24 @@ class ParamWriter:
                 self._journal_write(txn, kind, n, None, v, None, False, "refused: target outside bounds")
                 await self._say(f"{kind}: {n}={v!r} is outside its bound; not written back", "critical")
         values = dict(remaining)
+        # caps first: restoring is mostly raising, and a raised cap must precede what it clamps
+        remaining = dict(sorted(remaining.items(), key=lambda kv: 0 if kv[0] in self.dependents else 1))
         deadline = time.monotonic() + self.rollback_wait_s
-        while remaining:
+        rechecks = 2
+        while remaining or rechecks:
+            if not remaining:
+                rechecks -= 1
+                for n, v in values.items():     # did a later write's side effect undo an earlier one?
+                    try:
+                        now = await self.target.get_param(n)
+                    except Exception:
+                        continue
+                    if not self._close(now, v, bool((bool_int or {}).get(n))):
+                        self._journal_write(txn, "side_effect", n, v, None, now, self.in_bounds(n, now),
+                                            f"changed by the firmware during the {kind}")
+                        remaining[n] = v
+                if not remaining:
+                    break
             for n, v in list(remaining.items()):
                 if not self.target.connected or self.conflict():
                     break
@@ -381,9 +464,10 @@ class ParamWriter:
                 if ok:
                     remaining.pop(n)
                     self.known_good[n] = v
-            if not remaining or time.monotonic() > deadline:
+            if time.monotonic() > deadline:
                 break
-            await asyncio.sleep(0.2)  # link down or write failed: wait for it to come back
+            if remaining:
+                await asyncio.sleep(0.2)  # link down or write failed: wait for it to come back
         for n in values:
             if n in remaining:
                 self.pending_rollback[n] = remaining[n]

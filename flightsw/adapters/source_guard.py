@@ -8,12 +8,14 @@ mavlink_direct hands us neither sequence numbers nor source addresses, so the
 evidence is what two sources cannot hide:
 
 * **parameter echoes**: two different values for one name in answer to one
-  request of ours (between the request and ``echo_grace_s`` after its reply:
-  one autopilot answers with one value), ``param_conflicts`` times within
-  ``window_s``.  A late duplicate answer to our previous request (the old
-  value arriving after a set) is not evidence, nor is a PARAM_VALUE outside a
-  request: PX4 announces side effects (``MPC_XY_CRUISE`` clamped to a new
-  ``MPC_XY_VEL_MAX``) that way;
+  request of ours (between the request and ``echo_grace_s`` after its reply),
+  one of which the name never really had, ``param_conflicts`` times within
+  ``window_s``.  Values it really had are the sole answers of earlier
+  requests and our own set targets (with the values the firmware lowers a
+  cap's dependents to): a late duplicate of an earlier answer, a retried
+  request answered twice, or PX4 announcing a side effect (``MPC_XY_CRUISE``
+  clamped to a new ``MPC_XY_VEL_MAX``) is not evidence, nor is a PARAM_VALUE
+  outside a request;
 * **heartbeats**: the HEARTBEAT contents (type, autopilot, base mode, custom
   mode, system status) flipping back to an earlier state again and again
   (one autopilot changes mode now and then; two interleave);
@@ -51,11 +53,16 @@ class SourceGuard:
     clock_jumps: int = 3
     rel_tol: float = 1e-5
     echo_grace_s: float = 0.5
+    history_s: float = 120.0
+    #: {cap: names the firmware changes by itself when the cap is set} (the parameter table's clamps):
+    #: their announcements after a set of the cap are expected, not answers to an older read
+    side_effects: dict = field(default_factory=dict)
     reason: str = ""
     since: float | None = None
     last_evidence: float = -math.inf
     conflicts: int = 0
-    _pending: dict[str, list] = field(default_factory=dict)   # name -> [asked, answered, values, previous]
+    _pending: dict[str, list] = field(default_factory=dict)   # name -> [asked, answered, values]
+    _known: dict[str, collections.deque] = field(default_factory=dict)  # name -> (value, t) it really had
     _param_times: collections.deque = field(default_factory=lambda: collections.deque(maxlen=64))
     _hb_states: collections.deque = field(default_factory=lambda: collections.deque(maxlen=8))
     _hb_flip_times: collections.deque = field(default_factory=lambda: collections.deque(maxlen=64))
@@ -73,11 +80,26 @@ class SourceGuard:
         return self.reason if now - self.last_evidence <= self.hold_s else ""
 
     # ---- parameters --------------------------------------------------------
-    def param_request(self, name: str, now: float, *, is_set: bool = False) -> None:
-        """We are about to ask for (get, or set when ``is_set``) ``name``: an answer is expected."""
+    def _explained(self, name: str, value: float, now: float) -> bool:
+        """A value this name really had lately: the sole answer of a request, or a set target."""
+        return any(self._same(value, k) for k, t in self._known.get(name, ()) if now - t <= self.history_s)
+
+    def _remember(self, name: str, value: float, now: float) -> None:
+        self._known.setdefault(name, collections.deque(maxlen=16)).append((float(value), now))
+
+    def param_request(self, name: str, now: float, *, set_value: float | None = None) -> None:
+        """We are about to ask for ``name`` (a get, or a set to ``set_value``): an answer is expected."""
         old = self._pending.get(name)
-        # only a set can meet a late duplicate of the previous (different) value
-        self._pending[name] = [now, math.inf, [], old[2] if old and is_set else []]
+        if old is not None and len(old[2]) == 1:
+            self._remember(name, old[2][0], now)       # one answer, one value: it was real
+        if set_value is not None and math.isfinite(set_value):
+            self._remember(name, set_value, now)
+            for d in self.side_effects.get(name, ()):  # the firmware may lower these to it: their
+                self._remember(d, set_value, now)       # announcements answer no read of ours
+                done = self._pending.pop(d, None)
+                if done is not None and len(done[2]) == 1:
+                    self._remember(d, done[2][0], now)
+        self._pending[name] = [now, math.inf, []]
 
     def param_done(self, name: str, now: float) -> None:
         """Our request for ``name`` returned (answered, failed or timed out)."""
@@ -91,17 +113,20 @@ class SourceGuard:
         if p is None or now > p[1] + self.echo_grace_s:
             return
         v = float(value)
-        vals, previous = p[2], p[3]
-        # a late duplicate: the single, consistent answer of our previous request, before any new one
-        late = not vals and len(previous) == 1 and self._same(v, previous[0])
-        other = next((x for x in vals if not self._same(v, x)), None)
-        if other is not None and not late:
-            self._param_times.append(now)
-            recent = [t for t in self._param_times if now - t <= self.window_s]
-            if len(recent) >= self.param_conflicts:
-                self._evidence(f"second MAVLink source: PARAM_VALUE {name} answered with {other:g} and {v:g} "
-                               f"({len(recent)} conflicting answers in {self.window_s:g} s)", now)
-        if not late and not any(self._same(v, x) for x in vals):
+        vals = p[2]
+        others = [x for x in vals if not self._same(v, x)]
+        if others:
+            # Two values for one request.  A late duplicate of an earlier answer, or the echo of
+            # our own set, explains itself; a value this name never really had does not.
+            odd = [y for y in [v] + others if not self._explained(name, y, now)]
+            if odd:
+                self._param_times.append(now)
+                recent = [t for t in self._param_times if now - t <= self.window_s]
+                if len(recent) >= self.param_conflicts:
+                    self._evidence(f"second MAVLink source: PARAM_VALUE {name} answered with "
+                                   f"{others[0]:g} and {v:g} ({len(recent)} unexplained answers in "
+                                   f"{self.window_s:g} s)", now)
+        if not any(self._same(v, x) for x in vals):
             vals.append(v)
 
     def _same(self, a: float, b: float) -> bool:

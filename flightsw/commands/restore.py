@@ -42,7 +42,7 @@ async def restore(settings, url: str | None = None, out=sys.stdout) -> int:
     from flightsw.adapters.journal import Journal
     from flightsw.adapters.mavsdk_link import LinkError, MavsdkLink
     from flightsw.adapters.param_writer import ParamWriter
-    from flightsw.service import effective_bounds
+    from flightsw.service import effective_bounds, firmware_clamps
     c = settings.connection
     if not saved_originals(settings.journal.path):
         print("no saved originals: nothing to restore", file=out)
@@ -64,7 +64,8 @@ async def restore(settings, url: str | None = None, out=sys.stdout) -> int:
             return 1
         try:
             w = ParamWriter(link, journal, effective_bounds(settings, link.autopilot), settings.write,
-                            say=lambda t, s: print(f"[{s}] {t}", file=out))
+                            say=lambda t, s: print(f"[{s}] {t}", file=out),
+                            dependents=firmware_clamps(link.autopilot))
             res = await w.restore()
         finally:
             await link.close()

@@ -55,6 +55,10 @@ class ParamSpec:
     resolution: the smallest meaningful change, in the autopilot unit (values
     are written as multiples of it, see :meth:`ParamMap.quantize`; 1 for an
     integer parameter).
+    clamps: parameters the *firmware* lowers to this one's value whenever any
+    parameter changes (PX4's position controller keeps ``MPC_XY_CRUISE`` and
+    ``MPC_VEL_MANUAL`` <= ``MPC_XY_VEL_MAX``): a side effect a writer must
+    order around (raise the cap first, lower it last) and check afterwards.
     """
 
     name: str
@@ -66,6 +70,7 @@ class ParamSpec:
     role: str = ""
     is_int: bool = False
     resolution: float = 0.01
+    clamps: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo <= self.hi):
@@ -78,8 +83,9 @@ class ParamSpec:
             raise ParamError(f"{self.name}: an integer parameter needs resolution >= 1, got {self.resolution!r}")
 
 
-def _s(name, unit, lo, hi, step, role, scale=1.0, res=0.01):
-    return ParamSpec(name, unit, float(lo), float(hi), float(step), float(scale), role, resolution=float(res))
+def _s(name, unit, lo, hi, step, role, scale=1.0, res=0.01, clamps=()):
+    return ParamSpec(name, unit, float(lo), float(hi), float(step), float(scale), role, resolution=float(res),
+                     clamps=tuple(clamps))
 
 
 # Resolutions: PX4 shows these parameters with two decimals (@decimal 2), so
@@ -96,8 +102,10 @@ _PX4 = (
     _s("MPC_Z_VEL_P_ACC", "1/s", 2.0, 15.0, 1.0, "z.VP"),
     _s("MPC_Z_VEL_I_ACC", "1/s^2", 0.2, 3.0, 0.3, "z.VI"),
     _s("MPC_Z_VEL_D_ACC", "1", 0.0, 2.0, 0.1, "z.VD"),
-    _s("MPC_XY_VEL_MAX", "m/s", 0.0, 20.0, 2.0, "speed.xy_max"),
-    _s("MPC_XY_CRUISE", "m/s", 3.0, 20.0, 2.0, "speed.xy"),
+    _s("MPC_XY_VEL_MAX", "m/s", 0.0, 20.0, 2.0, "speed.xy_max", clamps=("MPC_XY_CRUISE", "MPC_VEL_MANUAL")),
+    # @min 3 is a UI hint: PX4 itself clamps the cruise speed to MPC_XY_VEL_MAX, which may be lower
+    _s("MPC_XY_CRUISE", "m/s", 0.0, 20.0, 2.0, "speed.xy"),
+    _s("MPC_VEL_MANUAL", "m/s", 0.0, 20.0, 2.0, "speed.manual"),
     _s("MPC_ACC_HOR", "m/s^2", 2.0, 15.0, 1.0, "accel.xy"),
     _s("MPC_ACC_HOR_MAX", "m/s^2", 2.0, 15.0, 1.0, "accel.xy_max"),
     _s("MPC_Z_VEL_MAX_UP", "m/s", 0.5, 8.0, 0.5, "speed.up"),
@@ -307,6 +315,10 @@ class ParamMap:
         return cascade_to_force_pid(float(params[n_p]), float(params[n_vp]), float(params[n_vi]), mass_kg)
 
     # --- speed and acceleration limits -------------------------------------
+
+    def firmware_clamps(self) -> dict[str, tuple[str, ...]]:
+        """{cap: names the firmware lowers to it} (see :attr:`ParamSpec.clamps`)."""
+        return {s.name: s.clamps for s in self._specs.values() if s.clamps}
 
     def speed_names(self) -> tuple[str, ...]:
         """Parameters that cap horizontal speed (PX4: cruise and max; ArduPilot: WPNAV_SPEED)."""

@@ -190,13 +190,20 @@ class RetunePolicy:
         self._last_written: dict[str, float] = {}
 
     def set_originals(self, values: Mapping[str, float]) -> None:
-        """The values RESTORE returns to (autopilot names and units)."""
+        """The values RESTORE returns to (autopilot names and units).
+
+        Only the parameters this policy writes are kept: the journal also holds
+        the originals of parameters the firmware changes by itself (PX4's
+        ``MPC_VEL_MANUAL``), which the parameter writer restores with their cap;
+        raising one above its cap would be clamped straight back."""
+        touched = set(self.touched_names())
         for name, v in values.items():
             self.map.spec(name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ParamError(f"{name}: original value must be finite, got {v!r}")
-        self._given_originals = dict(values)
-        self._originals = dict(values)
+        kept = {n: v for n, v in values.items() if n in touched}
+        self._given_originals = dict(kept)
+        self._originals = dict(kept)
 
     @property
     def originals(self) -> dict[str, float] | None:

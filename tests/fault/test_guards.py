@@ -84,12 +84,39 @@ def test_honest_parameter_traffic_is_no_conflict():
         g.param_request("MPC_XY_VEL_MAX", now)          # get
         g.param_value("MPC_XY_VEL_MAX", 12.0 - i * 0.1, now + 0.001)
         g.param_done("MPC_XY_VEL_MAX", now + 0.002)
-        g.param_request("MPC_XY_VEL_MAX", now + 0.01, is_set=True)   # set: echo of the new value
+        g.param_request("MPC_XY_VEL_MAX", now + 0.01, set_value=11.9 - i * 0.1)   # set: echo of the new value
         g.param_value("MPC_XY_VEL_MAX", 12.0 - i * 0.1, now + 0.0105)   # late duplicate of the get answer
         g.param_value("MPC_XY_VEL_MAX", 11.9 - i * 0.1, now + 0.011)
         g.param_done("MPC_XY_VEL_MAX", now + 0.012)
-        # PX4 announces its side effect on a name we did not ask for
+        # PX4 announces its side effect on a name we did not ask for, even one we just read
         g.param_value("MPC_XY_CRUISE", 5.0 - i * 0.1, now + 0.013)
+    # a retried read answered twice, the second answer late, after our next request
+    for i in range(5):
+        now += 1.0
+        g.param_request("MPC_XY_P", now)
+        g.param_value("MPC_XY_P", 0.95, now + 0.001)
+        g.param_done("MPC_XY_P", now + 0.002)
+        g.param_request("MPC_XY_P", now + 0.01, set_value=0.8)
+        g.param_value("MPC_XY_P", 0.95, now + 0.011)      # the late duplicate
+        g.param_value("MPC_XY_P", 0.8, now + 0.012)
+        g.param_done("MPC_XY_P", now + 0.013)
+        g.param_request("MPC_XY_P", now + 0.02)           # read-back
+        g.param_value("MPC_XY_P", 0.8, now + 0.021)
+        g.param_value("MPC_XY_P", 0.95, now + 0.022)      # another late one
+        g.param_done("MPC_XY_P", now + 0.023)
+        g.param_request("MPC_XY_P", now + 0.5, set_value=0.95)
+        g.param_value("MPC_XY_P", 0.95, now + 0.501)
+        g.param_done("MPC_XY_P", now + 0.502)
+    g.side_effects = {"MPC_XY_VEL_MAX": ("MPC_XY_CRUISE",)}
+    for i in range(5):
+        now += 1.0
+        g.param_request("MPC_XY_CRUISE", now)
+        g.param_value("MPC_XY_CRUISE", 5.0, now + 0.001)
+        g.param_done("MPC_XY_CRUISE", now + 0.002)
+        g.param_request("MPC_XY_VEL_MAX", now + 0.003, set_value=2.0)
+        g.param_value("MPC_XY_VEL_MAX", 2.0, now + 0.004)
+        g.param_value("MPC_XY_CRUISE", 2.0, now + 0.005)   # clamped by PX4, 3 ms after our read
+        g.param_done("MPC_XY_VEL_MAX", now + 0.006)
     assert g.conflict(now) == ""
 
 
