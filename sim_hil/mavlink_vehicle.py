@@ -610,6 +610,8 @@ class MavlinkVehicle:
         self._wall0 = None
         self._sim0 = None
         self.lag_s = 0.0
+        self.boot_offset_s = 0.0         # sim time of the last reboot: time_boot_ms counts from it
+        self._silent_until = 0.0
 
     # ------------------------------------------------------------------ time
     @property
@@ -617,14 +619,24 @@ class MavlinkVehicle:
         return float(self.sim.t_s)
 
     def _boot_ms(self) -> int:
-        return int(self.t_s * 1000.0) & 0xFFFFFFFF
+        return int((self.t_s - self.boot_offset_s) * 1000.0) & 0xFFFFFFFF
 
     def _boot_us(self) -> int:
-        return int(self.t_s * 1e6)
+        return int((self.t_s - self.boot_offset_s) * 1e6)
+
+    def reboot(self, silence_s: float = 1.0) -> None:
+        """The autopilot restarts (a fault to inject, or MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN on the
+        ground): silent for ``silence_s`` of wall time, then its clock (time_boot_ms) starts
+        again at zero.  Parameters persist, as PX4's do; the plant flies on."""
+        self._silent_until = time.monotonic() + float(silence_s)
+        self.boot_offset_s = self.t_s
+        self.stats["reboots"] += 1
 
     # ----------------------------------------------------------------- output
     def send(self, msg) -> None:
         """Pack with our sequence number, send on every peer, log to the tlog."""
+        if self._silent_until and time.monotonic() < self._silent_until:
+            return  # rebooting
         try:
             buf = msg.pack(self.mav)
         except Exception as exc:  # a value out of range for its field: count, never raise
@@ -1131,6 +1143,11 @@ class MavlinkVehicle:
             if not self._armed():
                 return A
             return A if sim.disarm() else D  # in the air: refused, as PX4 does
+        if command == m2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and int(round(p[0])) == 1:
+            if self._armed():
+                return D  # PX4 refuses a reboot while armed
+            after.append(self.reboot)
+            return A
         if command == m2.MAV_CMD_NAV_TAKEOFF:
             alt = None
             if math.isfinite(p[6]):  # param7: AMSL altitude (MAVSDK sends home + MIS_TAKEOFF_ALT)

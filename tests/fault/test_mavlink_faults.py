@@ -51,9 +51,9 @@ def _service_run(tmp_path, *, peer_kwargs=None, inject=None):
             x = v.sim.params.get(n)
             if x != originals[n] and not settings.bounds[n].contains(x):
                 outside.append((v.t_s, n, x))
-        if inject is not None and peer is not None and not fired[0] and v.t_s >= inject[0]:
+        if inject is not None and not fired[0] and v.t_s >= inject[0]:
             fired[0] = True
-            inject[1](peer)
+            inject[1](peer, v)
 
     mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=SPEED, step_hook=hook)
     peer = SecondSource(port, **(peer_kwargs or {})) if peer_kwargs is not None else None
@@ -96,13 +96,38 @@ def test_one_hostile_attitude_timestamp_does_not_blind_the_service(tmp_path):
     """One ATTITUDE with time_boot_ms = 2**32 - 1 before the clouds: the service must still act."""
     summary, svc, settings, outside, _ = _service_run(
         tmp_path, peer_kwargs={"heartbeats": False, "answer_params": False},
-        inject=(30.0, lambda peer: peer.send_attitude(2**32 - 1)))
+        inject=(30.0, lambda peer, vehicle: peer.send_attitude(2**32 - 1)))
     assert summary.steps > 100, summary.error
     acted = [a for _, _, _, a, ex in summary.steps_log if ex]
     assert acted, "after the hostile timestamp the clouds must still make the service act"
     assert svc.pipeline.counts["clock_held"] <= 3
     assert summary.reboots == 0          # one bad timestamp is not a reboot either
     assert outside == []
+
+
+def test_autopilot_reboot_resets_the_pipeline_and_does_not_blind_it(tmp_path):
+    """The field case: a reboot dropped 64.7 s of samples (the previous uptime) and the margin
+    said "ok" on a stale estimate.  Here the autopilot reboots at t = 40 s, before the clouds."""
+    summary, svc, settings, outside, _ = _service_run(tmp_path, inject=(40.0, lambda peer, vehicle: vehicle.reboot()))
+    assert summary.steps > 100, summary.error
+    assert summary.reboots == 1 and summary.pipeline_resets == 1
+    assert summary.conflicts == 0
+    # after the reboot the vehicle clock restarted near 0; the service sees the clouds and acts
+    log = list(summary.steps_log)
+    k = next(i for i in range(1, len(log)) if log[i][0] < log[i - 1][0] - 5.0)
+    after = log[k:]
+    assert after and after[0][0] < 20.0       # 1 s of wall silence is 10 s of sim time at 10x
+    assert any(ex for *_, ex in after), "the service must still act on the clouds after the reboot"
+    assert outside == []
+    # never blind: a few samples after the reboot every estimate is of its own sample again
+    import sqlite3
+    con = sqlite3.connect(tmp_path / "svc.sqlite")
+    rows = con.execute("SELECT s.t_s, e.t_s FROM samples s JOIN estimates e USING (step_id) "
+                       "ORDER BY step_id").fetchall()
+    con.close()
+    r = next(i for i in range(1, len(rows)) if rows[i][0] < rows[i - 1][0] - 5.0)
+    stale = [(ts, te) for ts, te in rows[r + 5:] if te != ts]
+    assert len(stale) <= 0.01 * len(rows[r + 5:]), stale[:5]
 
 
 def test_simulator_refuses_a_non_loopback_host_unless_asked():
