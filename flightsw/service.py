@@ -112,6 +112,27 @@ def firmware_clamps(autopilot: str) -> dict[str, tuple[str, ...]]:
     return ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4").firmware_clamps()
 
 
+async def restore_live_speed(link: Any, journal: Any, restored: dict[str, float], autopilot: str,
+                             timeout_s: float) -> str:
+    """After the originals are back: command the live speed they stand for (DO_CHANGE_SPEED), which
+    a LIMIT_SPEED had lowered.  Returns what happened, for the terminal and the journal."""
+    from flightsw.control.autopilot_params import ParamMap
+    pm = ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4")
+    speed = pm.speed_limit_m_s(restored)
+    if speed is None or not speed > 0:
+        return "live speed not restored: no restored speed parameter to take it from"
+    try:
+        await link.set_current_speed(speed, timeout_s=timeout_s)
+    except Exception as exc:
+        text = f"live speed {speed:.2f} m/s (DO_CHANGE_SPEED) not accepted: {exc}"
+        kind = "speed_command_failed"
+    else:
+        text, kind = f"restore: DO_CHANGE_SPEED {speed:.3f} m/s accepted (the original cruise speed)", "restore_speed"
+    if journal is not None:
+        journal.event(kind, text)
+    return text
+
+
 def relevant_params(settings: Settings, autopilot: str) -> list[str]:
     """Parameter names the policy reads (the autopilot's map, else the configured bounds)."""
     try:
@@ -657,9 +678,14 @@ class Service:
         if (self.writer is not None and self.link is not None and self.settings.service.restore_on_exit
                 and self.journal is not None and self.journal.originals()):
             try:
+                commanded = self.journal.speed_commanded()
                 res = await with_timeout(self.writer.restore(), 30.0)
                 self.summary.restored = res.ok
                 self._print(f"[exit] restore: {res.reason} ({len(res.applied)} parameters)")
+                if res.ok and commanded and self.link.connected:
+                    self._print("[exit] " + await restore_live_speed(
+                        self.link, self.journal, dict(res.applied), self.link.autopilot,
+                        self.settings.connection.command_timeout_s))
             except Exception as exc:
                 self.summary.restored = False
                 self._print(f"[exit] restore failed: {exc}; run `flightsw restore` when the link is back")

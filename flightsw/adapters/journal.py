@@ -212,6 +212,15 @@ class Journal:
         return dict(self._con.execute(
             "SELECT name, value FROM originals WHERE restored_wall_s IS NULL ORDER BY name").fetchall())
 
+    def speed_commanded(self) -> bool:
+        """A live speed (MAV_CMD_DO_CHANGE_SPEED, event ``speed_command``) was accepted since the
+        unrestored originals were saved: restoring the parameters alone would leave it in force."""
+        row = self._con.execute("SELECT MIN(saved_wall_s) FROM originals WHERE restored_wall_s IS NULL").fetchone()
+        if row is None or row[0] is None:
+            return False
+        return self._con.execute("SELECT 1 FROM events WHERE kind = 'speed_command' AND wall_s >= ? LIMIT 1",
+                                 (row[0],)).fetchone() is not None
+
     def mark_restored(self, names: Iterable[str]) -> None:
         now = time.time()
         self._con.execute("BEGIN")

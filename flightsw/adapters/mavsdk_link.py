@@ -75,6 +75,10 @@ _mavsdk_log = logging.getLogger("mavsdk")
 _log_hooked = False
 
 
+#: MAVSDK log lines that only mean "no peer yet" (measured against PX4 SITL on udpin://)
+_WAITING_CHATTER = ("Sending message failed",)
+
+
 def route_mavsdk_logs() -> None:
     """Send MAVSDK's own log lines (coloured, on stdout by default) to the ``mavsdk`` logger."""
     global _log_hooked
@@ -84,7 +88,11 @@ def route_mavsdk_logs() -> None:
 
     def cb(level, message, file, line) -> bool:
         lv = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}.get(int(level), logging.INFO)
-        # MAVSDK's INFO chatter is DEBUG here; its warnings stay warnings (param retries...)
+        # MAVSDK's INFO chatter is DEBUG here; its warnings stay warnings (param retries...).
+        # A udpin link has no peer until the autopilot's first packet: MAVSDK then reports every
+        # heartbeat it cannot send as an error, once a second; that is waiting, not a fault.
+        if any(message.startswith(p) for p in _WAITING_CHATTER):
+            lv = logging.DEBUG
         _mavsdk_log.log(logging.DEBUG if lv <= logging.INFO else lv, "%s", message)
         return True
 

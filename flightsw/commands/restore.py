@@ -42,7 +42,7 @@ async def restore(settings, url: str | None = None, out=sys.stdout) -> int:
     from flightsw.adapters.journal import Journal
     from flightsw.adapters.mavsdk_link import LinkError, MavsdkLink
     from flightsw.adapters.param_writer import ParamWriter
-    from flightsw.service import effective_bounds, firmware_clamps
+    from flightsw.service import effective_bounds, firmware_clamps, restore_live_speed
     c = settings.connection
     if not saved_originals(settings.journal.path):
         print("no saved originals: nothing to restore", file=out)
@@ -66,12 +66,17 @@ async def restore(settings, url: str | None = None, out=sys.stdout) -> int:
             w = ParamWriter(link, journal, effective_bounds(settings, link.autopilot), settings.write,
                             say=lambda t, s: print(f"[{s}] {t}", file=out),
                             dependents=firmware_clamps(link.autopilot))
+            commanded = journal.speed_commanded()
             res = await w.restore()
+            speed_note = (await restore_live_speed(link, journal, dict(res.applied), link.autopilot,
+                                                   c.command_timeout_s) if res.ok and commanded else "")
         finally:
             await link.close()
         for n, v in res.applied.items():
             print(f"  {n} = {v:g}", file=out)
         print(f"restore: {res.reason}", file=out)
+        if speed_note:
+            print(speed_note, file=out)
         return 0 if res.ok else 1
     finally:
         journal.close()

@@ -120,6 +120,14 @@ def test_kill9_mid_retune_leaves_an_explaining_journal(tmp_path, trial):
         changed = {n: (originals[n], v) for n, v in after.items()
                    if n in originals and abs(v - originals[n]) > 1e-5 * max(1.0, abs(v))}
         assert changed == {}, changed
+        # a live DO_CHANGE_SPEED that the killed service had sent is undone too (issue 14)
+        con = sqlite3.connect(f"file:{tmp_path / 'j.sqlite'}?mode=ro", uri=True)
+        commanded = con.execute("SELECT COUNT(*) FROM events WHERE kind = 'speed_command'").fetchone()[0]
+        con.close()
+        override = sim.autopilot.speed_override
+        if commanded:
+            cruise = min(originals["MPC_XY_CRUISE"], originals["MPC_XY_VEL_MAX"])
+            assert override is not None and abs(override - cruise) < 1e-3, (override, cruise, r.stdout)
     finally:
         if proc.poll() is None:
             proc.kill()
