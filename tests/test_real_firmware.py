@@ -356,12 +356,22 @@ def _px4_paths() -> tuple[Path, Path]:
     return b, build
 
 
-def start_ardupilot(tmp: Path) -> Firmware:
+def start_ardupilot(tmp: Path, *, extra_params: dict[str, float] | None = None,
+                    scripts: dict[str, str] | None = None, instance: int = 0) -> Firmware:
+    """ArduCopter SITL in ``tmp``; ``extra_params`` as a second defaults file, ``scripts`` (name -> Lua)
+    in ``tmp/scripts`` (set SCR_ENABLE 1 for them); ``instance`` moves its RC-input UDP port."""
     binary, defaults = _ardupilot_paths()
+    if extra_params:
+        extra = tmp / "extra.parm"
+        extra.write_text("".join(f"{k} {v}\n" for k, v in extra_params.items()))
+        defaults = f"{defaults},{extra}"
+    for name, text in (scripts or {}).items():
+        (tmp / "scripts").mkdir(exist_ok=True)
+        (tmp / "scripts" / name).write_text(text)
     api, gcs_port = _free_udp_port(), _free_udp_port()
     gcs = GroundLink(gcs_port)
     log_path = tmp / "arducopter.log"
-    cmd = [str(binary), "--model", "+", "--speedup", "1", "--defaults", str(defaults), "-I0",
+    cmd = [str(binary), "--model", "+", "--speedup", "1", "--defaults", str(defaults), f"-I{instance}",
            "--home", "51.5320,-0.4750,30,0",   # near Brunel University, Uxbridge
            "--serial0", f"udpclient:127.0.0.1:{api}", "--serial1", f"udpclient:127.0.0.1:{gcs_port}",
            "--serial2", "none", "--serial5", "none", "--serial6", "none", "--serial7", "none",
@@ -514,12 +524,18 @@ class Run:
 
 
 def run_service_flight(fw: Firmware, tmp: Path, fly: Callable[[Firmware, float], FlightLog],
-                       flight_s: float, settle_s: float = 15.0) -> Run:
+                       flight_s: float, settle_s: float = 15.0, config: Path | None = None,
+                       after_before: Callable[[], Any] = lambda: None,
+                       before_after: Callable[[], Any] = lambda: None) -> Run:
+    """Parameter list, ``after_before()``, the service during the flight, ``before_after()``, list."""
     before = fw.gcs.param_list()
+    after_before()
     journal = tmp / "journal.sqlite"
     out_path = tmp / "flightsw.out"
     cmd = [sys.executable, "-m", "flightsw", "run", "--connect", fw.api_url, "--vehicle", "brunel-quadrotor",
            "--mode", "active", "--journal", str(journal), "--duration", str(flight_s + 400.0), "-v"]
+    if config is not None:
+        cmd += ["--config", str(config)]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     svc = subprocess.Popen(cmd, cwd=tmp, env=env, stdout=out_path.open("wb"), stderr=subprocess.STDOUT)
     flight = FlightLog()
@@ -536,6 +552,7 @@ def run_service_flight(fw: Firmware, tmp: Path, fly: Callable[[Firmware, float],
         except subprocess.TimeoutExpired:
             svc.kill()
             rc = svc.wait(10)
+    before_after()
     after = fw.gcs.param_list()
     return Run(rc, out_path.read_text(errors="replace"), journal, flight, before, after)
 
@@ -696,3 +713,60 @@ def test_ardupilot_sitl_active_flight(ardupilot, tmp_path, long):
 @pytest.mark.parametrize("long", LENGTHS)
 def test_px4_sitl_sih_active_flight(px4, tmp_path, long):
     _fly_and_check(px4, tmp_path, fly_px4, _px4_ground_checks, long)
+
+
+#: A PV/MPPT for a copter that has none: ArduPilot's scripting battery backend as battery instance 2
+#: (BATTERY_STATUS id 1), current positive into the bus, sun with a 30 s cloud every 2 minutes.
+PV_LUA = """
+local t0 = millis()
+function update()
+  local t = (millis() - t0):tofloat() * 0.001
+  local amps = 5.0
+  if (t % 120.0) > 60.0 and (t % 120.0) < 90.0 then amps = 1.0 end
+  local s = BattMonitorScript_State()
+  s:healthy(true)
+  s:voltage(18.0 + 0.2 * math.sin(t * 0.5))
+  s:cell_count(1)
+  s:capacity_remaining_pct(100)
+  s:current_amps(amps + 0.05 * math.sin(t * 1.7))
+  s:consumed_mah(0)
+  s:temperature(25)
+  battery:handle_scripting(1, s)
+  return update, 100
+end
+return update, 1000
+"""
+
+
+@pytest.mark.timeout(420)
+def test_ardupilot_sitl_with_pv_feed(tmp_path):
+    """The write path on real firmware: a PV current the estimator can converge on (shipped config
+    plus the PV battery id), a sagging SITL battery (SIM_BATT_CAP_AH) so its voltage is not "stuck"."""
+    fw = start_ardupilot(tmp_path, extra_params={"SCR_ENABLE": 1, "BATT2_MONITOR": 29},
+                         scripts={"pv.lua": PV_LUA}, instance=1)
+    cfg = tmp_path / "pv.toml"
+    cfg.write_text("[connection]\npv_battery_id = 1\npv_current_sign = 1.0\n")
+    stop = threading.Event()
+
+    def sag() -> None:
+        # The "+" frame's SITL battery holds SIM_BATT_VOLTAGE exactly (the estimator calls that a stuck
+        # sensor and never acts): the ground link lets it sag slowly, and puts it back at the end.
+        t0 = time.monotonic()
+        while not stop.wait(1.0):
+            t = time.monotonic() - t0
+            v = 12.6 - 0.002 * t + 0.02 * math.sin(t * 0.7)
+            fw.gcs.send("param_set", 1, 1, b"SIM_BATT_VOLTAGE", v, fw.gcs.mavlink.MAV_PARAM_TYPE_REAL32)
+        fw.gcs.send("param_set", 1, 1, b"SIM_BATT_VOLTAGE", 12.6, fw.gcs.mavlink.MAV_PARAM_TYPE_REAL32)
+        time.sleep(1.0)
+
+    sagger = threading.Thread(target=sag, daemon=True)
+    try:
+        run = run_service_flight(fw, tmp_path, fly_ardupilot, _flight_seconds(LONG), config=cfg, after_before=sagger.start,
+                                 before_after=lambda: (stop.set(), sagger.join(5.0)))
+        facts = read_journal(run.journal)
+        try:
+            check_acceptance(fw, run, facts)
+        finally:
+            print(run.out[-4000:])
+    finally:
+        fw.stop()
