@@ -273,6 +273,8 @@ class MavsdkLink:
         self.guard = SourceGuard()
         self.untimed_fallback_s = 5.0     # no timestamped message this long after battery data: local time
         self._untimed = False
+        self._servo_channels: list[int] | None = None   # ArduPilot: SERVO_OUTPUT_RAW channel of motor k
+        self._servo_map_known = False
         self._hb_local = 0.0
         self._last_emit = -math.inf
         self._t0 = time.monotonic()
@@ -381,6 +383,8 @@ class MavsdkLink:
         self._start_subscriptions()
         self._tasks.append(asyncio.create_task(self._watch_heartbeat(), name="link-heartbeat-watch"))
         await self.request_streams(self.telemetry_rate_hz)
+        if self.autopilot == "ardupilot":
+            await self._read_servo_functions()
         return self
 
     async def __aenter__(self) -> "MavsdkLink":
@@ -520,11 +524,36 @@ class MavsdkLink:
         if vals and all(v is not None for v in vals):
             self._tel.duty = tuple(vals)  # type: ignore[arg-type]
 
+    async def _read_servo_functions(self) -> None:
+        """ArduPilot: which SERVO_OUTPUT_RAW channel drives motor k (``SERVOn_FUNCTION`` = 33..40 for
+        motors 1..8, 82..85 for 9..12).  Without it (params unreadable) channel k is motor k."""
+        motor_of = {33 + k: k for k in range(8)} | {82 + k: 8 + k for k in range(4)}
+        chan: dict[int, int] = {}
+        deadline = time.monotonic() + 4 * self.param_timeout_s
+        for n in range(1, 17):
+            if len(chan) == self.n_motors or time.monotonic() > deadline:
+                break
+            try:
+                fn = int(round(await self.get_param(f"SERVO{n}_FUNCTION")))
+            except Exception:
+                continue
+            if fn in motor_of and motor_of[fn] < self.n_motors:
+                chan[motor_of[fn]] = n - 1
+        if len(chan) == self.n_motors:
+            self._servo_channels = [chan[k] for k in range(self.n_motors)]
+        else:
+            log.warning("SERVOn_FUNCTION names %d of %d motors: taking channel k as motor k", len(chan),
+                        self.n_motors)
+        self._servo_map_known = True
+
     def _on_servo(self, m: Any, arrival: int) -> None:
         if m.system_id != self.target_system_id:
             return
+        if self.autopilot == "ardupilot" and not self._servo_map_known:
+            return  # motor order not known yet: no duty rather than a wrong one
         f = json.loads(m.fields_json)
-        vals = [output_to_duty(f.get(f"servo{i + 1}_raw", 0)) for i in range(min(self.n_motors, 16))]
+        chans = self._servo_channels or list(range(min(self.n_motors, 16)))
+        vals = [output_to_duty(f.get(f"servo{c + 1}_raw", 0)) for c in chans]
         if vals and all(v is not None for v in vals):
             self._tel.duty = tuple(vals)  # type: ignore[arg-type]
 
