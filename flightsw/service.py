@@ -204,6 +204,7 @@ class ServiceSummary:
     originals_left: int = 0               # saved originals still not restored at exit
     conflicts: int = 0                    # times a second MAVLink source was detected
     pipeline_resets: int = 0              # reboots / time-base changes that reset the pipeline
+    write_counts: dict[str, int] = field(default_factory=dict)   # policy writes per parameter (this flight)
 
     @property
     def exit_code(self) -> int:
@@ -504,16 +505,27 @@ class Service:
 
     # ------------------------------------------------------------------ loops
     async def _report_loop(self) -> None:
+        """NAMED_VALUE_FLOAT P_non, U_bound, I_PV to the ground.
+
+        ArduPilot forwards every one to its other links.  PX4 keeps only the
+        last NAMED_VALUE_FLOAT it received and republishes it at its own stream
+        rate (measured on PX4 SITL: only I_PV, the last of three, ever reached
+        UDP 14550), so on PX4 one name goes per period, in rotation.
+        """
         period = self.settings.service.ground_report_interval_s
+        turn = 0
         while True:
             await asyncio.sleep(period)
             st = self._last_step
             if st is None or self.link is None or not self.link.connected or not self.settings.service.ground_reports:
                 continue
+            values = (("P_non", st.estimate.pnon), ("U_bound", st.margin.upper_bound), ("I_PV", st.estimate.ipv_a))
+            if self.link.autopilot == "px4":
+                values = (values[turn % len(values)],)
+                turn += 1
             try:
-                await self.link.send_named_value_float("P_non", st.estimate.pnon)
-                await self.link.send_named_value_float("U_bound", st.margin.upper_bound)
-                await self.link.send_named_value_float("I_PV", st.estimate.ipv_a)
+                for name, v in values:
+                    await self.link.send_named_value_float(name, v)
             except Exception as exc:
                 log.debug("named value: %s", exc)
 
@@ -689,6 +701,12 @@ class Service:
             except Exception as exc:
                 self.summary.restored = False
                 self._print(f"[exit] restore failed: {exc}; run `flightsw restore` when the link is back")
+        policy = getattr(self.pipeline, "policy", None)
+        if policy is not None and hasattr(policy, "write_counts"):
+            self.summary.write_counts = dict(policy.write_counts)
+            if self.journal is not None:
+                self.journal.event("write_budget", " ".join(f"{n}={k}" for n, k in sorted(
+                    self.summary.write_counts.items())) or "no writes")
         if self.journal is not None:
             try:
                 self.summary.originals_left = len(self.journal.originals())

@@ -611,6 +611,7 @@ class MavlinkVehicle:
         self._sim0 = None
         self.lag_s = 0.0
         self.boot_offset_s = 0.0         # sim time of the last reboot: time_boot_ms counts from it
+        self.named_values: collections.Counter = collections.Counter()
         self._silent_until = 0.0
 
     # ------------------------------------------------------------------ time
@@ -1074,6 +1075,11 @@ class MavlinkVehicle:
                 return
         self._send_param(name)
 
+    def _on_named_value_float(self, msg, src) -> None:
+        """A companion's report (flightsw's P_non, U_bound, I_PV): counted by name, for the tests."""
+        name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")
+        self.named_values[name.rstrip("\x00")] += 1
+
     def _on_param_set(self, msg, src) -> None:
         name = _param_id(msg.param_id)
         names = self._param_names()
@@ -1488,6 +1494,7 @@ class MavlinkVehicle:
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
+        "NAMED_VALUE_FLOAT": _on_named_value_float,
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
         "SET_POSITION_TARGET_LOCAL_NED": _on_set_position_target_local_ned,

@@ -76,6 +76,7 @@ class ArduPilotPeer:
         self.motor_pwm = (1000, 1000, 1000, 1000)   # motor 1..4 (mapped to channels by SERVOn_FUNCTION)
         self.intervals_us: dict[int, float] = {}
         self.requested_intervals: list[int] = []
+        self.named_values: dict[str, int] = {}
         self.param_sets: list[tuple[str, float, bool]] = []    # name, value, armed at the time
         self.speed_commands: list[tuple[float, int]] = []       # m/s, MAV_RESULT
         self._last_sent: dict[int, float] = {}
@@ -210,6 +211,9 @@ class ArduPilotPeer:
                 self._ack(cmd, res, src)
             else:
                 self._ack(cmd, m2.MAV_RESULT_UNSUPPORTED, src)
+        elif t == "NAMED_VALUE_FLOAT":
+            key = m.name if isinstance(m.name, str) else m.name.decode()
+            self.named_values[key] = self.named_values.get(key, 0) + 1
         elif t == "PARAM_REQUEST_LIST":
             for n in PARAMS:
                 self._param_value(n)

@@ -97,9 +97,14 @@ def test_service_writes_cm_per_s_only_when_flying_and_restores(tmp_path):
         for a, c in zip(vals, vals[1:]):
             assert abs(c - a) >= 0.02 * abs(a), (n, vals)
     assert peer.params["WPNAV_SPEED"] == 1000.0, "restored at exit"
+    # ArduPilot forwards each NAMED_VALUE_FLOAT: all three every report period
+    nv = peer.named_values
+    assert set(nv) == {"P_non", "U_bound", "I_PV"} and min(nv.values()) >= 20, nv
     assert summary.exit_code == 0
     assert any(res == 0 for _, res in peer.speed_commands), peer.speed_commands
     r = JournalReader(tmp_path / "ap.sqlite")
+    budget = [e["text"] for e in r.events() if e["kind"] == "write_budget"]
+    assert budget and "WPNAV_SPEED=" in budget[-1] and summary.write_counts.get("WPNAV_SPEED", 0) >= 1
     ground = [s for s in r.steps() if s["t_s"] < 15.5]
     assert ground and all(s["action"] == "NONE" for s in ground)
     # the margin was failing there (it is computed and journalled, only not acted on)

@@ -147,6 +147,10 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
         feed.close()
     assert summary.steps > 100, summary.error
     assert summary.conflicts == 0, "one honest vehicle must never look like two sources"
+    # PX4 republishes only the last NAMED_VALUE_FLOAT it received: one name per period, in rotation
+    nv = mv.named_values
+    assert set(nv) == {"P_non", "U_bound", "I_PV"}, nv
+    assert max(nv.values()) - min(nv.values()) <= 1, nv
     # the journal holds each step, and every parameter write is within its bound
     r = JournalReader(tmp_path / "svc.sqlite")
     assert r.integrity_check() == "ok"

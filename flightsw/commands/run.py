@@ -64,6 +64,9 @@ def run(args) -> int:
     p50 = lat[len(lat) // 2] if lat else float("nan")
     print(f"flightsw run: {summary.steps} steps, {summary.transactions_ok}/{summary.transactions} retunes applied, "
           f"{summary.rollbacks} rollbacks, max U {summary.max_upper_bound:.3f}, latency p50 {p50:.2f} ms")
+    if summary.write_counts:
+        print("flightsw run: writes per parameter this flight: "
+              + ", ".join(f"{n} {k}" for n, k in sorted(summary.write_counts.items())))
     if summary.originals_left:
         kept = not s.service.restore_on_exit
         print(f"flightsw run: {summary.originals_left} saved original parameter(s) not restored"
