@@ -133,3 +133,34 @@ def test_kill9_mid_retune_leaves_an_explaining_journal(tmp_path, trial):
             proc.kill()
             proc.wait(10)
         mv.close()
+
+
+def test_sigterm_with_the_link_gone_exits_non_zero(tmp_path):
+    """The field case: with the link gone, SIGTERM exited 0 after "[critical] restored 0/1"."""
+    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.simulation import Simulation
+
+    sim = Simulation(None, cloud_scenario(tmp_path))
+    port = free_udp_port()
+    cfg = _config(tmp_path, port)
+    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=SPEED)
+    mv.start()
+    proc = subprocess.Popen([sys.executable, "-m", "flightsw", "run", "--config", cfg, "--vehicle",
+                             "section7-sphere"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        while mv.rx_by_type["PARAM_SET"] < 1 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert mv.rx_by_type["PARAM_SET"] >= 1, "no retune to leave unrestored"
+        time.sleep(1.0)
+        mv.close()                                  # the vehicle (and the link) is gone
+        time.sleep(4.0)                             # past connection.heartbeat_timeout_s
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        mv.close()
+    assert proc.returncode == 3, (proc.returncode, out[-1500:], err[-1500:])
+    assert "not restored" in err
