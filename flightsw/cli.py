@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "config": "config",       # print / check the service config
     "replay": "replay",       # the pipeline over flight logs
     "retime": "retime",       # re-time the vehicle's mission under the solar power budget
+    "endurance": "endurance", # day/night margins and the perpetual-flight OUQ certificate (issue 17)
 }
 
 

@@ -345,3 +345,9 @@ RESPONSES: dict[str, Response] = {
          "t_end_s": 10.0, "dt_s": 0.005},
         None, None, "max_t (|F v| + avionics) / (eta G A_PV), PID step response", check=_trajectory_check),
 }
+
+# --- infinite endurance (issue 17): min SoC over days and nights vs the reserve ---------------------
+# Imported last: the module needs Response above; it imports pvlib only when first evaluated.
+from flightsw.endurance.response import ENDURANCE_SOC_DEFICIT  # noqa: E402
+
+RESPONSES[ENDURANCE_SOC_DEFICIT.name] = ENDURANCE_SOC_DEFICIT

@@ -1,0 +1,161 @@
+"""The infinite-endurance certificate in the OUQ framework of Eq. (21)-(23) (issue 17).
+
+U = sup P[min SoC < reserve] and L = inf P[...] over the admissible product measures of the
+uncertain inputs (clearness with bounds and a mean; consumption factor, eta and battery energy with
+bounds and optionally a mean), computed by flightsw.ouq.bounds on the registered response
+``endurance_soc_deficit`` (threshold 0).  The response is monotone in every input (battery.py), so a
+bound meets the reduction solver's rigorous bracket whenever a single input carries a mean
+constraint (the closed form sup P[X < t] for one mean-constrained input; inputs with bounds only
+sit at their worst corner, which is exact for a monotone response): then the bracket's width is 0.
+With several mean-constrained inputs the result reports the rigorous bracket flightsw.ouq.bounds
+gives, which can be wider; ``tolerance`` says how wide.
+
+Inverse questions: the largest airspeed (station-keeping wind or cruise speed) with U <= epsilon,
+by flightsw.ouq.bounds.inverse_solve on the constant ``airspeed_m_s``; and the window of days of
+the year at a latitude with U <= epsilon, by a scan over the year.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from flightsw.endurance.model import EnduranceError, EnduranceSpec, range_problem
+from flightsw.endurance.response import GEOMETRY_CODES, _SPEC_NUMERIC
+from flightsw.ouq.bounds import OUQResult, inverse_solve, solve
+from flightsw.ouq.problems import Input, InverseSpec, OUQProblem, ProblemError
+
+UNCERTAIN_KEYS = ("clearness", "consumption_factor", "eta", "battery_wh")
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """An uncertain input: bounds and an optional mean (same units as the spec field)."""
+
+    lower: float
+    upper: float
+    mean: float | None = None
+
+
+def constants_of(spec: EnduranceSpec) -> dict[str, float]:
+    d = spec.date
+    c = {"year": float(d.year), "month": float(d.month), "day": float(d.day),
+         "pv_geometry_code": float(GEOMETRY_CODES.index(spec.pv_geometry))}
+    c.update({k: float(getattr(spec, k)) for k in _SPEC_NUMERIC})
+    return c
+
+
+def build_problem(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilon: float = 0.0,
+                  name: str = "") -> OUQProblem:
+    """The OUQProblem of the certificate; errors name ``uncertain.<input>``."""
+    from flightsw.ouq.responses import RESPONSES
+    spec.validated()
+    inputs = []
+    for k, u in uncertain.items():
+        if k not in UNCERTAIN_KEYS:
+            raise EnduranceError(f"uncertain.{k}: not an uncertain input (known: {', '.join(UNCERTAIN_KEYS)})")
+        for label, v in (("lower", u.lower), ("upper", u.upper)) + ((("mean", u.mean),) if u.mean is not None else ()):
+            why = range_problem(k, v)
+            if why:
+                raise EnduranceError(f"uncertain.{k}.{label}: {why}")
+        try:
+            inputs.append(Input(k, float(u.lower), float(u.upper), None if u.mean is None else float(u.mean)))
+        except ProblemError as exc:
+            raise EnduranceError(f"uncertain.{exc}") from None
+    if not inputs:
+        raise EnduranceError("uncertain: at least one uncertain input is needed")
+    c = constants_of(spec)
+    for k in list(c):
+        if k in uncertain:
+            del c[k]
+    for k in UNCERTAIN_KEYS:
+        if k not in uncertain:
+            c[k] = float(getattr(spec, k))
+    return OUQProblem(tuple(inputs), RESPONSES["endurance_soc_deficit"], c, threshold=0.0, epsilon=epsilon,
+                      name=name or "endurance")
+
+
+@dataclass(frozen=True)
+class Certificate:
+    result: OUQResult
+    epsilon: float
+
+    @property
+    def upper(self) -> float:
+        return self.result.upper_bound
+
+    @property
+    def holds(self) -> bool:
+        """Perpetual flight certified: the rigorous upper limit of U is within epsilon."""
+        return self.result.upper_bound_max <= self.epsilon
+
+    def to_dict(self) -> dict[str, Any]:
+        d = self.result.to_dict()
+        d.update({"epsilon": self.epsilon, "certified_perpetual": self.holds,
+                  "bracket_upper": [self.result.upper_bound, self.result.upper_bound_max],
+                  "bracket_lower": [self.result.lower_bound_min, self.result.lower_bound],
+                  "bracket_width": self.result.tolerance})
+        return d
+
+
+def certify(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilon: float = 0.0,
+            thorough: bool = True) -> Certificate:
+    """U, L, the extremal scenario and the rigorous bracket (flightsw.ouq.bounds.solve)."""
+    p = build_problem(spec, uncertain, epsilon=epsilon)
+    return Certificate(solve(p, thorough=thorough), epsilon)
+
+
+def largest_airspeed(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilon: float = 0.0,
+                     bracket: tuple[float, float] = (0.0, 15.0), tol: float = 0.01):
+    """Largest airspeed [m/s] (station-keeping wind, or cruise speed) with U <= epsilon.
+
+    Bisection on U in the airspeed (the consumption grows with it; the airspeed also cools the cells,
+    a smaller effect, so U is assumed nondecreasing in it); ``certified`` in the answer means the
+    rigorous bracket at that speed is within epsilon.
+    """
+    p = build_problem(spec.replace(night_airspeed_m_s=-1.0), uncertain, epsilon=epsilon)
+    return inverse_solve(p, epsilon=epsilon, spec=InverseSpec("airspeed_m_s", "max", bracket, tol))
+
+
+def date_window(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilon: float = 0.0,
+                step_days: int = 7) -> dict[str, Any]:
+    """Days of the year (spec.date's year) with U <= epsilon at spec's latitude: earliest and latest
+    day of the window around the local summer solstice, refined to the day at both ends."""
+    year = spec.date.year
+
+    def ok(doy: int) -> bool:
+        d = _dt.date(year, 1, 1) + _dt.timedelta(days=doy - 1)
+        c = certify(spec.replace(date=d), uncertain, epsilon=epsilon, thorough=False)
+        return c.holds
+
+    solstice = 172 if spec.lat_deg >= 0 else 355
+    n_days = 366 if _dt.date(year, 12, 31).timetuple().tm_yday == 366 else 365
+    if not ok(solstice):
+        return {"solstice_ok": False, "earliest": None, "latest": None, "all_year": False, "days": 0}
+
+    def walk(direction: int) -> int | None:
+        last_ok, k = solstice, solstice
+        for _ in range(n_days // step_days + 1):
+            k2 = k + direction * step_days
+            if abs(k2 - solstice) >= n_days // 2:
+                return None
+            if not ok((k2 - 1) % n_days + 1):
+                lo, hi = k, k2
+                while abs(hi - lo) > 1:
+                    mid = (lo + hi) // 2
+                    if ok((mid - 1) % n_days + 1):
+                        lo = mid
+                    else:
+                        hi = mid
+                return lo
+            last_ok, k = k2, k2
+        return last_ok
+
+    late, early = walk(+1), walk(-1)
+    if late is None or early is None:
+        return {"solstice_ok": True, "earliest": None, "latest": None, "all_year": True, "days": n_days}
+
+    def as_date(k: int) -> str:
+        return (_dt.date(year, 1, 1) + _dt.timedelta(days=(k - 1) % n_days)).isoformat()
+    return {"solstice_ok": True, "earliest": as_date(early), "latest": as_date(late), "all_year": False,
+            "days": late - early + 1}
