@@ -6,7 +6,8 @@ SQLite Journal the service uses, with a journal flush every simulated second
 as the service does.  Python's allocations (tracemalloc) are compared between
 the end of the warm-up (20 % of the run) and the end: a per-sample leak of
 even 100 bytes shows (CI: 40 simulated seconds, 4,000 samples, 200 kB
-allowance; ``FLIGHTSW_FAULT_FULL=1``: one simulated hour, 360,000 samples).
+allowance; ``FLIGHTSW_FAULT_FULL=1``: one simulated hour, 360,000 samples; ``FLIGHTSW_SOAK_S`` sets
+another length).
 The service's in-memory summary is bounded separately (its deques).
 """
 from __future__ import annotations
@@ -22,7 +23,7 @@ from flightsw.vehicle import load_vehicle
 
 CAMPAIGN = ('tracebacks',)  # checked invariants: tests/fault/conftest.py
 
-DURATION_S = 3600.0 if os.environ.get("FLIGHTSW_FAULT_FULL") else 40.0
+DURATION_S = float(os.environ.get("FLIGHTSW_SOAK_S", 3600.0 if os.environ.get("FLIGHTSW_FAULT_FULL") else 40.0))
 RATE_HZ = 100.0
 #: the plant and the tracer are not under test
 NOT_OURS = (tracemalloc.Filter(False, "*/sim_hil/*"), tracemalloc.Filter(False, tracemalloc.__file__))
