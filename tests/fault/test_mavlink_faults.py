@@ -175,3 +175,37 @@ def _external_ipv4() -> str | None:
         except OSError:
             return None
     return None if ip.startswith("127.") else ip
+
+
+def test_start_on_a_vehicle_already_flying_takes_no_early_action(tmp_path):
+    """Issue 14's start-up case: the service connected to a vehicle flying fine (P_non ~0.8) jumped from
+    local time to the vehicle's uptime, 'confirmed' a failing margin with two samples 0.1 s apart and
+    wrote MPC_XY_VEL_MAX 12 -> 1.  Here the vehicle has flown 25 s when the service starts; the clouds
+    edge reaches the vehicle at about t = 55 s (P_non 1.1 at 56.6 s), so nothing may be executed before
+    t = 50 s."""
+    import threading
+    from flightsw.service import Service
+    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.simulation import Simulation
+
+    sim = Simulation(None, cloud_scenario(tmp_path))
+    port = free_udp_port()
+    settings = load_settings().with_overrides(
+        connection={"url": f"udpin://127.0.0.1:{port}", "system_wait_s": 15.0, "pv_battery_id": 1,
+                    "pv_current_sign": -1.0},
+        service={"mode": "active", "restore_on_exit": True, "min_write_interval_s": 0.3, "status_line": False},
+        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
+    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=SPEED)
+    flying = threading.Event()
+    mv.step_hook = lambda v: flying.set() if v.t_s >= 25.0 else None
+    mv.start()
+    try:
+        assert flying.wait(30.0)
+        svc = Service(settings, sim.vehicle, out=io.StringIO(), install_signal_handlers=False)
+        summary = asyncio.run(asyncio.wait_for(svc.run(duration_s=40.0, until_t_s=50.0), 90))
+    finally:
+        mv.close()
+    log = list(summary.steps_log)
+    assert summary.steps > 50 and log[0][0] >= 24.0, (summary.steps, log[:2])
+    assert not any(ex for *_, ex in log), [row for row in log if row[4]][:3]
+    assert summary.transactions == 0
