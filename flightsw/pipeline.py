@@ -121,6 +121,7 @@ class Pipeline:
         self._last: Step | None = None
         self.steps = 0
         self.notes: list[str] = []          # time-base changes and other pipeline events, in order
+        self._no_pv_noted = False
         self.counts = {"clock_held": 0, "clock_new_base": 0, "implausible": 0, "stale": 0}
 
     @property
@@ -195,7 +196,13 @@ class Pipeline:
                 self.steps += 1
                 return held
         margin = self._margin_for(estimate, sample)
-        decision = self.policy.decide(margin, estimate, sample, self._params)
+        if self.vehicle.has_pv:
+            decision = self.policy.decide(margin, estimate, sample, self._params)
+        else:  # no PV: speed or gains cannot make it self-powered; said once in the notes
+            if not self._no_pv_noted:
+                self._no_pv_noted = True
+                self.notes.append(f"t = {estimate.t_s:.3f} s: {margin.note}; no retune")
+            decision = Decision(estimate.t_s, Action.NONE, "no PV on this vehicle: nothing to retune for lack of sun")
         if self.config.assume_writes_applied and decision.writes:
             self.note_params({w.name: w.value for w in decision.writes})
         self.steps += 1

@@ -129,8 +129,42 @@ class Battery:
 
 
 @dataclass(frozen=True)
+class Uncertainty:
+    """How far the real vehicle may differ from this file: relative half-widths [-].
+
+    Each value is the half-width of the interval the real parameter lies in, as a
+    fraction of the file's value (0.1 = +-10 %), e.g. what a real build differs
+    from its datasheets by.  Used by the power estimator's priors on its
+    motor-model scale and additive load (Eq. 12-16), and by ``bench/estimation.py
+    --mismatch-seeds`` to draw plants that are not the estimator's own model.
+    The defaults are the widths real builds show when a value is assumed:
+    motor constants K_t, K_e +-10 %, winding resistance R_a +-50 %, ESC
+    efficiency +-8 %, propeller coefficients (b_p, c, k of Eq. 5, 8-9) +-15 %,
+    avionics power +-50 %, PV efficiency eta +-10 %.
+    """
+
+    kt_nm_a: float = 0.10
+    ke_v_s_rad: float = 0.10
+    resistance_ohm: float = 0.50
+    esc_efficiency: float = 0.08
+    prop_damping_nm_s_rad: float = 0.15
+    prop_drag_nm_s2_rad2: float = 0.15
+    thrust_constant_n_s2_rad2: float = 0.15
+    avionics_power_w: float = 0.50
+    pv_efficiency: float = 0.10
+
+
+#: The PV array of a vehicle without one (``pv.area_m2 = 0`` or no ``[pv]`` table): P_g = 0.
+NO_PV = PVArray(area_m2=0.0, efficiency=1.0, strings_parallel=0, cells_series=0)
+
+
+@dataclass(frozen=True)
 class Vehicle:
-    """A complete vehicle.  mass_kg includes added (virtual) mass (Section III)."""
+    """A complete vehicle.  mass_kg includes added (virtual) mass (Section III).
+
+    A vehicle without PV (``pv.area_m2 = 0``, or no ``[pv]`` table) is valid:
+    :attr:`has_pv` is False, P_g = 0 and the array's I_SC is 0.
+    """
 
     name: str
     description: str
@@ -146,15 +180,23 @@ class Vehicle:
     air_density_kg_m3: float = PAPER_AIR_DENSITY_KG_M3
     irradiance_w_m2: float = 1000.0
     assumed: tuple[str, ...] = field(default=())
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
+
+    @property
+    def has_pv(self) -> bool:
+        """True when the vehicle carries a PV array (``pv.area_m2 > 0``)."""
+        return self.pv.area_m2 > 0.0
 
     @property
     def solar_power_w(self) -> float:
-        """P_g = eta * G * A_PV at the vehicle's nominal irradiance [W] (Section VI)."""
+        """P_g = eta * G * A_PV at the vehicle's nominal irradiance [W] (Section VI); 0 without PV."""
         return self.pv.efficiency * self.irradiance_w_m2 * self.pv.area_m2
 
     @property
     def pv_isc_array_a(self) -> float:
-        """Array short-circuit current at STC [A]."""
+        """Array short-circuit current at STC [A]; 0 for a vehicle without PV."""
+        if not self.has_pv:
+            return 0.0
         return self.pv.cell_isc_a * self.pv.strings_parallel
 
     @property
@@ -167,7 +209,7 @@ class Vehicle:
 
 _POSITIVE = {
     "mass_kg", "length_m", "width_m", "height_m", "frontal_area_m2", "drag_coefficient",
-    "area_m2", "cell_isc_a", "cell_voc_v", "cell_vmp_v", "cell_imp_a", "cell_area_m2",
+    "cell_isc_a", "cell_voc_v", "cell_vmp_v", "cell_imp_a", "cell_area_m2",
     "kt_nm_a", "ke_v_s_rad", "resistance_ohm", "rotor_inertia_kg_m2",
     "thrust_constant_n_s2_rad2", "max_speed_rad_s", "arm_length_m", "capacity_ah",
     "internal_resistance_ohm", "air_density_kg_m3", "ideality", "cells_series",
@@ -175,8 +217,10 @@ _POSITIVE = {
 }
 _NONNEGATIVE = {
     "inductance_h", "prop_damping_nm_s_rad", "prop_drag_nm_s2_rad2", "avionics_power_w",
-    "irradiance_w_m2", "buoyancy_fraction", "volume_m3",
+    "irradiance_w_m2", "buoyancy_fraction", "volume_m3", "area_m2",
 }
+#: [uncertainty] values: relative half-widths, each in [0, _UNCERTAINTY_MAX] (10 = +-1000 %).
+_UNCERTAINTY_MAX = 10.0
 _FRACTION = {"efficiency", "mppt_efficiency", "esc_efficiency"}
 #: Largest magnitude of any number in a vehicle file (SI units; the shipped files stay below 1e4).
 MAX_MAGNITUDE = 1e6
@@ -258,13 +302,22 @@ def vehicle_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Veh
     if not isinstance(data, Mapping):
         raise VehicleError(f"{source}: expected a table, got {type(data).__name__}")
     data = dict(data)
-    sections = {"hull": Hull, "pv": PVArray, "motor": Motor, "rotors": Rotors, "battery": Battery}
+    sections = {"hull": Hull, "pv": PVArray, "motor": Motor, "rotors": Rotors, "battery": Battery,
+                "uncertainty": Uncertainty}
+    optional = {"pv", "uncertainty"}  # no [pv]: a vehicle without PV; no [uncertainty]: the defaults
     top = {k: v for k, v in data.items() if k not in sections}
     try:
-        parts = {name: _build(cls, data.get(name, {}), name) for name, cls in sections.items()}
         for name in sections:
-            if name not in data:
+            if name not in data and name not in optional:
                 raise VehicleError(f"{name}: missing required table")
+        parts = {name: _build(cls, data[name], name) for name, cls in sections.items() if name in data}
+        if "pv" not in parts or parts["pv"].area_m2 == 0.0:
+            parts["pv"] = NO_PV
+        for key in (f.name for f in fields(Uncertainty)):
+            val = getattr(parts.get("uncertainty", Uncertainty()), key)
+            if not 0.0 <= val <= _UNCERTAINTY_MAX:
+                raise VehicleError(f"uncertainty.{key}: must be in [0, {_UNCERTAINTY_MAX:g}] "
+                                   f"(a relative half-width), got {val!r}")
         vehicle_fields = {f.name for f in fields(Vehicle)} - set(sections)
         unknown = set(top) - vehicle_fields
         if unknown:
@@ -281,7 +334,7 @@ def _top_level_fields() -> list:
     """Vehicle's own (non-section) fields, for validating the TOML's top level."""
     out = []
     for f in fields(Vehicle):
-        if f.name in ("hull", "pv", "motor", "rotors", "battery"):
+        if f.name in ("hull", "pv", "motor", "rotors", "battery", "uncertainty"):
             continue
         out.append((f.name, f.type) if f.default is MISSING else (f.name, f.type, field(default=f.default)))
     return out
@@ -301,6 +354,21 @@ def _check_physics(v: Vehicle, source: str) -> None:
         raise bad("hull.shape", f"must be cuboid, ellipsoid or sphere, got {v.hull.shape!r}")
     if v.buoyancy_fraction > 1.5:
         raise bad("buoyancy_fraction", f"{v.buoyancy_fraction} > 1.5 is not a plausible hull")
+    if v.has_pv:
+        _check_pv(v, bad)
+    if v.rotors.tilt_deg and len(v.rotors.tilt_deg) != v.rotors.count:
+        raise bad("rotors.tilt_deg", f"needs {v.rotors.count} entries, one per rotor")
+    if v.battery.cell_voltage_empty_v >= v.battery.cell_voltage_full_v:
+        raise bad("battery.cell_voltage_empty_v", "must be below battery.cell_voltage_full_v")
+    # The rotors must be able to hold the weight the hull does not carry.
+    net_weight_n = max(0.0, (1.0 - v.buoyancy_fraction) * v.mass_kg * GRAVITY_M_S2)
+    max_thrust_n = v.rotors.count * v.motor.thrust_constant_n_s2_rad2 * v.motor.max_speed_rad_s**2
+    if net_weight_n > max_thrust_n:
+        raise bad("buoyancy_fraction", f"rotors give {max_thrust_n:.1f} N but {net_weight_n:.1f} N of weight is not buoyed")
+
+
+def _check_pv(v: Vehicle, bad) -> None:
+    """The PV array's datasheet point and wiring are physical (only for a vehicle with PV)."""
     if v.pv.cell_vmp_v >= v.pv.cell_voc_v:
         raise bad("pv.cell_vmp_v", "must be below pv.cell_voc_v")
     if v.pv.cell_imp_a >= v.pv.cell_isc_a:
@@ -320,18 +388,11 @@ def _check_physics(v: Vehicle, source: str) -> None:
         fit_single_diode(v.pv.cell_isc_a, v.pv.cell_voc_v, v.pv.cell_vmp_v, v.pv.cell_imp_a, ideality=v.pv.ideality)
     except ValueError as exc:
         raise bad("pv.ideality", f"the pv.cell_* datasheet point cannot be fitted: {exc}") from None
-    if v.rotors.tilt_deg and len(v.rotors.tilt_deg) != v.rotors.count:
-        raise bad("rotors.tilt_deg", f"needs {v.rotors.count} entries, one per rotor")
-    if v.battery.cell_voltage_empty_v >= v.battery.cell_voltage_full_v:
-        raise bad("battery.cell_voltage_empty_v", "must be below battery.cell_voltage_full_v")
-    # The rotors must be able to hold the weight the hull does not carry.
-    net_weight_n = max(0.0, (1.0 - v.buoyancy_fraction) * v.mass_kg * GRAVITY_M_S2)
-    max_thrust_n = v.rotors.count * v.motor.thrust_constant_n_s2_rad2 * v.motor.max_speed_rad_s**2
-    if net_weight_n > max_thrust_n:
-        raise bad("buoyancy_fraction", f"rotors give {max_thrust_n:.1f} N but {net_weight_n:.1f} N of weight is not buoyed")
 
 
 SHIPPED = ("brunel-quadrotor", "brunel-octorotor", "brunel-trirotor", "section7-sphere")
+#: Shipped vehicles without PV (ordinary multirotors, e.g. for replaying their logs).
+NON_SOLAR = ("generic-multirotor",)
 
 
 def shipped_vehicle_path(name: str) -> Path:
@@ -342,11 +403,11 @@ def shipped_vehicle_path(name: str) -> Path:
 def load_vehicle(name_or_path: str | Path) -> Vehicle:
     """Load a shipped vehicle by name or a TOML vehicle file by path."""
     p = Path(name_or_path)
-    if not p.suffix and str(name_or_path) in SHIPPED:
+    if not p.suffix and str(name_or_path) in SHIPPED + NON_SOLAR:
         p = shipped_vehicle_path(str(name_or_path))
     if not p.exists():
         raise VehicleError(
-            f"{name_or_path}: no such vehicle file (shipped vehicles: {', '.join(SHIPPED)})"
+            f"{name_or_path}: no such vehicle file (shipped vehicles: {', '.join(SHIPPED + NON_SOLAR)})"
         )
     from flightsw.userfiles import UserFileError, load_document
     try:

@@ -40,6 +40,11 @@ from flightsw.ouq.responses import RESPONSES, drag_power_w
 from flightsw.records import Estimate, Margin
 from flightsw.vehicle import Vehicle
 
+#: The margin of a vehicle without PV (``pv.area_m2 = 0``): P_g = 0, so P_non = P_c / P_g > 1 whenever
+#: anything is consumed and U = L = 1 exactly; it says "not self-powered", not "retune".
+NO_PV_NOTE = ("no solar power: the vehicle has no PV (P_g = 0), so P[P_non > 1] = 1 by definition; "
+              "the margin is not a retune signal (P_c is the battery drain)")
+
 # resolution of the certified speed on the fast path (each U there costs a few microseconds)
 FAST_SPEED_TOL_M_S = 1e-3
 
@@ -254,6 +259,9 @@ class MarginMonitor:
         """
         t_s = getattr(estimate, "t_s", float("nan"))
         eps = self.params.epsilon
+        if not self.vehicle.has_pv:
+            return Margin(t_s=t_s, upper_bound=1.0, lower_bound=1.0, epsilon=eps, pnon_sup=math.inf, ok=False,
+                          certified_speed_m_s=None, certified=True, note=NO_PV_NOTE)
         try:
             fast = self._evaluate_fast(estimate, speed_m_s, accel_m_s2)
             if fast is not None:
