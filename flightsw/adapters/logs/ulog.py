@@ -3,7 +3,15 @@
 ``t_s`` is the PX4 boot time (each topic's ``timestamp`` in microseconds).
 
 Topics read (PX4 uORB names):
-  battery_status (instance 0) -> voltage_v, current_a, remaining.  Trigger.
+  battery_status (every instance) -> voltage_v, current_a, remaining.  Trigger: the main instance.
+    Several batteries: an instance whose current is mostly negative (charging) is a
+    PV / MPPT source -> pv_current_a = -current_a (sum of such instances); the others feed
+    the bus.  battery_voltage_v is the main bus instance's (largest mean V*I, then lowest
+    instance), battery_current_a = sum_i V_i I_i / V_main (the power-equivalent current at the
+    main voltage: V * I is the whole battery power even at different pack voltages), each
+    other instance's last reading held for at most 2 s.  The report lists every instance and
+    which were used.  current_a = NaN or -1 (PX4: no current sensor) is "no current": said
+    once in the notes, and battery_current_a is then left out (never a 1 A charge).
   vehicle_local_position -> x, y, z, vx, vy, vz.
   vehicle_attitude -> q[0..3] -> roll, pitch, yaw.
   actuator_motors (control[i] in [0, 1]) or actuator_outputs (output[i], PWM).
@@ -93,20 +101,19 @@ class UlogReader(LogReader):
         streams = []
         for d in ulog.data_list:
             name, inst = d.name, d.multi_id
-            if name == "battery_status" and inst != 0:
-                continue
             if name in ("actuator_outputs", "esc_status") and inst != 0:
                 continue
             ts = np.asarray(d.data.get("timestamp", []), dtype=np.int64)
             if ts.size == 0:
                 continue
-            streams.append((name, d.data, ts))
+            streams.append((name, d.data, ts, inst))
             rep.message_counts[name] = rep.message_counts.get(name, 0) + int(ts.size)
         rep.messages_read = sum(rep.message_counts.values())
         if not streams:
             rep.stop_reason = "no topic of interest in the log"
             return
-        has_motors = any(n == "actuator_motors" for n, _, _ in streams)
+        has_motors = any(n == "actuator_motors" for n, _, _, _ in streams)
+        main_bat, pv_insts = _battery_roles(streams, rep)
         all_ts = np.concatenate([s[2] for s in streams])
         which = np.concatenate([np.full(s[2].size, i, dtype=np.int32) for i, s in enumerate(streams)])
         rows = np.concatenate([np.arange(s[2].size, dtype=np.int64) for s in streams])
@@ -115,14 +122,17 @@ class UlogReader(LogReader):
         upd = merger.update
         motors = self.motor_count
         ci = 0
+        no_current: set[int] = set()
+        bat_last: dict[int, tuple[float, float, float]] = {}  # instance -> (t_s, V, I) last reading
         # sorted by timestamp, a corrupt one lands at either end of the log: the clock places it
         clock = LogClock(rep, unit_s=1e-6, back_tol_s=0.0, fwd_tol_s=5.0, gap_limit_s=3600.0, origin="raw")
         # pre-pull columns once: attribute lookups per row would dominate
         cols = []
-        for name, data, _ in streams:
+        for name, data, _, inst in streams:
             c = {}
             if name == "battery_status":
                 c = {k: data.get(k) for k in ("voltage_v", "current_a", "remaining")}
+                c["inst"] = inst
             elif name == "vehicle_local_position":
                 c = {k: data.get(k) for k in ("x", "y", "z", "vx", "vy", "vz")}
             elif name == "vehicle_attitude":
@@ -164,12 +174,36 @@ class UlogReader(LogReader):
             name, c = cols[which[k]]
             r = rows[k]
             if name == "battery_status":
+                inst = c["inst"]
                 v = c["voltage_v"]
-                if v is not None and float(v[r]) > 0:
-                    upd(t, "battery_voltage_v", float(v[r]), name)
+                vv = float(v[r]) if v is not None else math.nan
                 i = c["current_a"]
-                if i is not None and float(i[r]) != -1.0:
-                    upd(t, "battery_current_a", float(i[r]), name)
+                ii = float(i[r]) if i is not None else math.nan
+                if not math.isfinite(ii) or ii == -1.0:  # PX4: no current sensor
+                    ii = math.nan
+                    if inst not in no_current:
+                        no_current.add(inst)
+                        rep.notes.append(f"battery_status instance {inst} reports no current (NaN or -1 A: "
+                                         "no current sensor); its current is not used")
+                if inst in pv_insts:
+                    bat_last[inst] = (t, vv, ii)
+                    pv = [-bat_last[k][2] for k in pv_insts if k in bat_last and bat_last[k][0] > t - 2.0
+                          and math.isfinite(bat_last[k][2])]
+                    if pv:
+                        upd(t, "pv_current_a", float(sum(pv)), name)
+                    continue
+                bat_last[inst] = (t, vv, ii)
+                if inst != main_bat:
+                    continue
+                if vv > 0:
+                    upd(t, "battery_voltage_v", vv, name)
+                    if math.isfinite(ii):
+                        power = vv * ii
+                        for k, x in bat_last.items():
+                            if k != main_bat and k not in pv_insts and x[0] > t - 2.0 and x[1] > 0 \
+                                    and math.isfinite(x[2]):
+                                power += x[1] * x[2]
+                        upd(t, "battery_current_a", power / vv, name)
                 rem = c["remaining"]
                 if rem is not None and 0.0 <= float(rem[r]) <= 1.0:
                     upd(t, "battery_remaining_frac", float(rem[r]), name)
@@ -227,6 +261,42 @@ class UlogReader(LogReader):
         if corrupt:
             rep.notes.append("pyulog detected file corruption: the damaged messages were skipped")
         rep.stopped_at = f"timestamp {int(all_ts.max())} us"
+
+
+def _battery_roles(streams: list, rep) -> tuple[int | None, set[int]]:
+    """(main bus instance, PV/MPPT instances) of the log's battery_status topics; notes what was chosen.
+
+    An instance whose finite currents are mostly negative (median < -0.05 A: charging)
+    is taken as a PV / MPPT source; of the others the main one has the largest mean
+    V * I (then the lowest instance number).  Every instance is listed in the notes.
+    """
+    bats = [(inst, data) for name, data, _, inst in streams if name == "battery_status"]
+    if not bats:
+        return None, set()
+    pv: set[int] = set()
+    power: dict[int, float] = {}
+    desc = []
+    for inst, data in bats:
+        v = np.asarray(data.get("voltage_v", []), dtype=float)
+        i = np.asarray(data.get("current_a", []), dtype=float)
+        n = min(v.size, i.size)
+        ok = np.isfinite(i[:n]) & (i[:n] != -1.0) & np.isfinite(v[:n])
+        med = float(np.median(i[:n][ok])) if ok.any() else math.nan
+        if ok.any() and med < -0.05:
+            pv.add(inst)
+        power[inst] = float(np.mean(v[:n][ok] * i[:n][ok])) if ok.any() else 0.0
+        vr = (float(np.nanmin(v)), float(np.nanmax(v))) if v.size and np.isfinite(v).any() else (math.nan, math.nan)
+        desc.append(f"{inst}: {v.size} rows, {vr[0]:.2f}-{vr[1]:.2f} V, "
+                    + (f"mean {power[inst]:.1f} W" if ok.any() else "no current"))
+    feeds = [k for k, _ in bats if k not in pv]
+    main = max(feeds, key=lambda k: (power[k], -k)) if feeds else None
+    used = (f"instance {main} is the main bus battery (its voltage is battery_voltage_v), "
+            f"battery_current_a = sum of V*I over bus instances {sorted(feeds)} / V_main") if main is not None else \
+        "no bus battery"
+    if pv:
+        used += f"; instance(s) {sorted(pv)} charge (negative current): read as PV / MPPT current"
+    rep.notes.append(f"battery_status instances: {'; '.join(desc)}. {used}")
+    return main, pv
 
 
 #: ULog message types (the spec's single letters)
