@@ -56,8 +56,36 @@ BENCH_MISSION = ((250.0, 12.0, 2.5), (0.0, 18.0, 3.0), (300.0, 10.0, 2.0), (0.0,
 NEES_BAND = tuple(chi2.ppf([0.025, 0.975], 2))
 
 
-def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: int | None):
-    """Yield (vehicle, scenario, seed) then (measured Sample, truth Sample) pairs from sim_hil."""
+def mismatched_vehicle(vehicle, seed: int):
+    """A plant vehicle drawn within ``vehicle.uncertainty``: each parameter x U(1 - tol, 1 + tol).
+
+    Motor constants, winding resistance, ESC efficiency (at most 1), propeller
+    coefficients, avionics power and PV efficiency: what a real build differs
+    from its vehicle file by.  Deterministic in ``seed``.
+    """
+    from flightsw.vehicle import with_overrides
+
+    u = vehicle.uncertainty
+    rng = np.random.default_rng(seed)
+    m = vehicle.motor
+    draws = {}
+    for key in ("kt_nm_a", "ke_v_s_rad", "resistance_ohm", "esc_efficiency", "prop_damping_nm_s_rad",
+                "prop_drag_nm_s2_rad2", "thrust_constant_n_s2_rad2"):
+        draws[f"motor.{key}"] = getattr(m, key) * (1.0 + getattr(u, key) * rng.uniform(-1.0, 1.0))
+    draws["motor.esc_efficiency"] = min(draws["motor.esc_efficiency"], 0.995)
+    draws["avionics_power_w"] = vehicle.avionics_power_w * (1.0 + u.avionics_power_w * rng.uniform(-1.0, 1.0))
+    if vehicle.has_pv:
+        draws["pv.efficiency"] = vehicle.pv.efficiency * (1.0 + u.pv_efficiency * rng.uniform(-1.0, 1.0))
+    return with_overrides(vehicle, **draws), {k: float(v) for k, v in draws.items()}
+
+
+def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: int | None,
+                plant=None):
+    """Yield (vehicle, scenario, seed) then (measured Sample, truth Sample) pairs from sim_hil.
+
+    ``plant``: the Vehicle the simulator flies, when it is not the one the
+    estimator is told about (the scenario's own vehicle, yielded first).
+    """
     from sim_hil.autopilot import MissionItem
     from sim_hil.samples import state_to_sample  # S's converter: what the pipeline sees
     from sim_hil.scenario import load_scenario
@@ -65,7 +93,7 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
 
     sc = load_scenario(name)
     vehicle = load_vehicle(sc.vehicle)
-    sim = Simulation(vehicle, sc, seed=seed, model=sc.model)
+    sim = Simulation(vehicle if plant is None else plant, sc, seed=seed, model=sc.model)
     mission_at = math.inf
     if not sc.reference.auto:  # fly it: arm, take off, then BENCH_MISSION
         sim.arm()
@@ -87,13 +115,25 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
 
 
 def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int | None = None,
-          warmup_s: float = 10.0, keep_samples: list | None = None, drop: tuple[str, ...] = ()) -> dict:
+          warmup_s: float = 10.0, keep_samples: list | None = None, drop: tuple[str, ...] = (),
+          plant=None, mismatch_seed: int | None = None) -> dict:
     """Figures of one scenario run (``seed`` None = the scenario's own seed).
 
     ``drop``: Sample fields withheld from the estimator (e.g. ``esc_current_a``:
     an autopilot without ESC current telemetry, motor model only).
+    ``plant``: a Vehicle (or a vehicle file) the simulator flies instead of the
+    scenario's; ``mismatch_seed``: draw the plant within the scenario vehicle's
+    ``[uncertainty]`` (:func:`mismatched_vehicle`).  The estimator is always
+    given the scenario's vehicle file: the plant is not its model.
     """
-    gen = _sim_stream(name, duration_s, sample_dt_s, seed)
+    drawn = None
+    if plant is not None and not hasattr(plant, "motor"):
+        plant = load_vehicle(plant)
+    if mismatch_seed is not None:
+        from sim_hil.scenario import load_scenario
+
+        plant, drawn = mismatched_vehicle(load_vehicle(load_scenario(name).vehicle), mismatch_seed)
+    gen = _sim_stream(name, duration_s, sample_dt_s, seed, plant=plant)
     vehicle, sc, used_seed = next(gen)
     isc = vehicle.pv_isc_array_a
     est = PowerEstimator(vehicle, EstimatorParams(prior_ipv_a=0.0))
@@ -143,6 +183,11 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
         "stats": {k: v for k, v in est.stats.items() if v},
         "withheld": list(drop),
     }
+    if plant is not None:
+        out["plant"] = plant.name
+    if drawn is not None:
+        out["mismatch_seed"] = mismatch_seed
+        out["plant_draw"] = drawn
     return out
 
 

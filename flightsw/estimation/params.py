@@ -15,6 +15,8 @@ class EstimatorParams:
         q_load_a2_s: bus load current I_L [A^2/s]; sized for gusts / manoeuvres.
         q_bias_a2_s: battery current sensor bias b [A^2/s] (slow drift).
         q_scale_1_s: motor-model scale s [1/s] (slow drift, temperature).
+        q_offset_a2_s: additive load offset a of the motor model [A^2/s]
+            (avionics and other loads the model does not see).
 
     Prior (the state at start and after :meth:`reset`):
         prior_ipv_a: I_PV prior mean [A]; None = vehicle PV model
@@ -25,7 +27,17 @@ class EstimatorParams:
             motor-model load (avionics only until one arrives).
         prior_load_std_a: load current prior one-sigma [A].
         prior_bias_std_a: battery current sensor bias prior one-sigma [A].
-        prior_scale_std: motor-model scale prior one-sigma [-] (mean 1).
+        prior_scale_std: motor-model scale prior one-sigma floor [-] (mean 1);
+            the prior is the wider of this and the vehicle's ``[uncertainty]``
+            propagated through the motor model.
+        tolerance_prior_weight: weight [0, 1] of the vehicle's ``[uncertainty]``
+            propagated through the motor model (``model_scale_tolerance``) in the
+            scale prior and the model's white error: 0 = ``prior_scale_std`` and
+            ``motor_model_rel_std`` only (the default for now), 1 = the full
+            tolerance (honest where I_PV is unobservable, less accurate where the
+            model is exact).
+        prior_offset_std_w: additive load offset prior one-sigma floor [W]
+            (mean 0), combined with the vehicle's avionics-power tolerance.
 
     Measurement noise (one-sigma):
         battery_current_std_a [A], battery_voltage_std_v [V],
@@ -34,7 +46,9 @@ class EstimatorParams:
         default: 1 us of PWM on a reversible 1000-2000 us ESC, 0.002 / sqrt(12)),
         avionics_power_std_w [W] (the avionics load the motors do not see),
         motor_model_rel_std [-] (white per-sample error of the Eq. 12-15
-        load model, relative), irradiance_rel_std [-] (irradiance
+        load model, relative), model_match_gain [-] (weight of each new
+        squared model-row innovation in the running mean that floors the
+        model row's variance while the load is measured; 0.05 ~ 20 samples), irradiance_rel_std [-] (irradiance
         pseudo-measurement).
 
     Rotor-speed filter (:class:`flightsw.estimation.motor_load.RotorSpeedFilter`,
@@ -88,12 +102,15 @@ class EstimatorParams:
     q_load_a2_s: float = 2.0
     q_bias_a2_s: float = 1.0e-6
     q_scale_1_s: float = 1.0e-6
+    q_offset_a2_s: float = 1.0e-4
     prior_ipv_a: float | None = None
     prior_ipv_std_frac_isc: float = 0.5
     prior_load_a: float | None = None
     prior_load_std_a: float = 10.0
     prior_bias_std_a: float = 0.05
     prior_scale_std: float = 0.05
+    prior_offset_std_w: float = 1.0
+    tolerance_prior_weight: float = 0.0
     battery_current_std_a: float = 0.1
     battery_voltage_std_v: float = 0.05
     pv_current_std_a: float = 0.05
@@ -102,6 +119,7 @@ class EstimatorParams:
     duty_std: float = 0.0005
     avionics_power_std_w: float = 0.5
     motor_model_rel_std: float = 0.02
+    model_match_gain: float = 0.05
     irradiance_rel_std: float = 0.15
     rotor_accel_psd_rad2_s3: float = 1.0
     duty_path_frac: float = 0.2
@@ -138,7 +156,7 @@ class EstimatorParams:
             if f.name in ("prior_ipv_a", "prior_load_a"):
                 if v < 0:
                     raise ValueError(f"EstimatorParams.{f.name}: must be >= 0, got {v!r}")
-            elif f.name.startswith("q_"):
+            elif f.name.startswith("q_") or f.name == "tolerance_prior_weight":
                 if v < 0:
                     raise ValueError(f"EstimatorParams.{f.name}: must be >= 0, got {v!r}")
             elif v <= 0:
@@ -161,5 +179,5 @@ _UPPER = {
     "stale_timeout_s": 3600.0, "pv_stale_timeout_s": 3600.0, "stuck_window_s": 86400.0, "max_dt_s": 3600.0,
     "gate_chi2": 1e6, "gate_reset_count": 1e6, "stuck_min_samples": 1e6, "bounds_k_sigma": 100.0,
     "pv_power_margin": 100.0, "prior_ipv_std_frac_isc": 100.0, "prior_scale_std": 10.0, "duty_std": 1.0,
-    "motor_model_rel_std": 10.0, "irradiance_rel_std": 10.0, "duty_path_frac": 10.0, "pnon_max": 1e9,
+    "motor_model_rel_std": 10.0, "model_match_gain": 1.0, "tolerance_prior_weight": 1.0, "irradiance_rel_std": 10.0, "duty_path_frac": 10.0, "pnon_max": 1e9,
 }

@@ -5,7 +5,20 @@ State (linear Kalman filter; the measurement update is filterpy's ``KalmanFilter
     x = [ I_PV   PV current into the bus                         [A]
           I_L    bus load current (motors + avionics)            [A]
           b      battery-current sensor bias                     [A]
-          s      motor-model scale error (Eq. 12-15 is s-times off) [-] ]
+          s      motor-model scale error (Eq. 12-15 is s-times off) [-]
+          a      additive load offset the model does not see (avionics
+                 power error, other loads) [A] ]
+
+Measured beats modelled (issue 12): the motor-model row is I_L = I_av + a + s I_m;
+s and a are estimated while I_L is measured (ESC currents, or the battery current
+with I_PV known: PV sensor, or a vehicle without PV), otherwise held as consider
+states with priors from the vehicle's ``[uncertainty]`` (``model_scale_tolerance``,
+weighted by ``tolerance_prior_weight``).  While the load is measured, the model
+row's variance is floored by the running mean of its squared innovation
+(covariance matching), so a model that is off lets the measurements pin P_c.
+A measured row outside the gate is a glitch only if no other evidence vouches for
+it (see ``_gate``).  A vehicle without PV has I_PV = 0 with zero variance, P_g = 0,
+and ignores PV readings (counted as ``pv_ignored_no_pv``).
 
 Process model: every state is a random walk, x_k = x_{k-1} + w,
 ``Q = diag(q) dt`` with the sample's own dt, plus the input-driven load
@@ -101,13 +114,16 @@ from flightsw.estimation.params import EstimatorParams
 from flightsw.records import Estimate, Sample
 from flightsw.vehicle import Vehicle
 
-STATE_NAMES = ("ipv_a", "load_a", "ibat_bias_a", "motor_scale")
-IPV, LOAD, BIAS, SCALE = 0, 1, 2, 3
+STATE_NAMES = ("ipv_a", "load_a", "ibat_bias_a", "motor_scale", "load_offset_a")
+IPV, LOAD, BIAS, SCALE, OFFSET = 0, 1, 2, 3, 4
+NX = 5
 # Measurement rows (H) and their nonzero columns, built once.
-_H_BAT, _NZ_BAT = (-1.0, 1.0, 1.0, 0.0), (IPV, LOAD, BIAS)
-_H_LOAD, _NZ_LOAD = (0.0, 1.0, 0.0, 0.0), (LOAD,)
-_H_IPV, _NZ_IPV = (1.0, 0.0, 0.0, 0.0), (IPV,)
-_NZ_MOTOR = (LOAD, SCALE)
+_H_BAT, _NZ_BAT = (-1.0, 1.0, 1.0, 0.0, 0.0), (IPV, LOAD, BIAS)
+_H_ESC, _NZ_ESC = (0.0, 1.0, 0.0, 0.0, -1.0), (LOAD, OFFSET)
+_H_IPV, _NZ_IPV = (1.0, 0.0, 0.0, 0.0, 0.0), (IPV,)
+_NZ_MOTOR = (LOAD, SCALE, OFFSET)
+#: row bits of measured channels (battery 1, ESC 4, PV 8, irradiance 16); the motor model is 2
+_MEASURED_BITS = 29
 _STATUS_WORD = {BAD: "bad", STUCK: "stuck"}
 
 class PowerEstimator:
@@ -131,6 +147,7 @@ class PowerEstimator:
         self._rotor = RotorSpeedFilter(self._motor, omega_std=p.rotor_speed_std_rad_s,
                                        accel_psd=p.rotor_accel_psd_rad2_s3, path_frac=p.duty_path_frac,
                                        gate_chi2=p.gate_chi2, reset_count=int(p.gate_reset_count))
+        self._has_pv = vehicle.has_pv
         self._isc = vehicle.pv_isc_array_a
         self._ip_floor = max(1.0e-6 * self._isc, 1.0e-9)  # P_non denominator floor [A]
         bat = vehicle.battery
@@ -146,14 +163,30 @@ class PowerEstimator:
         self._load_max = self._n * self._v_hi / m.resistance_ohm + vehicle.avionics_power_w / max(
             self._v_nom - self._v_span, 1.0)
         self._w_lim = 2.0 * m.max_speed_rad_s
-        self._q = np.array([p.q_ipv_a2_s, p.q_load_a2_s, p.q_bias_a2_s, p.q_scale_1_s])
-        self._q_held = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, 0.0])
-        self._q_scale_only = np.array([p.q_ipv_a2_s, p.q_load_a2_s, 0.0, p.q_scale_1_s])
-        self._var_cap = np.array([self._ipv_max**2, self._load_max**2, 1.0e4, 1.0])
+        # Model tolerances (vehicle [uncertainty]) -> priors of the model scale s and offset a.
+        self.model_scale_std, self.model_spread_rel = model_scale_tolerance(vehicle, self._motor)
+        # Full tolerance without PV (I_PV = 0 is known, so s and a are observable
+        # from the battery current and a wide prior costs nothing); with PV, weighted.
+        w_tol = p.tolerance_prior_weight if self._has_pv else 1.0
+        self._scale_std0 = max(p.prior_scale_std, w_tol * self.model_scale_std)
+        u = vehicle.uncertainty
+        self._offset_std0_w = math.hypot(p.prior_offset_std_w, u.avionics_power_w * vehicle.avionics_power_w / _SQRT3)
+        self._scale_lo = max(0.05, 1.0 - 4.0 * self._scale_std0)
+        self._scale_hi = 1.0 + 4.0 * self._scale_std0
+        # white model-form error: the configured floor and the spread of the
+        # tolerance-driven error over operating points (not a constant scale)
+        self._model_rel = math.hypot(p.motor_model_rel_std, w_tol * self.model_spread_rel)
+        q_ipv = p.q_ipv_a2_s if self._has_pv else 0.0
+        # process noise by observability: (bias b, scale s, offset a) estimated or held
+        self._q_sets = {(eb, es, ea): [q_ipv, p.q_load_a2_s, p.q_bias_a2_s if eb else 0.0,
+                                       p.q_scale_1_s if es else 0.0, p.q_offset_a2_s if ea else 0.0]
+                        for eb in (False, True) for es in (False, True) for ea in (False, True)}
+        # states held as consider states, by (bias, scale, offset) observability
+        self._held = {(eb, es, ea): tuple(i for i, on in ((BIAS, eb), (SCALE, es), (OFFSET, ea)) if not on)
+                      for eb in (False, True) for es in (False, True) for ea in (False, True)}
+        self._var_cap = np.array([self._ipv_max**2, self._load_max**2, 1.0e4,
+                                  (self._scale_hi - self._scale_lo) ** 2, self._load_max**2])
         self._var_cap_l = self._var_cap.tolist()
-        self._q_l = self._q.tolist()
-        self._q_held_l = self._q_held.tolist()
-        self._q_scale_only_l = self._q_scale_only.tolist()
         self._r_bat = p.battery_current_std_a**2
         self._r_v = p.battery_voltage_std_v**2
         self._v_var_max = (0.5 * self._v_span) ** 2 + self._r_v  # voltage unknown: half the span
@@ -181,10 +214,10 @@ class PowerEstimator:
         self._c_omega = self._ch["rotor_speed_rad_s"]
         self._c_bat = self._ch["battery_current_a"]
         self._c_g = self._ch["irradiance_w_m2"]
-        self._kf = KalmanFilter(dim_x=4, dim_z=1)
+        self._kf = KalmanFilter(dim_x=NX, dim_z=1)
         self._kf.inv = spd_inverse  # S = H P H' + R is SPD (R > 0): Cholesky, not LU
-        self._x_buf = np.zeros(4)
-        self._P_buf = np.zeros((4, 4))
+        self._x_buf = np.zeros(NX)
+        self._P_buf = np.zeros((NX, NX))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -202,12 +235,15 @@ class PowerEstimator:
         self._i_m_prev: float | None = None
         self._omega_prev_t = -math.inf
         self._rotor.reset()
+        self._last_acc: dict[str, tuple] = {}  # channel -> (t, z, I_m) of its last accepted row
+        self._model_y2 = 0.0  # mean squared model-row innovation while the load is measured [A^2]
         self._last: Estimate | None = None
         self._nis_src: tuple | None = None
         self._nis = 0.0
         self.last_nis_dof = 0
         self._counts = {"samples": 0, "duplicate": 0, "out_of_order": 0, "bad_time": 0,
-                        "numeric_reset": 0, "gap": 0}
+                        "numeric_reset": 0, "gap": 0, "model_disagrees": 0, "measured_agree": 0,
+                        "pv_ignored_no_pv": 0}
         # convergence bookkeeping (EstimatorParams.converge_*)
         self._ipv_updates = 0
         self._informed_time_s = 0.0
@@ -217,14 +253,15 @@ class PowerEstimator:
     def _init_state(self, v_bus: float) -> None:
         p = self.params
         ipv0 = p.prior_ipv_a if p.prior_ipv_a is not None else self.vehicle.solar_power_w / v_bus
-        ipv0 = min(max(ipv0, 0.0), self._ipv_max)
+        ipv0 = min(max(ipv0, 0.0), self._ipv_max) if self._has_pv else 0.0  # no PV: I_PV = 0 exactly
         load0 = p.prior_load_a if p.prior_load_a is not None else self.vehicle.avionics_power_w / v_bus
-        self._x = [ipv0, load0, 0.0, 1.0]
+        self._x = [ipv0, load0, 0.0, 1.0, 0.0]
         # Without a user prior the load mean is a placeholder (avionics only):
         # the first motor-model value re-centres it (see update).
         self._load_from_model = p.prior_load_a is None
         self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
-                           p.prior_bias_std_a**2, p.prior_scale_std**2]).ravel().tolist()
+                           p.prior_bias_std_a**2, self._scale_std0**2,
+                           (self._offset_std0_w / v_bus) ** 2]).ravel().tolist()
 
     @property
     def last_nis(self) -> float:
@@ -317,24 +354,30 @@ class PowerEstimator:
         # --- predict (random walk, exact for any dt): P' = P + Q dt on the diagonal.
         c_pv = self._c_pv
         c_esc = self._c_esc
-        pv_fresh = c_pv.seen and not c_pv.stuck and not t - c_pv.last_good_t > c_pv.stale_timeout_s
+        c_bat = self._c_bat
+        pv_fresh = (self._has_pv and c_pv.seen and not c_pv.stuck
+                    and not t - c_pv.last_good_t > c_pv.stale_timeout_s)
         esc_fresh = c_esc.seen and not t - c_esc.last_good_t > c_esc.stale_timeout_s
-        # Bias / scale are estimated only while observable (module docstring);
-        # otherwise they are Schmidt "consider" states: held, variance kept.
+        bat_fresh = c_bat.seen and not t - c_bat.last_good_t > c_bat.stale_timeout_s
+        # I_L has a measured reference (module docstring, "Observability"): the
+        # ESC currents, or the battery current with I_PV known (PV sensor, or no PV).
+        load_measured = bat_fresh and (pv_fresh or not self._has_pv)
         est_bias = pv_fresh
-        est_scale = pv_fresh or esc_fresh
+        est_scale = load_measured or esc_fresh
+        est_offset = load_measured
         if dt > 0.0:
             if dt > p.max_dt_s:
                 self._counts["gap"] += 1
                 reasons.append(f"time gap {dt:.1f} s")
-            q0, q1, q2, q3 = self._q_l if est_bias else (self._q_scale_only_l if est_scale else self._q_held_l)
-            Pl[0] += q0 * dt
-            Pl[5] += q1 * dt
-            Pl[10] += q2 * dt
-            Pl[15] += q3 * dt
+            q = self._q_sets[(est_bias, est_scale, est_offset)]
+            Pl[0] += q[0] * dt
+            Pl[6] += q[1] * dt
+            Pl[12] += q[2] * dt
+            Pl[18] += q[3] * dt
+            Pl[24] += q[4] * dt
             cap = self._var_cap_l
-            if Pl[0] > cap[0] or Pl[5] > cap[1] or Pl[10] > cap[2] or Pl[15] > cap[3]:
-                Pl = _cap_variance(np.array(Pl).reshape(4, 4), self._var_cap).ravel().tolist()
+            if Pl[0] > cap[0] or Pl[6] > cap[1] or Pl[12] > cap[2] or Pl[18] > cap[3] or Pl[24] > cap[4]:
+                Pl = _cap_variance(np.array(Pl).reshape(NX, NX), self._var_cap).ravel().tolist()
 
         # --- measurement rows: (name, z, h, r, nonzero indices of h, channel whose
         # gate this row counts, bit of the row in the row-set key)
@@ -342,9 +385,9 @@ class PowerEstimator:
         i_av = self._avionics_w / v
         var_av = (p.avionics_power_std_w / v) ** 2 + (i_av / v) ** 2 * self._v_var
 
-        ib = self._scalar(self._c_bat, sample, p.max_current_a, t, reasons)
+        ib = self._scalar(c_bat, sample, p.max_current_a, t, reasons)
         if ib is not None:
-            rows.append(("battery_current_a", ib, _H_BAT, self._r_bat, _NZ_BAT, self._c_bat, 1))
+            rows.append(("battery_current_a", ib, _H_BAT, self._r_bat, _NZ_BAT, c_bat, 1))
 
         duty = self._tuple(self._c_duty, sample, -1.0 - 1e-6, 1.0 + 1e-6, t, reasons)
         omega = self._tuple(self._c_omega, sample, -self._w_lim, self._w_lim, t, reasons)
@@ -357,6 +400,7 @@ class PowerEstimator:
         v_ok = st == OK or c_v.seen and not t - c_v.last_good_t > c_v.stale_timeout_s
         mres = None
         rf = self._rotor
+        rel = self._model_rel
         if duty is not None and v_ok and self._rotor_on:
             # Preferred route: rotor speeds filtered through the motor dynamics
             # (Eq. 8 + 12) driven by the commanded armature voltage, then Eq. (12)
@@ -365,7 +409,7 @@ class PowerEstimator:
             dm2 = dmax * dmax if dmax > -dmin else dmin * dmin
             if rf.step(t, va, omega, p.stale_timeout_s, self._duty_var * v * v + self._v_var * dm2):
                 mres = self._motor.electrical_current_a(va, rf.w, rf.p, v, self._v_var,  # type: ignore[arg-type]
-                                                        p.duty_std, p.motor_model_rel_std)
+                                                        p.duty_std, rel)
         elif rf.w is not None:
             rf.reset()
         if omega is not None:
@@ -382,12 +426,12 @@ class PowerEstimator:
                 # differenced acceleration), with the duty when there is one.
                 mres = self._motor.current_a(duty if v_ok else None, omega, v, self._v_var,
                                              duty_std=p.duty_std, omega_std=p.rotor_speed_std_rad_s,
-                                             rel_std=p.motor_model_rel_std, omega_rate=rate,
+                                             rel_std=rel, omega_rate=rate,
                                              omega_rate_std=rate_std)
         elif mres is None and duty is not None and v_ok:
             # Fallback: duty without rotor speed (steady route).
             mres = self._motor.current_a(duty, None, v, self._v_var, duty_std=p.duty_std,
-                                         omega_std=p.rotor_speed_std_rad_s, rel_std=p.motor_model_rel_std)
+                                         omega_std=p.rotor_speed_std_rad_s, rel_std=rel)
         if mres is not None:
             i_m, var_m = mres
             s_ = xl[SCALE]
@@ -398,87 +442,63 @@ class PowerEstimator:
                 # First load information since the prior: start the load there
                 # (prior variance kept) instead of gating a flying vehicle's
                 # load against the hover-avionics placeholder for several samples.
-                xl[LOAD] = i_av + s_ * i_m
+                xl[LOAD] = i_av + xl[OFFSET] + s_ * i_m
                 self._load_from_model = False
             elif self._i_m_prev is not None and dt > 0.0:
                 du = i_m - self._i_m_prev
                 xl[LOAD] += s_ * du
-                Pl[5] += (p.motor_model_rel_std * du) ** 2 + var_m
+                # x_L += s du is linear in the scale state: F = I + du e_L e_s',
+                # P' = F P F' (the scale's uncertainty moves the load with it).
+                # While s is a held (consider) state only its variance is added
+                # (du^2 P_ss): a cross-covariance would let the update move I_L
+                # "through s" and then put s back.
+                if du != 0.0 and est_scale:
+                    for j in range(NX):
+                        Pl[5 + j] += du * Pl[15 + j]
+                    for i in range(NX):
+                        Pl[5 * i + 1] += du * Pl[5 * i + 3]
+                elif du != 0.0:
+                    Pl[6] += du * du * Pl[18]
+                Pl[6] += (rel * du) ** 2 + var_m
             self._i_m_prev = i_m
-            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m), s_ * s_ * var_m + var_av, _NZ_MOTOR,
+            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m, -1.0), s_ * s_ * var_m + var_av, _NZ_MOTOR,
                          self._c_duty, 2))
         else:
             self._i_m_prev = None
 
         esc = self._tuple(c_esc, sample, -p.max_current_a, p.max_current_a, t, reasons)
         if esc is not None:
-            rows.append(("esc_current_a", sum(esc) + i_av, _H_LOAD, self._r_esc + var_av, _NZ_LOAD, c_esc, 4))
+            rows.append(("esc_current_a", sum(esc) + i_av, _H_ESC, self._r_esc + var_av, _NZ_ESC, c_esc, 4))
 
         ipv_m = self._scalar(c_pv, sample, p.max_current_a, t, reasons)
         if ipv_m is not None:
-            rows.append(("pv_current_a", ipv_m, _H_IPV, self._r_pv, _NZ_IPV, c_pv, 8))
+            if self._has_pv:
+                rows.append(("pv_current_a", ipv_m, _H_IPV, self._r_pv, _NZ_IPV, c_pv, 8))
+            else:
+                self._counts["pv_ignored_no_pv"] += 1
+                ipv_m = None
 
         if mres is None and self._n > 0 and self._counts["samples"] > 1 and not (
-                esc is not None or (ipv_m is not None and ib is not None)):
+                esc is not None or (ib is not None and (ipv_m is not None or not self._has_pv))):
             # degraded only when nothing else measures the load: ESC current, or the
-            # PV sensor with the battery current (bus balance), carry it without the model
+            # battery current with I_PV known (PV sensor, or no PV), carry it without the model
             reasons.append("no motor load input")
 
         c_g = self._c_g
-        if getattr(sample, "irradiance_w_m2", None) is not None or c_g.seen:
+        if self._has_pv and (getattr(sample, "irradiance_w_m2", None) is not None or c_g.seen):
             g = self._scalar(c_g, sample, 5000.0, t, reasons)
             if g is not None and g >= 0.0:
                 i_g = self._eta_area * g / v
                 rows.append(("irradiance_w_m2", i_g, _H_IPV,
                              (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2, _NZ_IPV, c_g, 16))
 
-        # --- gate each scalar innovation (plain floats: numpy is slower at 4x4),
+        # --- gate each scalar innovation (plain floats: numpy is slower at 5x5),
         # then one filterpy update with the accepted rows.
         self._nis_src, self._nis, self.last_nis_dof = None, 0.0, 0
         updated = False
         mask = 0
         if rows:
-            acc = []
-            ys = []
-            mask = 0
-            gate = p.gate_chi2
-            for row in rows:
-                name, zk, h, rk, nzi, c, bit = row
-                # H P H' and z - H x in closed form for the row's few nonzeros
-                # (hot path: a generic double loop costs more than the maths).
-                if nzi is _NZ_BAT:
-                    yk = zk + xl[0] - xl[1] - xl[2]
-                    hph = Pl[0] + Pl[5] + Pl[10] + 2.0 * (Pl[6] - Pl[1] - Pl[2])
-                elif nzi is _NZ_MOTOR:
-                    h3 = h[3]
-                    yk = zk - xl[1] - h3 * xl[3]
-                    hph = Pl[5] + h3 * (2.0 * Pl[7] + h3 * Pl[15])
-                else:
-                    i = nzi[0]
-                    yk = zk - xl[i]
-                    hph = Pl[5 * i]
-                if yk * yk <= gate * (hph + rk):
-                    c.reject_run = 0
-                    acc.append(row)
-                    ys.append(yk)
-                    mask |= bit
-                    continue
-                c.reject_run += 1
-                if c.reject_run >= p.gate_reset_count and hph > 0.0:
-                    # Persistent "outlier" = a real step: open the covariance along
-                    # this measurement's direction so that S matches y^2, accept it.
-                    alpha = max(0.0, (yk * yk - rk) / hph - 1.0)
-                    P = np.array(Pl).reshape(4, 4)
-                    ph = P @ np.asarray(h)
-                    Pl = (P + (alpha / hph) * np.outer(ph, ph)).ravel().tolist()
-                    c.reject_run = 0
-                    acc.append(row)
-                    ys.append(yk)
-                    mask |= bit
-                    reasons.append(f"step accepted on {name}")
-                else:
-                    c.n_rejected += 1
-                    reasons.append(f"outlier rejected: {name}")
+            acc, ys, mask, Pl = self._gate(rows, xl, Pl, reasons)
             if acc:
                 nacc = len(acc)
                 # H, and the inputs-used list, from a template cached per row set
@@ -516,21 +536,18 @@ class PowerEstimator:
                     xo = kf.x.tolist()
                     Pn = kf.P.ravel().tolist()
                 except np.linalg.LinAlgError:  # singular S (cannot happen with R > 0): skip, below
-                    xo, Pn = [math.nan] * 4, list(Pl)
+                    xo, Pn = [math.nan] * NX, list(Pl)
                 xn = list(xo)
-                if not (est_bias and est_scale):
-                    # Schmidt consider update: the optimal update with the
-                    # consider states' mean and variance block put back
-                    # (cross-covariances keep the optimal update's values).
-                    if not est_bias:
-                        xn[BIAS] = xl[BIAS]
-                        Pn[10] = Pl[10]
-                    if not est_scale:
-                        xn[SCALE] = xl[SCALE]
-                        Pn[15] = Pl[15]
-                        if not est_bias:
-                            Pn[11] = Pl[11]
-                            Pn[14] = Pl[14]
+                held = self._held[(est_bias, est_scale, est_offset)]
+                if held:
+                    # Schmidt "consider" states (unobservable now): the optimal update
+                    # with their mean and their variance block put back (the
+                    # cross-covariances keep the optimal update's values; adding the
+                    # PSD difference of the block back keeps P PSD).
+                    for i in held:
+                        xn[i] = xl[i]
+                        for j in held:
+                            Pn[NX * i + j] = Pl[NX * i + j]
                 if math.isfinite(sum(xn) + sum(Pn)):
                     # NIS from the optimal update (before the consider reset),
                     # computed only when asked for (see last_nis).
@@ -556,11 +573,14 @@ class PowerEstimator:
         lm = self._load_max
         c1 = -lm if c1 < -lm else (lm if c1 > lm else c1)
         c3 = xl[SCALE]
-        c3 = 0.5 if c3 < 0.5 else (1.5 if c3 > 1.5 else c3)
-        xl[IPV], xl[LOAD], xl[SCALE] = c0, c1, c3
+        lo, hi = self._scale_lo, self._scale_hi
+        c3 = lo if c3 < lo else (hi if c3 > hi else c3)
+        c4 = xl[OFFSET]
+        c4 = -lm if c4 < -lm else (lm if c4 > lm else c4)
+        xl[IPV], xl[LOAD], xl[SCALE], xl[OFFSET] = c0, c1, c3, c4
         self._x, self._P = xl, Pl
         self._load_from_model = False  # only the first sample's model value re-centres
-        prior_only = not (self._c_bat.seen or c_pv.seen or c_g.seen)
+        prior_only = not (c_bat.seen or (self._has_pv and (c_pv.seen or c_g.seen)))
         if prior_only:
             reasons.append("no I_PV information yet (prior only)")
         if updated and mask & 25:  # battery current (1), PV current (8), irradiance (16) rows accepted
@@ -569,18 +589,186 @@ class PowerEstimator:
         self._last = est
         return est
 
+    # ----------------------------------------------------------------- gating
+    def _row_innovation(self, row: tuple, xl: list[float], Pl: list[float]) -> tuple[float, float]:
+        """(y, H P H') of one measurement row, closed form for its few nonzeros (hot path)."""
+        zk, h, nzi = row[1], row[2], row[4]
+        if nzi is _NZ_BAT:  # h = (-1, 1, 1) on (I_PV, I_L, b)
+            return (zk + xl[0] - xl[1] - xl[2],
+                    Pl[0] + Pl[6] + Pl[12] + 2.0 * (Pl[7] - Pl[1] - Pl[2]))
+        if nzi is _NZ_MOTOR:  # h = (1, -I_m, -1) on (I_L, s, a)
+            h3 = h[3]
+            return (zk - xl[1] - h3 * xl[3] + xl[4],
+                    Pl[6] + h3 * h3 * Pl[18] + Pl[24] + 2.0 * (h3 * Pl[8] - Pl[9] - h3 * Pl[19]))
+        if nzi is _NZ_ESC:  # h = (1, -1) on (I_L, a)
+            return zk - xl[1] + xl[4], Pl[6] + Pl[24] - 2.0 * Pl[9]
+        i = nzi[0]
+        return zk - xl[i], Pl[6 * i]
+
+    def _open_along(self, row: tuple, Pl: list[float], y: float, hph: float) -> list[float]:
+        """P + (alpha / H P H') (P h)(P h)' with alpha such that the row's S matches y^2 (rank one, PSD)."""
+        alpha = max(0.0, (y * y - row[3]) / hph - 1.0)
+        P = np.array(Pl).reshape(NX, NX)
+        ph = P @ np.asarray(row[2])
+        return (P + (alpha / hph) * np.outer(ph, ph)).ravel().tolist()
+
+    def _measured_consistent(self, row: tuple, rows: list[tuple], xl: list[float], Pl: list[float],
+                             i_m: float | None) -> str:
+        """Why a gated-out measured row is a model bias and not a sensor glitch ("" = no reason).
+
+        Two tests, each against the measurement's own kind of evidence rather
+        than the (model-driven) state: (1) it agrees with another measured
+        channel (battery current vs the ESC currents: z_b - z_esc = a - I_PV + b),
+        or (2) it is continuous with the same channel's last accepted value, up
+        to the modelled load change s dI_m and the random-walk growth: a sensor
+        glitch jumps, a biased model drifts away from a smooth measurement.
+        """
+        p = self.params
+        gate = p.gate_chi2
+        name = row[0]
+        if i_m is None and name in ("battery_current_a", "esc_current_a") and not any(
+                r[6] & 5 for r in rows if r is not row):
+            # no motor input and no other load channel: only the random walk
+            # disagrees (e.g. a 1 Hz log of a manoeuvring vehicle), not evidence
+            return f"{name} is the only load information (no motor input)"
+        if name not in self._last_acc and name in ("battery_current_a", "esc_current_a"):
+            return f"first reading of {name}: only the model's guess contradicts it"
+        if name in ("battery_current_a", "esc_current_a"):
+            other = "esc_current_a" if name == "battery_current_a" else "battery_current_a"
+            for r in rows:
+                if r[0] == other:
+                    zb, rb = (row[1], row[3]) if name == "battery_current_a" else (r[1], r[3])
+                    ze, re_ = (r[1], r[3]) if name == "battery_current_a" else (row[1], row[3])
+                    d = zb - ze - (xl[4] - xl[0] + xl[2])
+                    var = (Pl[0] + Pl[12] + Pl[24] + 2.0 * (Pl[14] - Pl[2] - Pl[4])) + rb + re_
+                    if d * d <= gate * var:
+                        return f"{name} agrees with {other} against the motor model"
+        last = self._last_acc.get(name) if row[5].reject_run == 0 else None  # the previous sample was accepted
+        if last is not None:
+            t_last, z_last, im_last, t_now = last[0], last[1], last[2], self._t
+            dt = t_now - t_last  # type: ignore[operator]
+            if 0.0 < dt <= p.stale_timeout_s:
+                dim = (i_m - im_last) if (i_m is not None and im_last is not None) else 0.0
+                sign = -1.0 if name == "pv_current_a" or name == "irradiance_w_m2" else 1.0
+                expect = 0.0 if sign < 0 else xl[3] * dim
+                d = row[1] - z_last - expect
+                var = 2.0 * row[3] + (p.q_load_a2_s + p.q_ipv_a2_s) * dt + (self._model_rel * dim) ** 2
+                if d * d <= gate * var:
+                    return f"{name} continuous with its last accepted value: the model drifted"
+        return ""
+
+    def _gate(self, rows: list[tuple], xl: list[float], Pl: list[float], reasons: list[str]
+              ) -> tuple[list[tuple], list[float], int, list[float]]:
+        """Chi-square gate of each row; returns (accepted rows in order, their innovations, bits, P).
+
+        Measured rows are gated first, the motor model last.  A measured row
+        outside the gate is rejected as a glitch only when it is neither
+        consistent with another measured channel nor continuous with its own
+        last accepted value (:meth:`_measured_consistent`); otherwise the model
+        (which the state followed) is what is wrong: the covariance is opened
+        along the row's direction so that S matches y^2 and the row is
+        accepted.  A motor-model row outside the gate is the model disagreeing
+        (counted as ``model_disagrees``, never as a sensor rejection); after
+        ``gate_reset_count`` in a row it is accepted with the covariance opened
+        the same way (its bias states then learn the new level).  Any channel
+        rejected ``gate_reset_count`` times in a row is accepted the same way
+        (a real step, not an outlier).
+        """
+        p = self.params
+        gate = p.gate_chi2
+        reset_n = p.gate_reset_count
+        n = len(rows)
+        ok = [False] * n
+        ys = [0.0] * n
+        i_m = None
+        order = []
+        for k, row in enumerate(rows):
+            if row[6] == 2:
+                i_m = -row[2][3]
+                motor_k = k
+            else:
+                order.append(k)
+        if i_m is not None:
+            order.append(motor_k)
+        mask = 0
+        got = 0  # bits of the measured rows accepted so far
+        for k in order:
+            row = rows[k]
+            name, c, bit = row[0], row[5], row[6]
+            yk, hph = self._row_innovation(row, xl, Pl)
+            if bit == 2:
+                # the load is measured this sample: ESC currents, or the battery
+                # current with I_PV measured or known to be 0 (no PV)
+                ref = bool(got & 4) or bool(got & 1) and (bool(got & 8) or not self._has_pv)
+                # Covariance matching of the model row: its variance is at least
+                # the mean squared innovation seen while the load was measured
+                # (a model off by more than its stated error is trusted less,
+                # so the measurements pin the load), learned only then.
+                y2 = yk * yk
+                if ref:
+                    a_ = p.model_match_gain
+                    self._model_y2 = (1.0 - a_) * self._model_y2 + a_ * min(y2, gate * (hph + row[3]) * 4.0)
+                r_eff = self._model_y2 - hph
+                if r_eff > row[3]:
+                    row = rows[k] = row[:3] + (r_eff,) + row[4:]
+            ys[k] = yk
+            if yk * yk <= gate * (hph + row[3]):
+                c.reject_run = 0
+                ok[k] = True
+                got |= bit
+                continue
+            if bit != 2:
+                why = self._measured_consistent(row, rows, xl, Pl, i_m)
+                if why and hph > 0.0:
+                    Pl = self._open_along(row, Pl, yk, hph)
+                    c.reject_run = 0
+                    ok[k] = True
+                    self._counts["measured_agree"] += 1
+                    got |= bit
+                    reasons.append(f"measured beats modelled: {why}")
+                    continue
+            c.reject_run += 1
+            if c.reject_run >= reset_n and hph > 0.0:
+                # Persistent "outlier" = a real step (or a model off for good): open the
+                # covariance along this row's direction so that S matches y^2, accept it.
+                Pl = self._open_along(row, Pl, yk, hph)
+                c.reject_run = 0
+                ok[k] = True
+                reasons.append(f"step accepted on {name}")
+            elif bit == 2:
+                self._counts["model_disagrees"] += 1
+                reasons.append("motor model disagrees with the measurements: not used")
+            else:
+                c.n_rejected += 1
+                reasons.append(f"outlier rejected: {name}")
+        acc = []
+        yacc = []
+        t = self._t
+        for k in range(n):
+            if ok[k]:
+                row = rows[k]
+                acc.append(row)
+                yacc.append(ys[k])
+                mask |= row[6]
+                if row[6] != 2:
+                    self._last_acc[row[0]] = (t, row[1], i_m)
+        return acc, yacc, mask, Pl
+
     def _convergence(self, prior_only: bool, var_ipv: float) -> str:
         """Why the estimate is not converged yet ("" = converged; EstimatorParams.converge_*)."""
         p = self.params
         if prior_only:
+            if not self._has_pv:
+                return "prior only: no battery current yet (no PV: I_PV = 0, P_c from the motor model only)"
             return "prior only: no battery current, PV current or irradiance yet"
         why = []
         sd_max = p.converge_ipv_std_frac_isc * self._isc
-        if not var_ipv < sd_max * sd_max:
+        if self._has_pv and not var_ipv < sd_max * sd_max:
             why.append(f"I_PV 1-sigma {math.sqrt(max(var_ipv, 0.0)):.3g} A >= {sd_max:.3g} A "
                        f"({p.converge_ipv_std_frac_isc:g} I_SC)")
         if self._ipv_updates < p.converge_min_updates:
-            why.append(f"{self._ipv_updates} of {int(p.converge_min_updates)} I_PV measurement updates")
+            what = "I_PV" if self._has_pv else "battery-current"
+            why.append(f"{self._ipv_updates} of {int(p.converge_min_updates)} {what} measurement updates")
         if self._informed_time_s < p.converge_min_time_s:
             why.append(f"{self._informed_time_s:.2f} s of {p.converge_min_time_s:g} s vehicle time")
         return "not converged: " + ", ".join(why) if why else ""
@@ -644,7 +832,7 @@ class PowerEstimator:
         ipv = xl[IPV]
         load = xl[LOAD]
         var_i = Pl[0]
-        var_l = Pl[5]
+        var_l = Pl[6]
         if var_i < 0.0:
             var_i = 0.0
         if var_l < 0.0:
@@ -692,15 +880,72 @@ class PowerEstimator:
             reason = "; ".join(dict.fromkeys(reasons)) if len(reasons) > 1 else reasons[0]
         else:
             reason = ""
-        Pt = tuple(Pl)  # slices of a tuple are tuples: the 4x4 rows without copies of lists
+        Pt = tuple(Pl)  # slices of a tuple are tuples: the 5x5 rows without copies of lists
         return Estimate(
             t, ipv, sd_i, pg, sd_pg, pc, sd_pc, pnon, sd_pn, v, ipv_b, pg_b, pc_b, used, bool(reason),
-            reason, (Pt[0:4], Pt[4:8], Pt[8:12], Pt[12:16]), STATE_NAMES, not not_converged,
+            reason, (Pt[0:5], Pt[5:10], Pt[10:15], Pt[15:20], Pt[20:25]), STATE_NAMES, not not_converged,
             not_converged,
         )
 
 
 _EYES = tuple(np.eye(k) for k in range(8))
+_SQRT3 = math.sqrt(3.0)
+
+
+def model_scale_tolerance(vehicle: Vehicle, model: MotorLoadModel) -> tuple[float, float]:
+    """(one-sigma of the motor-model scale s, spread of its error over operating points) [-].
+
+    The vehicle's ``[uncertainty]`` half-widths (uniform: one-sigma = width / sqrt 3)
+    propagated through the load model of Eq. (8)-(15): for each parameter, a
+    plant with that parameter at the edge of its tolerance is run at steady state
+    (Eq. 8 + 12 at equilibrium) at several duties; the estimator's model, fed the
+    plant's duty and rotor speed, is off by a relative error e_k(d).  The scale's
+    one-sigma is the root sum of the mean e_k over duties, the spread the RMS
+    departure of e_k(d) from its mean (a part no constant scale can absorb; it
+    is added to the model's white relative error).  Pure arithmetic.
+    """
+    from dataclasses import replace
+
+    m = vehicle.motor
+    u = vehicle.uncertainty
+    n = max(model.n, 1)
+    if model.n == 0:
+        return 0.0, 0.0
+    v_bus = vehicle.battery_nominal_v
+    duties = (0.3, 0.5, 0.7, 0.9)
+    lam0 = (model.kt * model.ke / model.r + model.b) / model.j if model.j > 0 else math.inf
+    slow_rotor = 0.1 * lam0 <= 2.0
+    var_s = 0.0
+    var_spread = 0.0
+    for key in ("kt_nm_a", "ke_v_s_rad", "resistance_ohm", "esc_efficiency", "prop_damping_nm_s_rad",
+                "prop_drag_nm_s2_rad2"):
+        tol = getattr(u, key)
+        if tol <= 0.0 or getattr(m, key) <= 0.0:
+            continue
+        val = getattr(m, key) * (1.0 + tol)
+        if key == "esc_efficiency":
+            val = min(val, 1.0)
+        plant = MotorLoadModel(replace(m, **{key: val}), n)
+        errs = []
+        for d in duties:
+            duty = (d,) * n
+            w = plant.steady_speed_rad_s(d * v_bus)
+            true = plant.current_a(duty, None, v_bus, 0.0, duty_std=0.0, omega_std=1.0, rel_std=0.0)
+            est = model.current_a(duty, (w,) * n, v_bus, 0.0, duty_std=0.0005, omega_std=5.0, rel_std=0.0,
+                                  omega_rate=(0.0,) * n, omega_rate_std=1.0)
+            # the filtered-speed route of the estimator (Eq. 12 at the measured speed)
+            est_e = model.electrical_current_a([d * v_bus] * n, [w] * n, [25.0] * n, v_bus, 0.0, 0.0005, 0.0)
+            if true is None or est is None or abs(true[0]) < 1e-9:
+                continue
+            # the route the estimator takes: the filtered-speed one while the rotor remembers
+            # its speed between samples (RotorSpeedFilter, at a 10 Hz telemetry period)
+            errs.append((est_e if slow_rotor else est)[0] / true[0] - 1.0)
+        if not errs:
+            continue
+        mean = sum(errs) / len(errs)
+        var_s += mean * mean / 3.0
+        var_spread += sum((e - mean) ** 2 for e in errs) / len(errs) / 3.0
+    return math.sqrt(var_s), math.sqrt(var_spread)
 
 
 def spd_inverse(S: np.ndarray) -> np.ndarray:

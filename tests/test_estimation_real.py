@@ -1,0 +1,147 @@
+"""The estimator on data it did not make (issue 12): real logs, a plant that is not its model,
+vehicles without PV, several batteries, no current sensor.
+
+Real logs are read from ../shared/data/ (never copied here); those tests skip when it is absent.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightsw.estimation import PowerEstimator
+from flightsw.pipeline import Pipeline
+from flightsw.records import Action, Sample
+from flightsw.vehicle import VehicleError, load_vehicle, vehicle_from_dict, with_overrides
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+QUAD = DATA / "px4-quadrotor-fmuv6c-8s-lowbatt.ulg"
+TWO = DATA / "px4-cubeorange-two-batteries.ulg"
+
+
+def _need(path: Path) -> None:
+    if not path.exists():
+        pytest.skip(f"{path} absent (real logs live in ../shared/data/)")
+
+
+def _replay(path: Path):
+    """(samples, report, estimator, measured Wh of V*I_b, estimated Wh of P_c) over a real log."""
+    from flightsw.adapters.logs import open_log
+
+    r = open_log(path)
+    samples = list(r)
+    volts = [s.battery_voltage_v for s in samples if s.battery_voltage_v]
+    cells = max(1, round(max(volts) / 4.2 + 0.49))
+    n = next((len(s.motor_duty) for s in samples if s.motor_duty), 4)
+    veh = with_overrides(load_vehicle("generic-multirotor"), **{"battery.cells_series": cells, "rotors.count": n})
+    est = PowerEstimator(veh)
+    e_meas = e_est = 0.0
+    t_prev = None
+    for s in samples:
+        e = est.update(s)
+        assert e.pg_w == 0.0 and e.ipv_a == 0.0  # no phantom PV power
+        if t_prev is not None and s.battery_current_a is not None and s.battery_voltage_v:
+            e_meas += s.battery_voltage_v * s.battery_current_a * (s.t_s - t_prev)
+            e_est += e.pc_w * (s.t_s - t_prev)
+        t_prev = s.t_s
+    return samples, r.report, est, e_meas / 3600.0, e_est / 3600.0
+
+
+def test_real_px4_quadrotor_battery_current_is_not_gated_out():
+    _need(QUAD)
+    samples, rep, est, wh_meas, wh_est = _replay(QUAD)
+    n_bat = sum(1 for s in samples if s.battery_current_a is not None)
+    assert n_bat > 400
+    assert est.stats["battery_current_a.rejected"] <= 0.01 * n_bat, est.stats
+    assert wh_meas == pytest.approx(12.31, abs=0.05)  # the data README's figure
+    assert abs(wh_est - wh_meas) <= 0.02 * wh_meas, (wh_est, wh_meas)
+
+
+def test_real_two_battery_ulog_uses_every_instance():
+    _need(TWO)
+    samples, rep, est, wh_meas, wh_est = _replay(TWO)
+    note = next(n for n in rep.notes if n.startswith("battery_status instances"))
+    assert "0:" in note and "1:" in note and "[0, 1]" in note
+    # both packs: 0.011 + 0.128 Wh (data README), not instance 0's 0.011 Wh alone
+    assert wh_meas == pytest.approx(0.139, abs=0.01)
+    assert abs(wh_est - wh_meas) <= 0.02 * wh_meas, (wh_est, wh_meas)
+
+
+def test_mismatched_plant_keeps_pc_pinned_and_nees_in_band():
+    """sim_hil flies a plant drawn within the vehicle's tolerances; the estimator gets the file."""
+    pytest.importorskip("sim_hil.simulation")
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import estimation as bench
+
+    r = bench.score("clear-sky", duration_s=60.0, mismatch_seed=1)
+    assert r["plant_draw"]["motor.resistance_ohm"] != load_vehicle("section7-sphere").motor.resistance_ohm
+    assert r["pc_rmse_pct"] <= 3.0, r
+    assert r["nees_in_band_frac"] >= 0.8, r
+    assert r["stats"].get("battery_current_a.rejected", 0) <= 0.01 * r["samples"], r["stats"]
+
+
+def _sphere_dict(**pv):
+    import tomllib
+
+    from flightsw.vehicle import shipped_vehicle_path
+
+    d = tomllib.loads(shipped_vehicle_path("section7-sphere").read_text())
+    if pv is not None:
+        d["pv"] = dict(d["pv"], **pv)
+    return d
+
+
+def test_vehicle_without_pv_is_valid():
+    v = vehicle_from_dict(_sphere_dict(area_m2=0.0))
+    assert not v.has_pv and v.solar_power_w == 0.0 and v.pv_isc_array_a == 0.0
+    d = _sphere_dict()
+    del d["pv"]
+    assert not vehicle_from_dict(d).has_pv
+    assert not load_vehicle("generic-multirotor").has_pv
+    with pytest.raises(VehicleError, match="pv.area_m2"):
+        vehicle_from_dict(_sphere_dict(area_m2=-1.0))
+    d = _sphere_dict()
+    d["uncertainty"] = {"resistance_ohm": -0.1}
+    with pytest.raises(VehicleError, match="uncertainty.resistance_ohm"):
+        vehicle_from_dict(d)
+
+
+def _flight(n: int, *, current: bool = True, pv: float | None = None):
+    rng = np.random.default_rng(3)
+    for k in range(n):
+        t = 0.1 * (k + 1)
+        i = 8.0 + 2.0 * math.sin(t / 4.0)
+        yield Sample(t_s=t, battery_voltage_v=15.2 + rng.normal(0, 0.02),
+                     battery_current_a=(i + rng.normal(0, 0.1)) if current else math.nan,
+                     pv_current_a=None if pv is None else pv + 0.01 * k, motor_duty=(0.5, 0.5, 0.5, 0.5), armed=True, landed=False)
+
+
+def test_non_solar_vehicle_no_phantom_pv_and_no_retune():
+    veh = load_vehicle("generic-multirotor")
+    pipe = Pipeline(veh)
+    steps = [pipe.step(s) for s in _flight(600, pv=3.0)]  # a stray PV reading is ignored
+    e = steps[-1].estimate
+    assert e.ipv_a == 0.0 and e.pg_w == 0.0 and e.ipv_std_a == 0.0
+    assert e.converged
+    assert abs(e.pc_w - 15.2 * (8.0 + 2.0 * math.sin(60.0 / 4.0))) < 0.05 * e.pc_w
+    assert all(st.decision.action is Action.NONE for st in steps)
+    assert steps[-1].margin.upper_bound == 1.0 and "no PV" in steps[-1].margin.note
+    assert sum("no retune" in n for n in pipe.notes) == 1  # said once
+    # the pipeline's plausibility screen already masks it; the bare estimator ignores it too
+    est = PowerEstimator(veh)
+    for s in _flight(50, pv=3.0):
+        assert est.update(s).pg_w == 0.0
+    assert est.stats["pv_ignored_no_pv"] == 50
+
+
+def test_no_current_sensor_is_prior_only_and_never_acted_on():
+    veh = load_vehicle("brunel-quadrotor")
+    pipe = Pipeline(veh)
+    steps = [pipe.step(s) for s in _flight(600, current=False)]
+    e = steps[-1].estimate
+    assert not e.converged and "prior only" in e.convergence_reason
+    assert all(st.decision.action is Action.NONE for st in steps)
