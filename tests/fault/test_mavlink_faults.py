@@ -30,6 +30,15 @@ UNTIL_S = 150.0
 SPEED = 10.0
 
 
+def _settings(tmp_path, port: int):
+    """The shipped config, active mode, on the simulator's loopback port (PV as BATTERY_STATUS id 1)."""
+    return load_settings().with_overrides(
+        connection={"url": f"udpin://127.0.0.1:{port}", "system_wait_s": 15.0, "pv_battery_id": 1,
+                    "pv_current_sign": -1.0},
+        service={"mode": "active", "restore_on_exit": True, "min_write_interval_s": 0.3, "status_line": False},
+        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
+
+
 def _service_run(tmp_path, *, peer_kwargs=None, inject=None):
     from flightsw.service import Service
     from sim_hil.mavlink_vehicle import MavlinkVehicle
@@ -37,11 +46,7 @@ def _service_run(tmp_path, *, peer_kwargs=None, inject=None):
 
     sim = Simulation(None, cloud_scenario(tmp_path))
     port = free_udp_port()
-    settings = load_settings().with_overrides(
-        connection={"url": f"udpin://127.0.0.1:{port}", "system_wait_s": 15.0, "pv_battery_id": 1,
-                    "pv_current_sign": -1.0},
-        service={"mode": "active", "restore_on_exit": True, "min_write_interval_s": 0.3, "status_line": False},
-        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
+    settings = _settings(tmp_path, port)
     originals = {n: sim.params.get(n) for n in settings.bounds if n in sim.params}
     outside: list[tuple[float, str, float]] = []
     fired = [False]
@@ -190,11 +195,7 @@ def test_start_on_a_vehicle_already_flying_takes_no_early_action(tmp_path):
 
     sim = Simulation(None, cloud_scenario(tmp_path))
     port = free_udp_port()
-    settings = load_settings().with_overrides(
-        connection={"url": f"udpin://127.0.0.1:{port}", "system_wait_s": 15.0, "pv_battery_id": 1,
-                    "pv_current_sign": -1.0},
-        service={"mode": "active", "restore_on_exit": True, "min_write_interval_s": 0.3, "status_line": False},
-        journal={"path": str(tmp_path / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
+    settings = _settings(tmp_path, port)
     mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=SPEED)
     flying = threading.Event()
     mv.step_hook = lambda v: flying.set() if v.t_s >= 25.0 else None
