@@ -16,6 +16,8 @@ import gc
 import os
 import tracemalloc
 
+import pytest
+
 from flightsw.adapters.journal import Journal
 from flightsw.pipeline import Pipeline, PipelineConfig
 from flightsw.service import SUMMARY_KEEP, ServiceSummary
@@ -37,6 +39,7 @@ def _snapshot(journal):
     return tracemalloc.take_snapshot().filter_traces(NOT_OURS)
 
 
+@pytest.mark.timeout(max(300, int(3 * DURATION_S)))   # about 90 samples per second of wall time here
 def test_memory_is_flat_at_ten_times_the_telemetry_rate(tmp_path):
     from sim_hil.samples import state_to_sample
     from sim_hil.scenario import load_scenario
