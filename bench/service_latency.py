@@ -66,15 +66,17 @@ def main() -> int:
         service={"mode": "monitor", "status_line": False, "ground_reports": True},
         journal={"path": os.path.join(tmp, "j.sqlite"), "synchronous": "NORMAL"})
     samples = []
+    lat_all = []   # this step's telemetry -> decision latency, as the service measured it
     win = {}
 
     def on_step(step, arrival_ns):
         samples.append(step.sample)
+        lat_all.append(svc.summary.last_latency_ms)
         if len(samples) == 20:  # skip start-up: measure from the 20th sample on
             win["wall0"] = time.monotonic()
             ru = resource.getrusage(resource.RUSAGE_SELF)
             win["cpu0"] = ru.ru_utime + ru.ru_stime
-            win["lat0"] = len(svc.summary.latencies_ms)
+            win["lat0"] = len(lat_all)
 
     try:
         from flightsw.vehicle import load_vehicle
@@ -91,7 +93,7 @@ def main() -> int:
             ru = resource.getrusage(resource.RUSAGE_SELF)
             win["cpu1"] = ru.ru_utime + ru.ru_stime
             win["wall1"] = time.monotonic()
-            win["lat1"] = len(svc.summary.latencies_ms)
+            win["lat1"] = len(lat_all)
             svc.request_stop()
             return await task
 
@@ -105,7 +107,7 @@ def main() -> int:
     if "wall1" not in win or "wall0" not in win:
         print(f"bench: the service produced too few samples ({summary.error})", file=sys.stderr)
         return 1
-    lat = summary.latencies_ms[win["lat0"]:win["lat1"]]
+    lat = lat_all[win["lat0"]:win["lat1"]]
     wall = win["wall1"] - win["wall0"]
     cpu_share = (win["cpu1"] - win["cpu0"]) / wall
     # baseline in the same run: the bare pipeline on the same samples

@@ -37,6 +37,7 @@ from flightsw.adapters.aiotools import cancel_and_wait, with_timeout
 from flightsw.adapters.config import Bound, Settings, core_params
 from flightsw.adapters.journal import Journal
 from flightsw.adapters.param_writer import ParamWriter, TxnResult
+from flightsw.quantiles import StreamingQuantiles
 from flightsw.records import Action, Sample, Step, is_finite
 
 log = logging.getLogger("flightsw.service")
@@ -175,7 +176,7 @@ def merge_can(sample: Sample, reader: Any, use_battery_info: bool = False) -> Sa
 # the service
 
 
-SUMMARY_KEEP = 100_000   # steps kept in the in-memory summary (the journal keeps them all)
+SUMMARY_KEEP = 20_000   # newest steps kept for the terminal's timeline (the journal keeps them all)
 
 
 @dataclass
@@ -190,8 +191,10 @@ class ServiceSummary:
     max_pnon: float = 0.0
     first_t_s: float | None = None
     last_t_s: float | None = None
-    # Bounded: the service runs for days (10 Hz x 1 day = 864,000 steps); the newest are kept.
-    latencies_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SUMMARY_KEEP))
+    # Bounded: the service runs for months (10 Hz x 90 days = 7.8 million steps): latency as a
+    # streaming sketch over every step, the timeline as a ring of the newest steps.
+    latency_ms: StreamingQuantiles = field(default_factory=StreamingQuantiles)
+    last_latency_ms: float = math.nan
     steps_log: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SUMMARY_KEEP))  # t, U, pnon, action, exec
     events: collections.deque = field(default_factory=lambda: collections.deque(maxlen=1000))
     link_losses: int = 0
@@ -530,10 +533,9 @@ class Service:
                 log.debug("named value: %s", exc)
 
     async def _housekeeping_loop(self) -> None:
-        flush = self.settings.journal.flush_interval_s
         status = self.settings.service.status_interval_s
         wd = self.notify.watchdog_s
-        next_flush = next_status = next_wd = time.monotonic()
+        next_status = next_wd = time.monotonic()
         conflict_was = ""
         while True:
             now = time.monotonic()
@@ -546,12 +548,6 @@ class Service:
             elif conflict_was and not conflict:
                 await self.say("second-source conflict cleared", "warning")
             conflict_was = conflict
-            if now >= next_flush and self.journal is not None:
-                try:
-                    self.journal.flush()
-                except Exception as exc:  # a full disk must not stop the flight software
-                    log.error("journal flush failed: %s", exc)
-                next_flush = now + flush
             if now >= next_status:
                 st = self._last_step
                 if st is not None:
@@ -571,6 +567,25 @@ class Service:
                 next_wd = now + wd / 2
             await asyncio.sleep(0.05)
 
+    def account_step(self, step: Step, executed: bool, latency_ms: float) -> None:
+        """What every step leaves behind: the bounded summary and the journal's batch (an executed
+        step was journalled before its writes).  Memory does not grow with the number of steps."""
+        self._last_step = step
+        self._last_step_wall = time.monotonic()
+        sm = self.summary
+        sm.steps += 1
+        sm.latency_ms.add(latency_ms)
+        sm.last_latency_ms = latency_ms
+        sm.first_t_s = step.sample.t_s if sm.first_t_s is None else sm.first_t_s
+        sm.last_t_s = step.sample.t_s
+        u = step.margin.upper_bound
+        sm.max_upper_bound = max(sm.max_upper_bound, u) if math.isfinite(u) else sm.max_upper_bound
+        if math.isfinite(step.estimate.pnon):
+            sm.max_pnon = max(sm.max_pnon, step.estimate.pnon)
+        sm.steps_log.append((step.sample.t_s, u, step.estimate.pnon, step.decision.action.value, executed))
+        if self.journal is not None and not executed:
+            self.journal.record_step(step, mode=self.mode, executed=executed)
+
     async def _sample_loop(self) -> None:
         assert self.link is not None
         loop = asyncio.get_running_loop()
@@ -587,21 +602,7 @@ class Service:
                 self.summary.error = repr(exc)
                 continue
             executed = await self._handle_decision(step, journal_first=True)
-            latency_ms = (time.perf_counter_ns() - arrival_ns) / 1e6
-            self._last_step = step
-            self._last_step_wall = time.monotonic()
-            sm = self.summary
-            sm.steps += 1
-            sm.latencies_ms.append(latency_ms)
-            sm.first_t_s = step.sample.t_s if sm.first_t_s is None else sm.first_t_s
-            sm.last_t_s = step.sample.t_s
-            u = step.margin.upper_bound
-            sm.max_upper_bound = max(sm.max_upper_bound, u) if math.isfinite(u) else sm.max_upper_bound
-            if math.isfinite(step.estimate.pnon):
-                sm.max_pnon = max(sm.max_pnon, step.estimate.pnon)
-            sm.steps_log.append((step.sample.t_s, u, step.estimate.pnon, step.decision.action.value, executed))
-            if self.journal is not None and not executed:  # an executed step was journalled before its writes
-                self.journal.record_step(step, mode=self.mode, executed=executed)
+            self.account_step(step, executed, (time.perf_counter_ns() - arrival_ns) / 1e6)
             if self.on_step is not None:
                 self.on_step(step, arrival_ns)
             if self.until_t_s is not None and step.sample.t_s >= self.until_t_s:
@@ -626,6 +627,8 @@ class Service:
                     pass
         self.journal = Journal(s.journal.path, synchronous=s.journal.synchronous)
         self.journal.event("start", f"mode={self.mode} url={c.url} config={s.source}")
+        # steps are committed on the journal's writer thread, never on this event loop
+        self.journal.start_writer(s.journal.flush_interval_s)
         n_motors = c.n_motors or int(getattr(getattr(self.vehicle, "rotors", None), "count", 4) or 4)
         self.link = MavsdkLink(c.url, autopilot=c.autopilot, system_wait_s=c.system_wait_s,
                                telemetry_rate_hz=c.telemetry_rate_hz, param_timeout_s=c.param_timeout_s,

@@ -151,3 +151,56 @@ def test_writer_refuses_a_damaged_journal_instead_of_writing_over_it(tmp_path):
     with pytest.raises(JournalError, match="journal"):
         Journal(p, synchronous="NORMAL")
     assert p.read_bytes() == before
+
+
+def test_writer_thread_commits_steps_while_safety_records_commit_at_once(tmp_path):
+    """Steps flushed by the journal's own thread; a safety record is on disk when its call
+    returns (a second connection sees it at once), and nothing is lost or interleaved."""
+    import threading
+
+    j = Journal(tmp_path / "j.sqlite", synchronous="NORMAL")
+    j.start_writer(0.01)
+    stop = threading.Event()
+
+    def produce():
+        t = 0.0
+        while not stop.is_set():
+            j.record_step(make_step(t))
+            t += 0.1
+
+    th = threading.Thread(target=produce)
+    th.start()
+    try:
+        for k in range(50):
+            j.record_param_write("MPC_XY_VEL_MAX", before=12.0, requested=8.0, after=8.0, ok=True,
+                                 result="verified", txn_id=f"t{k}")
+            with JournalReader(tmp_path / "j.sqlite") as r:     # acknowledged: visible to another reader now
+                assert r.counts()["param_writes"] == k + 1
+    finally:
+        stop.set()
+        th.join()
+    deadline = time.monotonic() + 5.0
+    while j.pending and time.monotonic() < deadline:         # the writer thread drains the batch by itself
+        time.sleep(0.01)
+    assert j.pending == 0
+    recorded = j._next_step - 1
+    j.close()
+    with JournalReader(tmp_path / "j.sqlite") as r:
+        c = r.counts()
+        assert r.integrity_check() == "ok"
+    assert c["samples"] == c["decisions"] == recorded > 0 and c["param_writes"] == 50
+
+
+def test_a_failed_flush_keeps_the_batch_for_the_next(tmp_path):
+    j = Journal(tmp_path / "j.sqlite")
+    for t in range(5):
+        j.record_step(make_step(float(t)))
+    j._con.execute("PRAGMA query_only = ON")                 # the disk refuses writes for a while
+    with pytest.raises(Exception):
+        j.flush()
+    assert j.pending == 5 and j.flush_errors == 1 and "readonly" in j.last_error.lower()
+    j._con.execute("PRAGMA query_only = OFF")
+    assert j.flush() == 5
+    j.close()
+    with JournalReader(tmp_path / "j.sqlite") as r:
+        assert [round(s["t_s"]) for s in r.steps()] == [0, 1, 2, 3, 4]

@@ -16,16 +16,22 @@ Tables (every row carries ``t_s`` = vehicle time [s] and ``wall_s`` = Unix time 
 Crash safety: WAL with ``synchronous=FULL`` by default and one transaction
 per batch of records, so after a crash or ``kill -9`` the file opens
 consistent and holds every batch that was committed (SQLite's atomic commit).
-Steps are buffered and committed together by :meth:`Journal.flush`; parameter
-writes, originals and events commit at once because they matter for safety.
+Steps are buffered and committed together by :meth:`Journal.flush`, on the
+journal's own writer thread when :meth:`Journal.start_writer` runs it (so a slow
+disk never stalls the event loop); parameter writes, originals and events commit
+at once on the caller's thread because they matter for safety: when the call
+returns, the record is on disk (acknowledged).  One lock orders both.
 """
 from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import json
 import math
+import logging
 import sqlite3
+import threading
 import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -33,6 +39,10 @@ from typing import Any, Iterable, Mapping
 from flightsw.records import Step
 
 SCHEMA_VERSION = 1
+#: steps kept for a retry while the disk refuses them (about 3 h at 10 Hz); older ones are dropped and counted
+MAX_PENDING_STEPS = 100_000
+
+log = logging.getLogger(__name__)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -97,9 +107,19 @@ def _num(x: Any) -> float | None:
         return None
 
 
+def _locked(method):
+    """Run a Journal method under the journal's lock (the writer thread shares the connection)."""
+    @functools.wraps(method)
+    def run(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return run
+
+
 def _connect(path: Path, synchronous: str) -> sqlite3.Connection:
     try:
-        con = sqlite3.connect(str(path), timeout=5.0, isolation_level=None)
+        # the writer thread and the caller share it, one at a time under Journal._lock
+        con = sqlite3.connect(str(path), timeout=5.0, isolation_level=None, check_same_thread=False)
         con.execute("PRAGMA journal_mode=WAL")
         con.execute(f"PRAGMA synchronous={synchronous}")
         con.execute("PRAGMA busy_timeout=5000")
@@ -109,7 +129,8 @@ def _connect(path: Path, synchronous: str) -> sqlite3.Connection:
 
 
 class Journal:
-    """Writer.  Not thread-safe: use from one thread (the service's event loop).
+    """Writer.  Thread-safe: every method holds one lock; steps may be flushed by the
+    writer thread (:meth:`start_writer`) while the event loop records safety rows.
 
     ``synchronous``: "FULL" (default, durable on power loss) or "NORMAL"
     (durable on process crash / kill -9; the last commits may be lost on
@@ -136,25 +157,71 @@ class Journal:
         self._next_step = int(row[0]) + 1
         self.session = session or time.strftime("%Y%m%dT%H%M%S")
         self._pending: list[tuple[int, Step, str, bool, float]] = []
+        self._lock = threading.RLock()
+        self._writer: threading.Thread | None = None
+        self._writer_stop = threading.Event()
+        self.flush_errors = 0       # failed batch commits (the batch is kept and retried)
+        self.dropped_steps = 0      # steps dropped because the disk refused them for too long
+        self.last_error = ""
 
     # ---- steps (batched) -------------------------------------------------
     def record_step(self, step: Step, *, mode: str = "", executed: bool = False,
                     wall_s: float | None = None) -> int:
         """Buffer one pipeline step; returns its step id.  Committed by :meth:`flush`."""
-        sid = self._next_step
-        self._next_step += 1
-        self._pending.append((sid, step, mode, executed, time.time() if wall_s is None else wall_s))
-        return sid
+        with self._lock:
+            sid = self._next_step
+            self._next_step += 1
+            self._pending.append((sid, step, mode, executed, time.time() if wall_s is None else wall_s))
+            return sid
 
     @property
     def pending(self) -> int:
         return len(self._pending)
 
     def flush(self) -> int:
-        """Commit every buffered step in one transaction; returns how many."""
-        if not self._pending:
-            return 0
-        batch, self._pending = self._pending, []
+        """Commit every buffered step in one transaction; returns how many.  On failure the
+        batch stays buffered for the next flush (bounded by MAX_PENDING_STEPS) and the error is raised."""
+        with self._lock:
+            if not self._pending:
+                return 0
+            batch, self._pending = self._pending, []
+            try:
+                return self._commit(batch)
+            except BaseException as exc:
+                self.flush_errors += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                keep = batch + self._pending
+                if len(keep) > MAX_PENDING_STEPS:
+                    self.dropped_steps += len(keep) - MAX_PENDING_STEPS
+                    keep = keep[-MAX_PENDING_STEPS:]
+                self._pending = keep
+                raise
+
+    def start_writer(self, interval_s: float) -> None:
+        """Flush buffered steps every ``interval_s`` on a writer thread (until :meth:`close`)."""
+        if not (interval_s > 0 and math.isfinite(interval_s)):
+            raise JournalError(f"journal flush interval: must be a positive number of seconds, not {interval_s!r}")
+        if self._writer is not None:
+            return
+        self._writer_stop.clear()
+        self._writer = threading.Thread(target=self._write_loop, args=(float(interval_s),),
+                                        name="flightsw-journal", daemon=True)
+        self._writer.start()
+
+    def _write_loop(self, interval_s: float) -> None:
+        while not self._writer_stop.wait(interval_s):
+            try:
+                self.flush()
+            except Exception as exc:   # a full disk must not stop the flight software; retried next time
+                log.error("journal flush failed (%d steps kept for retry): %s", self.pending, exc)
+
+    def stop_writer(self) -> None:
+        w, self._writer = self._writer, None
+        if w is not None:
+            self._writer_stop.set()
+            w.join(timeout=30.0)
+
+    def _commit(self, batch: list[tuple[int, Step, str, bool, float]]) -> int:
         s_rows, e_rows, m_rows, d_rows = [], [], [], []
         for sid, st, mode, executed, wall in batch:
             s, e, m, d = st.sample, st.estimate, st.margin, st.decision
@@ -181,6 +248,7 @@ class Journal:
         return len(batch)
 
     # ---- safety records (committed at once) --------------------------------
+    @_locked
     def record_param_write(self, name: str, *, before: float | None, requested: float | None,
                            after: float | None, ok: bool, result: str, txn_id: str = "",
                            kind: str = "write", t_s: float | None = None) -> None:
@@ -190,6 +258,7 @@ class Journal:
             " VALUES (?,?,?,?,?,?,?,?,?,?)",
             (txn_id, t_s, time.time(), name, _num(before), _num(requested), _num(after), int(ok), result, kind))
 
+    @_locked
     def save_originals(self, values: Mapping[str, float]) -> dict[str, float]:
         """Save originals not already held (first save wins); returns what is stored now."""
         con = self._con
@@ -207,11 +276,13 @@ class Journal:
             raise
         return self.originals()
 
+    @_locked
     def originals(self) -> dict[str, float]:
         """Saved originals that have not been restored yet."""
         return dict(self._con.execute(
             "SELECT name, value FROM originals WHERE restored_wall_s IS NULL ORDER BY name").fetchall())
 
+    @_locked
     def speed_commanded(self) -> bool:
         """A live speed (MAV_CMD_DO_CHANGE_SPEED, event ``speed_command``) was accepted since the
         unrestored originals were saved: restoring the parameters alone would leave it in force."""
@@ -221,6 +292,7 @@ class Journal:
         return self._con.execute("SELECT 1 FROM events WHERE kind = 'speed_command' AND wall_s >= ? LIMIT 1",
                                  (row[0],)).fetchone() is not None
 
+    @_locked
     def mark_restored(self, names: Iterable[str]) -> None:
         now = time.time()
         self._con.execute("BEGIN")
@@ -228,15 +300,18 @@ class Journal:
                               [(now, n) for n in names])
         self._con.execute("COMMIT")
 
+    @_locked
     def event(self, kind: str, text: str = "", *, t_s: float | None = None) -> None:
         self._con.execute("INSERT INTO events(t_s, wall_s, kind, text) VALUES (?,?,?,?)",
                           (t_s, time.time(), kind, text))
 
     def close(self) -> None:
-        try:
-            self.flush()
-        finally:
-            self._con.close()
+        self.stop_writer()
+        with self._lock:
+            try:
+                self.flush()
+            finally:
+                self._con.close()
 
     def __enter__(self) -> "Journal":
         return self

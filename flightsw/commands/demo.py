@@ -117,7 +117,7 @@ def run(args) -> int:
     steps = summary.steps_log
     u = [x[1] for x in steps]
     i_max = max(range(len(u)), key=lambda i: u[i])
-    lat = sorted(summary.latencies_ms)
+    lat = summary.latency_ms
     print()
     print("margin timeline (U = OUQ upper bound on P[P_non > 1]; * = retune executed):")
     for row in _timeline(steps):
@@ -132,6 +132,6 @@ def run(args) -> int:
     if summary.restored is not None:
         print(f"  originals restored at exit: {'yes' if summary.restored else 'NO'}")
     if lat:
-        print(f"  latency telemetry->decision: p50 {lat[len(lat) // 2]:.2f} ms, p99 {lat[int(len(lat) * 0.99)]:.2f} ms")
+        print(f"  latency telemetry->decision: p50 {lat.quantile(0.5):.2f} ms, p99 {lat.quantile(0.99):.2f} ms")
     print(f"  journal: {journal}  (flightsw journal {journal})")
     return summary.exit_code

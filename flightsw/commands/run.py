@@ -60,8 +60,7 @@ def run(args) -> int:
     if not summary.link_up:
         print(f"flightsw run: {summary.error or 'the autopilot link never came up'}", file=sys.stderr)
         return summary.exit_code
-    lat = sorted(summary.latencies_ms)
-    p50 = lat[len(lat) // 2] if lat else float("nan")
+    p50 = summary.latency_ms.quantile(0.5)
     print(f"flightsw run: {summary.steps} steps, {summary.transactions_ok}/{summary.transactions} retunes applied, "
           f"{summary.rollbacks} rollbacks, max U {summary.max_upper_bound:.3f}, latency p50 {p50:.2f} ms")
     if summary.write_counts:

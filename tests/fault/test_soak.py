@@ -86,6 +86,81 @@ def test_service_summary_is_bounded():
     summary = ServiceSummary()
     for i in range(SUMMARY_KEEP + 10):
         summary.steps_log.append((float(i), 0.0, 0.0, "NONE", False))
-        summary.latencies_ms.append(1.0)
-    assert len(summary.steps_log) == len(summary.latencies_ms) == SUMMARY_KEEP
+        summary.latency_ms.add(1.0 + i % 10)
+    assert len(summary.steps_log) == SUMMARY_KEEP and len(summary.latency_ms) == SUMMARY_KEEP + 10
     assert summary.steps_log[0][0] == 10.0      # the newest are kept
+    assert summary.latency_ms.buckets == 10     # ten distinct values: ten counters, whatever the count
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+SERVICE_STEPS = int(os.environ.get("FLIGHTSW_SERVICE_STEPS",
+                                   1_000_000 if os.environ.get("FLIGHTSW_FAULT_FULL") else 30_000))
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="RSS is read from /proc/self/statm (Linux)")
+@pytest.mark.timeout(max(300, SERVICE_STEPS // 1000))
+def test_service_wiring_keeps_rss_flat(tmp_path):
+    """SERVICE_STEPS pipeline steps through the service's own per-step wiring (pipeline, the bounded
+    summary, the journal's batch committed by its writer thread): resident memory after the warm-up
+    (the first quarter: SQLite's page cache warm) stays flat, within 8 MiB, which includes the
+    summary's timeline ring filling (20,000 steps, about 3.5 MiB) in CI's short run.  CI: 30,000
+    steps (50 min of telemetry at 10 Hz; a leak of 1 kB a step shows); ``FLIGHTSW_FAULT_FULL=1``:
+    10^6 steps (28 h; 100 B a step shows)."""
+    import dataclasses
+    import io
+
+    from flightsw.adapters.config import load_settings
+    from flightsw.service import Service, build_pipeline
+    from sim_hil.samples import state_to_sample
+    from sim_hil.scenario import load_scenario
+    from sim_hil.simulation import Simulation
+
+    sc = load_scenario("passing-clouds")
+    vehicle = load_vehicle(sc.vehicle)
+    sim = Simulation(vehicle, sc, seed=3, model=sc.model)
+    n = max(1, round(0.1 / sim.dt_s))
+    lap = []                                   # one lap of measured telemetry at 10 Hz, flown again and again
+    while sim.t_s < min(sc.duration_s, 120.0):
+        for _ in range(n):
+            sim.step()
+        lap.append(state_to_sample(sim.measure(), source="sim"))
+    period = lap[-1].t_s - lap[0].t_s + 0.1
+    settings = load_settings().with_overrides(
+        service={"mode": "monitor", "status_line": False},
+        journal={"path": str(tmp_path / "months.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
+    svc = Service(settings, vehicle, out=io.StringIO(), install_signal_handlers=False)
+    svc.pipeline = build_pipeline(vehicle, settings, "px4")
+    svc.journal = Journal(settings.journal.path, synchronous="NORMAL")
+    svc.journal.start_writer(settings.journal.flush_interval_s)
+    warm_at = SERVICE_STEPS // 4
+    rss_warm = 0
+    try:
+        for i in range(SERVICE_STEPS):
+            k, j = divmod(i, len(lap))
+            sample = dataclasses.replace(lap[j], t_s=lap[j].t_s + k * period)
+            step = svc.pipeline.step(sample)
+            svc.account_step(step, False, 0.5 + (i % 97) * 0.01)
+            if i + 1 == warm_at:
+                svc.journal.flush()
+                gc.collect()
+                rss_warm = _rss_bytes()
+        svc.journal.flush()
+        gc.collect()
+        rss_end = _rss_bytes()
+    finally:
+        svc.journal.close()
+    from flightsw.adapters.journal import JournalReader
+    with JournalReader(settings.journal.path) as r:
+        assert r.counts()["samples"] == SERVICE_STEPS          # every step committed, none lost
+    sm = svc.summary
+    assert sm.steps == SERVICE_STEPS and len(sm.latency_ms) == SERVICE_STEPS
+    assert len(sm.steps_log) == min(SUMMARY_KEEP, SERVICE_STEPS) and sm.latency_ms.buckets < 500
+    assert abs(sm.latency_ms.quantile(0.5) - 0.98) < 0.02     # 0.5 .. 1.46 ms uniform: median 0.98
+    grown = rss_end - rss_warm
+    allowance = 8 * 2**20
+    assert grown < allowance, (f"RSS grew {grown / 2**20:.1f} MiB from step {warm_at} to {SERVICE_STEPS} "
+                               f"(allowance {allowance / 2**20:.0f} MiB)")
