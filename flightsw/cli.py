@@ -60,12 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            mod = _load(name)
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.startswith("flightsw.commands"):
-                continue  # command not built yet
-            raise
+        mod = _load(name)   # a listed command whose module is missing is a packaging error: say so
         p = sub.add_parser(name, help=getattr(mod, "HELP", ""), description=getattr(mod, "HELP", ""))
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
