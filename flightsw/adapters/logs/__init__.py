@@ -1,6 +1,6 @@
 """Flight-log readers: a log file -> Samples in log time + a :class:`LogReport`.
 
-Formats: MAVLink telemetry logs (.tlog), ArduPilot DataFlash (.bin), PX4 ULog
+Formats: MAVLink telemetry logs (.tlog), ArduPilot DataFlash (.bin and text .log), PX4 ULog
 (.ulg), sim_hil's truth log (CSV) and a plain CSV with documented columns
 (:mod:`flightsw.adapters.logs.csvlog`).
 
@@ -20,8 +20,8 @@ from pathlib import Path
 from flightsw.adapters.logs.base import (FIELD_CONSEQUENCE, SAMPLE_FIELDS, LogFormatError, LogReader,
                                          LogReport, SampleMerger)
 
-FORMATS = ("tlog", "dataflash", "ulog", "truth", "csv")
-LOG_SUFFIXES = (".tlog", ".bin", ".ulg", ".csv")
+FORMATS = ("tlog", "dataflash", "dataflash-text", "ulog", "truth", "csv")
+LOG_SUFFIXES = (".tlog", ".bin", ".log", ".ulg", ".csv")
 
 __all__ = ["open_log", "detect_format", "find_logs", "LogReader", "LogReport", "LogFormatError",
            "SampleMerger", "SAMPLE_FIELDS", "FIELD_CONSEQUENCE", "FORMATS", "LOG_SUFFIXES"]
@@ -54,6 +54,8 @@ def detect_format(path: str | os.PathLike) -> str:
     # one bad byte (or a character cut at 4 KiB) must not hide the header
     text = head.decode("utf-8", errors="replace")
     if text:
+        if any(ln.lstrip().startswith("FMT,") for ln in text.splitlines()[:64]):
+            return "dataflash-text"  # ArduPilot DataFlash text log (.log): FMT lines near the top
         if text.lstrip().startswith("# truth-log"):
             return "truth"  # sim_hil/truth_log.py's first line
         first = next((ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")), "")
@@ -67,7 +69,8 @@ def detect_format(path: str | os.PathLike) -> str:
         return "dataflash"
     if suffix == ".ulg":
         return "ulog"
-    raise LogFormatError(f"{p}: unknown log format (not .tlog / DataFlash .bin / ULog / CSV with a t_s column)")
+    raise LogFormatError(f"{p}: unknown log format (not .tlog / DataFlash .bin or text .log / ULog / CSV with a "
+                         "t_s column)")
 
 
 def open_log(path: str | os.PathLike, *, fmt: str | None = None, **options) -> LogReader:
@@ -81,6 +84,8 @@ def open_log(path: str | os.PathLike, *, fmt: str | None = None, **options) -> L
         from flightsw.adapters.logs.tlog import TlogReader as cls
     elif fmt == "dataflash":
         from flightsw.adapters.logs.dataflash import DataflashReader as cls
+    elif fmt == "dataflash-text":
+        from flightsw.adapters.logs.dataflash_text import DataflashTextReader as cls
     elif fmt == "ulog":
         from flightsw.adapters.logs.ulog import UlogReader as cls
     elif fmt == "truth":
