@@ -234,6 +234,19 @@ def test_stuck_pv_sensor_detected_and_ignored():
     assert est.stats["pv_current_a.stuck"] > 0
 
 
+def test_constant_bus_voltage_is_held_not_degraded():
+    """A bit-identical bus voltage (ArduCopter SITL's 12.6 V, a bench supply) is not a degradation:
+    the held value still feeds the motor model, with its variance growing (issue 14)."""
+    est = PowerEstimator(VEH)
+    out = run(est, ((dataclasses.replace(s, battery_voltage_v=12.6), i, l)
+                    for s, i, l in stream(600, seed=15, pv_sensor=True, cloud=False)))
+    late = [e for s, e, _, _ in out if s.t_s > 20.0]
+    assert all(not e.degraded and "battery_voltage_v stuck" in e.degraded_reason for e in late)
+    assert all("motor_duty" in e.inputs_used for e in late)
+    assert late[-1].pc_std_w > out[10][1].pc_std_w
+    assert est.stats["battery_voltage_v.stuck"] > 0
+
+
 def test_inputs_used_and_not_degraded_in_normal_flight():
     e = run(PowerEstimator(VEH), stream(200, seed=12, cloud=False, esc=True))[-1][1]
     assert not e.degraded and e.degraded_reason == ""

@@ -322,6 +322,7 @@ class PowerEstimator:
         # vehicle time towards convergence: a clock jump counts as one timeout at most
         self._informed_time_s += dt if dt < p.stale_timeout_s else p.stale_timeout_s
         reasons: list[str] = []
+        notes: list[str] | None = None  # said with the reasons, not a degradation
         used: list[str] = []
 
         # --- bus voltage (an input to every model, not a state)
@@ -340,7 +341,12 @@ class PowerEstimator:
             used.append("battery_voltage_v")
         else:
             self._v_var = min(self._v_var + p.voltage_drift_v2_s * dt, self._v_var_max)
-            if st != ABSENT:
+            if st == STUCK:
+                # Bit-identical (a SITL's or bench supply's constant, or a frozen sensor): the held value
+                # stays the models' input with its variance growing to the pack's half span; the wider
+                # P_c / P_g is the information lost, not a degradation (issue 14: ArduCopter SITL's 12.6 V).
+                notes = ["battery_voltage_v stuck (held, variance growing)"]
+            elif st != ABSENT:
                 reasons.append(f"battery_voltage_v {_STATUS_WORD[st]}")
             elif c_v.stale(t) or not c_v.seen:
                 reasons.append("battery_voltage_v stale" if c_v.seen else "no battery_voltage_v")
@@ -397,7 +403,7 @@ class PowerEstimator:
             if dmax > 1.0 or dmin < -1.0:
                 duty = tuple(min(max(d_, -1.0), 1.0) for d_ in duty)
                 dmax, dmin = min(dmax, 1.0), max(dmin, -1.0)
-        v_ok = st == OK or c_v.seen and not t - c_v.last_good_t > c_v.stale_timeout_s
+        v_ok = st == OK or st == STUCK or c_v.seen and not t - c_v.last_good_t > c_v.stale_timeout_s
         mres = None
         rf = self._rotor
         rel = self._model_rel
@@ -585,7 +591,7 @@ class PowerEstimator:
             reasons.append("no I_PV information yet (prior only)")
         if updated and mask & 25:  # battery current (1), PV current (8), irradiance (16) rows accepted
             self._ipv_updates += 1
-        est = self._make_estimate(t, tuple(used), reasons, xl, Pl, self._convergence(prior_only, Pl[0]))
+        est = self._make_estimate(t, tuple(used), reasons, xl, Pl, self._convergence(prior_only, Pl[0]), notes)
         self._last = est
         return est
 
@@ -737,7 +743,8 @@ class PowerEstimator:
                 reasons.append(f"step accepted on {name}")
             elif bit == 2:
                 self._counts["model_disagrees"] += 1
-                reasons.append("motor model disagrees with the measurements: not used")
+                if not ref:  # while measured rows carry the load, a disagreeing model costs nothing
+                    reasons.append("motor model disagrees with the measurements: not used")
             else:
                 c.n_rejected += 1
                 reasons.append(f"outlier rejected: {name}")
@@ -822,7 +829,7 @@ class PowerEstimator:
 
     def _make_estimate(self, t: float, used: tuple[str, ...], reasons: list[str],
                        xl: list[float] | None = None, Pl: list[float] | None = None,
-                       not_converged: str = "") -> Estimate:
+                       not_converged: str = "", notes: list[str] | None = None) -> Estimate:
         # Hot path (every sample): conditional expressions instead of min/max
         # calls, one Estimate construction.
         p = self.params
@@ -876,13 +883,16 @@ class PowerEstimator:
         pc_b = (lo if lo > -pc_max else -pc_max, hi if hi < pc_max else pc_max)
         if sd_i > p.converge_ipv_std_frac_isc * self._isc:
             reasons.append(f"I_PV uncertain (1-sigma {sd_i:.2f} A)")
+        degraded = bool(reasons)
+        if notes:
+            reasons = reasons + notes
         if reasons:
             reason = "; ".join(dict.fromkeys(reasons)) if len(reasons) > 1 else reasons[0]
         else:
             reason = ""
         Pt = tuple(Pl)  # slices of a tuple are tuples: the 5x5 rows without copies of lists
         return Estimate(
-            t, ipv, sd_i, pg, sd_pg, pc, sd_pc, pnon, sd_pn, v, ipv_b, pg_b, pc_b, used, bool(reason),
+            t, ipv, sd_i, pg, sd_pg, pc, sd_pc, pnon, sd_pn, v, ipv_b, pg_b, pc_b, used, degraded,
             reason, (Pt[0:5], Pt[5:10], Pt[10:15], Pt[15:20], Pt[20:25]), STATE_NAMES, not not_converged,
             not_converged,
         )
