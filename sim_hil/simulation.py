@@ -23,6 +23,7 @@ from typing import Callable
 
 import numpy as np
 
+from flightsw.telemetry.conventions import geodetic_to_ned as global_to_ned, ned_to_geodetic as ned_to_global
 from flightsw.vehicle import Vehicle, load_vehicle
 
 from sim_hil.autopilot import MAV_CMD_NAV_WAYPOINT, Autopilot, MissionItem
@@ -31,7 +32,6 @@ from sim_hil.params import ParamError, ParamStore
 from sim_hil.plant import Plant
 from sim_hil.scenario import MEASURED_FIELDS, Scenario, load_scenario, profile_value
 
-EARTH_RADIUS_M = 6378137.0
 
 __all__ = ["Simulation", "VehicleState", "MissionItem", "ned_to_global", "global_to_ned"]
 
@@ -100,22 +100,6 @@ class VehicleState:
     position_setpoint_ned_m: tuple[float, float, float] | None = None
     velocity_setpoint_ned_m_s: tuple[float, float, float] | None = None
     force_setpoint_ned_n: tuple[float, float, float] | None = None
-
-
-def ned_to_global(home: tuple[float, float, float], n: float, e: float, d: float) -> tuple[float, float, float]:
-    """(lat_deg, lon_deg, alt_amsl_m) of a NED offset from home (lat, lon, alt) (flat earth)."""
-    lat0, lon0, alt0 = home
-    lat = lat0 + math.degrees(n / EARTH_RADIUS_M)
-    lon = lon0 + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-    return lat, lon, alt0 - d
-
-
-def global_to_ned(home: tuple[float, float, float], lat: float, lon: float, alt: float) -> tuple[float, float, float]:
-    """NED offset [m] of (lat_deg, lon_deg, alt_amsl_m) from home (inverse of :func:`ned_to_global`)."""
-    lat0, lon0, alt0 = home
-    n = math.radians(lat - lat0) * EARTH_RADIUS_M
-    e = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
-    return n, e, alt0 - alt
 
 
 def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -212,19 +196,26 @@ class Simulation:
         self._listeners.append(fn)
 
     # -- API: stepping ----------------------------------------------------------------------
-    def step(self) -> None:
+    def step(self, rotor_thrust_n: list[float] | None = None) -> None:
+        """One step of ``dt_s``.  ``rotor_thrust_n``: per-rotor thrust commands [N] from an external
+        flight controller (hardware in the loop, :mod:`sim_hil.hil`); the built-in autopilot is then
+        not run and the vehicle is never frozen (ground contact holds it)."""
         dt = self.dt_s
         t = self.t_s
         self._update_environment()
         self._apply_faults(t)
-        if self._follow_reference and self.autopilot.mode == "OFFBOARD":
-            self._apply_reference()
         pl, ap = self.plant, self.autopilot
-        x = pl.x
-        vel = pl.velocity_ned()
-        cmd = ap.update(t, dt, (x[0], x[1], x[2]), vel, (x[6], x[7], x[8]), (x[9], x[10], x[11]), pl.on_ground)
-        pl.command_thrust(cmd)
-        pl.step(dt, frozen=(not ap.armed and pl.on_ground))
+        if rotor_thrust_n is None:
+            if self._follow_reference and ap.mode == "OFFBOARD":
+                self._apply_reference()
+            x = pl.x
+            vel = pl.velocity_ned()
+            cmd = ap.update(t, dt, (x[0], x[1], x[2]), vel, (x[6], x[7], x[8]), (x[9], x[10], x[11]), pl.on_ground)
+            pl.command_thrust(cmd)
+            pl.step(dt, frozen=(not ap.armed and pl.on_ground))
+        else:
+            pl.command_thrust(rotor_thrust_n)
+            pl.step(dt)
         self.steps += 1
         self.t_s = self.steps * dt
         self._draw_noise()

@@ -15,7 +15,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m2
 
 from sim_fixtures import free_tcp_port, free_udp_port, make_simulation, sim_endpoint, wait_until
-from sim_hil import mavlink_messages
+from flightsw.telemetry import mavlink_codec
+from flightsw.telemetry.assembler import TelemetryAssembler, TelemetryPolicy
 from sim_hil.mavlink_vehicle import (
     DEFAULT_RATES_HZ, PX4_AUTO_LOITER, PX4_AUTO_TAKEOFF, PX4_MAIN_AUTO, AddressError, MavlinkVehicle,
     decode_param_value, encode_param_value, parse_address, px4_custom_mode, px4_mode_from_custom,
@@ -192,10 +193,11 @@ def test_set_message_interval_changes_stream_rate(link):
 # ------------------------------------------------------------------- telemetry
 def test_full_telemetry_set_and_pv_battery_convention(link):
     ep, c = link
-    for mid in (m2.MAVLINK_MSG_ID_BATTERY_STATUS, mavlink_messages.MAVLINK_MSG_ID_ESC_STATUS,
-                mavlink_messages.MAVLINK_MSG_ID_ESC_INFO):
+    for mid in (m2.MAVLINK_MSG_ID_BATTERY_STATUS, mavlink_codec.MAVLINK_MSG_ID_ESC_STATUS,
+                mavlink_codec.MAVLINK_MSG_ID_ESC_INFO):
         assert c.command_long(m2.MAV_CMD_SET_MESSAGE_INTERVAL, float(mid), 2e5).result == 0  # 5 Hz
-    seen = {m.get_type() for m in c.collect(1.0)}
+    msgs = c.collect(1.0)
+    seen = {m.get_type() for m in msgs}
     for t in ("HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION",
               "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION", "EXTENDED_SYS_STATE",
               "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "ESC_INFO", "ESC_STATUS", "TIMESYNC"):
@@ -211,11 +213,28 @@ def test_full_telemetry_set_and_pv_battery_convention(link):
     assert -b1.current_battery * 1e-2 == pytest.approx(truth.pv_current_a, rel=0.1, abs=0.2)
     assert b1.battery_remaining == -1
     esc = c.wait("ESC_STATUS")
-    assert isinstance(esc, mavlink_messages.MAVLink_esc_status_message)
+    assert isinstance(esc, mavlink_codec.message_class("ESC_STATUS"))
     info = c.wait("ESC_INFO")
     assert info.count == ep.sim.vehicle.rotors.count
     gp = c.wait("GLOBAL_POSITION_INT")
     assert abs(gp.lat * 1e-7 - ep.vehicle.home_lat_deg) < 1e-3
+    # the same second of messages through the service's assembler (sim time from time_boot_ms)
+    n = ep.sim.vehicle.rotors.count
+    asm = TelemetryAssembler(TelemetryPolicy(n_motors=n))
+    samples = []
+    t = 0.0
+    for m in msgs:
+        t = max(t, getattr(m, "time_boot_ms", 0) * 1e-3)
+        s = asm.feed(t, m.get_type(), m)
+        if s is not None:
+            samples.append(s)
+    last = asm.flush() or samples[-1]
+    assert len(samples) >= 3  # BATTERY_STATUS / SYS_STATUS at 5 Hz for 1 s
+    assert asm.autopilot == "px4" and last.armed is False and last.landed is True
+    assert last.battery_voltage_v == pytest.approx(truth.battery_voltage_v, rel=0.05)
+    assert last.pv_current_a == pytest.approx(truth.pv_current_a, rel=0.1, abs=0.2)  # sign: into the bus
+    assert last.pv_voltage_v == pytest.approx(truth.pv_voltage_v, rel=0.05)
+    assert len(last.motor_duty) == n and len(last.rotor_speed_rad_s) == n and len(last.esc_current_a) == n
 
 
 def test_pymavlink_mavutil_lists_all_parameters():
@@ -291,11 +310,17 @@ def test_param_set_echo_int_bytewise_and_refusals(link):
     assert pv.param_type == m2.MAV_PARAM_TYPE_INT32
     assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 3
     assert ep.sim.get_param("COM_OBL_RC_ACT") == 3
-    # out of range: refused, echo carries the unchanged value so the sender sees the failure
-    old = ep.sim.get_param("MPC_XY_P")
+    # outside PX4's published range: stored, as PX4 stores it (it only warns), and counted, so
+    # flightsw's own bounds are what keeps such a value from being written
     c.send(m2.MAVLink_param_set_message(1, 1, b"MPC_XY_P", 1e6, m2.MAV_PARAM_TYPE_REAL32))
+    pv = c.wait("PARAM_VALUE", lambda p: p.param_id == "MPC_XY_P" and p.param_value > 1.0)
+    assert pv.param_value == pytest.approx(1e6) and ep.sim.params.outside_published == {"MPC_XY_P": 1e6}
+    # a negative gain is refused: the echo carries the unchanged value so the sender sees the failure
+    refused = ep.vehicle.stats["param_set_refused"]
+    c.send(m2.MAVLink_param_set_message(1, 1, b"MPC_XY_P", -1.0, m2.MAV_PARAM_TYPE_REAL32))
+    assert wait_until(lambda: ep.vehicle.stats["param_set_refused"] == refused + 1, 3)
     pv = c.wait("PARAM_VALUE", lambda p: p.param_id == "MPC_XY_P")
-    assert pv.param_value == pytest.approx(old) and ep.sim.get_param("MPC_XY_P") == pytest.approx(old)
+    assert pv.param_value == pytest.approx(1e6) and ep.sim.get_param("MPC_XY_P") == pytest.approx(1e6)
     # read by name and by index; unknown name stays silent (as PX4) and is counted
     c.send(m2.MAVLink_param_request_read_message(1, 1, b"", names.index("MPC_Z_P")))
     assert c.wait("PARAM_VALUE", lambda p: p.param_id == "MPC_Z_P").param_index == names.index("MPC_Z_P")

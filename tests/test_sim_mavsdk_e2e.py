@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+from flightsw.telemetry.conventions import ned_to_geodetic
 import pytest
 
 from sim_fixtures import run_mavsdk, sim_endpoint
@@ -20,11 +21,10 @@ from mavsdk.asyncio.plugins.param import ParamError  # noqa: E402
 
 FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 MAV_CMD_NAV_WAYPOINT = 16
-EARTH_RADIUS_M = 6378137.0
 
 
 def _north_item(seq: int, home, north_m: float, alt_m: float, current: int = 0) -> RawItem:
-    lat = home[0] + math.degrees(north_m / EARTH_RADIUS_M)
+    lat = ned_to_geodetic((home[0], home[1], 0.0), north_m, 0.0, 0.0)[0]
     return RawItem(seq, FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_CMD_NAV_WAYPOINT, current, 1,
                    0.0, 0.0, 0.0, math.nan, int(round(lat * 1e7)), int(round(home[1] * 1e7)), alt_m, 0)
 
@@ -57,7 +57,7 @@ def test_mavsdk_sees_autopilot_reads_telemetry_and_sets_params():
             as_int = await s.call(par.get_param_int("COM_OBL_RC_ACT"))
             refused = None
             try:
-                await s.call(par.set_param_float("MPC_XY_P", 1e6), 20)
+                await s.call(par.set_param_float("MPC_XY_P", -1.0), 20)
             except ParamError as exc:
                 refused = exc
             every = await s.call(par.get_all_params(), 20)
@@ -75,7 +75,7 @@ def test_mavsdk_sees_autopilot_reads_telemetry_and_sets_params():
         assert before == pytest.approx(ep.sim.params.spec("MPC_XY_VEL_P_ACC").default)
         assert after == pytest.approx(2.75) and ep.sim.get_param("MPC_XY_VEL_P_ACC") == pytest.approx(2.75)
         assert as_int == 2 and ep.sim.get_param("COM_OBL_RC_ACT") == 2
-        assert refused is not None and ep.sim.get_param("MPC_XY_P") < 1e6
+        assert refused is not None and ep.sim.get_param("MPC_XY_P") >= 0.0  # a negative gain is refused
         got = {p.name for p in every.float_params} | {p.name for p in every.int_params}
         assert got == set(names)
 

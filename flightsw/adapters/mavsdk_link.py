@@ -9,11 +9,13 @@ What it does:
   messages the plugins do not cover (ESC_STATUS, SERVO_OUTPUT_RAW, ArduPilot's
   ESC telemetry), MAV_CMD_SET_MESSAGE_INTERVAL through mavlink_direct;
   ArduPilot sends nothing but HEARTBEAT until asked;
-* subscribes battery (every instance, by id), position/velocity NED, attitude,
-  actuator outputs and ESC telemetry and assembles :class:`flightsw.records.Sample`
-  at most ``telemetry_rate_hz`` times a second, each triggered by a message
-  arrival (``samples()`` yields ``(sample, arrival_ns)`` with the
-  ``time.perf_counter_ns`` of that arrival, for latency measurement);
+* subscribes the raw telemetry messages through mavlink_direct (BATTERY_STATUS,
+  SYS_STATUS, LOCAL_POSITION_NED, ATTITUDE, ACTUATOR_OUTPUT_STATUS, SERVO_OUTPUT_RAW,
+  ESC_STATUS, NAMED_VALUE_FLOAT, HEARTBEAT, EXTENDED_SYS_STATE) and hands their fields to
+  :class:`flightsw.telemetry.assembler.TelemetryAssembler`, the one MAVLink-to-Sample
+  path (the tlog reader uses it too), at vehicle time: a Sample per flight-battery report,
+  at most ``telemetry_rate_hz`` a second (``samples()`` yields ``(sample, arrival_ns)`` with
+  the ``time.perf_counter_ns`` of that battery report's arrival, for latency measurement);
 * tracks the HEARTBEAT (link loss) and the vehicle's boot time (reboot):
   ``generation`` increases on each, so a parameter transaction can tell that
   the vehicle it talked to may have changed under it.  The boot time goes
@@ -55,8 +57,10 @@ from typing import Any, AsyncIterator, Callable, Sequence
 
 from flightsw.adapters.aiotools import cancel_and_wait, run_in_daemon_thread, with_timeout
 from flightsw.adapters.source_guard import SourceGuard
-from flightsw.estimation.clock_guard import ClockGuard, ClockVerdict
 from flightsw.records import Sample
+from flightsw.telemetry.assembler import TelemetryAssembler, TelemetryPolicy
+from flightsw.telemetry.clock import VehicleClock
+from flightsw.telemetry.conventions import output_to_duty  # noqa: F401  (the one duty <-> PWM rule)
 
 log = logging.getLogger("flightsw.link")
 
@@ -189,33 +193,6 @@ def _finite(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def output_to_duty(value: float) -> float | None:
-    """Actuator output -> duty in [0, 1]: PWM microseconds (1000-2000) or an already normalized value."""
-    v = _finite(value)
-    if v is None:
-        return None
-    if v > 2.0:  # PWM [us]
-        return min(max((v - 1000.0) / 1000.0, 0.0), 1.0)
-    return min(max(v, 0.0), 1.0)
-
-
-@dataclass
-class _Telemetry:
-    battery: dict[int, tuple[float | None, float | None, float | None, float]] = field(default_factory=dict)
-    position: tuple[float, float, float] | None = None
-    velocity: tuple[float, float, float] | None = None
-    attitude: tuple[float, float, float] | None = None
-    duty: tuple[float, ...] | None = None
-    rpm_rad_s: list[float | None] = field(default_factory=list)
-    esc_current: list[float | None] = field(default_factory=list)
-    esc_t: float = 0.0
-    boot_s: float | None = None       # vehicle time at the last timestamped message [s]
-    boot_local: float = 0.0           # local monotonic time of that message [s]
-    armed: bool | None = None         # HEARTBEAT base_mode MAV_MODE_FLAG_SAFETY_ARMED
-    landed: bool | None = None        # EXTENDED_SYS_STATE landed_state (None: undefined)
-    first_battery_local: float | None = None
-
-
 @dataclass(frozen=True)
 class LinkStatus:
     connected: bool
@@ -265,21 +242,24 @@ class MavsdkLink:
         self.connected = False
         self.stream_errors: list[str] = []
         self._event_handlers: list[Callable[[str, str], None]] = []
-        self._tel = _Telemetry()
+        # the one MAVLink -> Sample assembly (replay's tlog reader runs the same), at vehicle time
+        self.telemetry_policy = TelemetryPolicy(sample_rate_hz=telemetry_rate_hz, main_battery_id=main_battery_id,
+                                                pv_battery_id=pv_battery_id, pv_current_sign=pv_current_sign,
+                                                n_motors=self.n_motors)
+        self._asm = TelemetryAssembler(self.telemetry_policy, source="mavsdk")
+        self._pending_arrival = 0
+        # The sample clock (vehicle boot time + local time since), shared with the tlog replay.
         # Sequence mode, not paced by the companion's clock: a simulator (or SITL --speedup)
         # runs the vehicle clock faster than real time, and MAVSDK may drop callbacks in bursts.
-        self._clock = ClockGuard(max_forward_jump_s=5.0, confirm_samples=3)
-        self._clock_held = False
+        self._vclock = VehicleClock(max_forward_jump_s=5.0, confirm_samples=3)
+        self._vclock.start(time.monotonic())
         self.guard = SourceGuard()
         self.untimed_fallback_s = 5.0     # no timestamped message this long after battery data: local time
-        self._untimed = False
         self._servo_channels: list[int] | None = None   # ArduPilot: SERVO_OUTPUT_RAW channel of motor k
         self._servo_map_known = False
         self._hb_local = 0.0
-        self._last_emit = -math.inf
-        self._t0 = time.monotonic()
         self._param_types: dict[str, str] = {}
-        self._no_current_ids: set[int] = set()   # battery ids reported once as having no current sensor
+        self._no_current_said: set[int] = set()  # battery ids reported once as having no current sensor
         self._mission_cur: tuple[int, int, float] | None = None   # MISSION_CURRENT seq, total, local time
         self._mav = None
         self._system = None
@@ -370,6 +350,8 @@ class MavsdkLink:
         ap = await system.autopilot_type()
         detected = {Autopilot.PX4: "px4", Autopilot.ARDUPILOT: "ardupilot"}.get(ap, "generic")
         self.autopilot = detected if self.autopilot_hint == "auto" else self.autopilot_hint
+        self._asm.autopilot = self.autopilot
+        self._asm.servo_enabled = self.autopilot != "ardupilot"  # ArduPilot: no duty until the motor order is known
         if self.autopilot in ("px4", "ardupilot"):
             from flightsw.control.autopilot_params import ParamMap
             self.guard.side_effects = ParamMap(self.autopilot).firmware_clamps()
@@ -394,16 +376,15 @@ class MavsdkLink:
         await self.close()
 
     def _start_subscriptions(self) -> None:
-        tel = self._plugins["telemetry"]
         direct = self._plugins["direct"]
+        # raw MAVLink fields, not the telemetry plugin's converted values (degrees, summed cells):
+        # the assembler sees exactly what a recorded .tlog holds
         subs: list[tuple[str, AsyncIterator, Callable]] = [
-            ("battery", tel.subscribe_battery(), self._on_battery),
-            ("posvel", tel.subscribe_position_velocity_ned(), self._on_posvel),
-            ("attitude", tel.subscribe_attitude_euler(), self._on_attitude),
-            ("actuators", tel.subscribe_actuator_output_status(), self._on_actuators),
+            (name.lower(), direct.subscribe_message(name), self._on_telemetry)
+            for name in ("BATTERY_STATUS", "SYS_STATUS", "LOCAL_POSITION_NED", "ATTITUDE", "ACTUATOR_OUTPUT_STATUS",
+                         "SERVO_OUTPUT_RAW", "ESC_STATUS", "NAMED_VALUE_FLOAT")
+        ] + [
             ("heartbeat", direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
-            ("esc", direct.subscribe_message("ESC_STATUS"), self._on_esc_status),
-            ("servo", direct.subscribe_message("SERVO_OUTPUT_RAW"), self._on_servo),
             ("mission-current", direct.subscribe_message("MISSION_CURRENT"), self._on_mission_current),
             ("param-value", direct.subscribe_message("PARAM_VALUE"), self._on_param_value),
             ("ext-sys-state", direct.subscribe_message("EXTENDED_SYS_STATE"), self._on_ext_sys_state),
@@ -467,62 +448,55 @@ class MavsdkLink:
             raise LinkError(f"SET_MESSAGE_INTERVAL({msg_id}) result {result}")
 
     # ------------------------------------------------------------------ handlers (loop thread)
-    def _on_battery(self, b: Any, arrival: int) -> None:
-        if self._tel.first_battery_local is None:
-            self._tel.first_battery_local = time.monotonic()
-        rem = _finite(b.remaining_percent)
-        cur = _finite(b.current_battery_a)
-        if cur is not None and self.autopilot == "px4" and abs(cur + 1.0) < 1e-4:
+    def _on_telemetry(self, m: Any, arrival: int) -> None:
+        """A telemetry message from the autopilot (mavlink_direct): its fields go to the assembler."""
+        if m.system_id != self.target_system_id:
+            return
+        name = m.message_name
+        f = json.loads(m.fields_json)
+        if name in ("BATTERY_STATUS", "SYS_STATUS"):
+            self._vclock.battery_seen(time.monotonic())
+        elif name == "ATTITUDE":
+            ms = _finite(f.get("time_boot_ms"))
+            if ms is not None and ms > 0:
+                self._on_boot_time(ms * 1e-3, time.monotonic())
+        self._assemble(name, f, arrival)
+
+    def _assemble(self, name: str, fields: Any, arrival: int) -> None:
+        """Apply one message at vehicle time; queue the Sample that became ready before it."""
+        asm = self._asm
+        vt = self.vehicle_time_s()
+        ready = asm.poll(vt)
+        if ready is not None:
+            self._emit(ready, self._pending_arrival)
+        was_pending = asm.pending_t_s is not None
+        asm.update(vt, name, fields)
+        if asm.pending_t_s is not None and not was_pending:
+            self._pending_arrival = arrival
+        new = asm.no_current_ids - self._no_current_said
+        for bid in sorted(new):
             # PX4's battery_status.current_a = -1 means "no current sensor" (its SITL battery does
             # this) and BATTERY_STATUS carries it as -100 cA: not a 1 A charge.  Say so once.
-            cur = None
-            if int(b.id) not in self._no_current_ids:
-                self._no_current_ids.add(int(b.id))
-                log.warning("battery %d reports no current (PX4 sends -1 A): estimating without it", int(b.id))
-        self._tel.battery[int(b.id)] = (_finite(b.voltage_v), cur,
-                                        None if rem is None else min(max(rem / 100.0, 0.0), 1.0), time.monotonic())
-        self._maybe_emit(arrival)
-
-    def _on_posvel(self, pv: Any, arrival: int) -> None:
-        p, v = pv.position, pv.velocity
-        self._tel.position = (p.north_m, p.east_m, p.down_m)
-        self._tel.velocity = (v.north_m_s, v.east_m_s, v.down_m_s)
-        self._maybe_emit(arrival)
-
-    def _on_attitude(self, e: Any, arrival: int) -> None:
-        self._tel.attitude = (math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg))
-        ts = int(getattr(e, "timestamp_us", 0) or 0)
-        if ts > 0:
-            self._on_boot_time(ts * 1e-6, time.monotonic())
-        self._maybe_emit(arrival)
+            self._no_current_said.add(bid)
+            log.warning("battery %d reports no current (PX4 sends -1 A): estimating without it", bid)
 
     def _on_boot_time(self, boot: float, now: float) -> None:
         """One timestamped message: the vehicle's boot time ``boot`` [s] arrived at local ``now``."""
-        prev = self._tel.boot_s
-        chk = self._clock.check(boot)
-        if chk.verdict is ClockVerdict.HOLD:
-            self._clock_held = True
-            return                       # one bad timestamp never moves the vehicle clock
-        if chk.verdict is ClockVerdict.ACCEPT and self._clock_held:
+        obs = self._vclock.observe(boot, now)
+        if obs.first:
+            # values stamped in local time since connect would reach the estimator as a Sample at
+            # t = 0.1 s followed by one at the vehicle's uptime (issue 14's start-up jump)
+            self._asm.rebase()
+        if obs.glitch:
             # off the base and straight back: a glitch, or a second clock interleaved with ours
             self.guard.clock_jump(now)
-        self._clock_held = False
-        if chk.verdict is ClockVerdict.NEW_BASE and prev is not None:
-            expected = prev + (now - self._tel.boot_local)
-            if chk.backward and prev - boot > self._clock.max_forward_jump_s:
-                # confirmed: the autopilot's clock restarted (a small step back is a correction)
-                self.reboots += 1
-                self.generation += 1
-                self._param_types.clear()
-                self._event("reboot", f"autopilot boot time went from {expected:.1f} s to {boot:.1f} s")
-            else:
-                self._event("clock_step", f"autopilot boot time stepped from {expected:.1f} s to {boot:.1f} s")
-        self._tel.boot_s, self._tel.boot_local = boot, now
-
-    def _on_actuators(self, a: Any, arrival: int) -> None:
-        vals = [output_to_duty(x) for x in list(a.actuator)[: self.n_motors]]
-        if vals and all(v is not None for v in vals):
-            self._tel.duty = tuple(vals)  # type: ignore[arg-type]
+        if obs.reboot:
+            self.reboots += 1
+            self.generation += 1
+            self._param_types.clear()
+            self._event("reboot", f"autopilot boot time went from {obs.expected_s:.1f} s to {boot:.1f} s")
+        elif obs.step:
+            self._event("clock_step", f"autopilot boot time stepped from {obs.expected_s:.1f} s to {boot:.1f} s")
 
     async def _read_servo_functions(self) -> None:
         """ArduPilot: which SERVO_OUTPUT_RAW channel drives motor k (``SERVOn_FUNCTION`` = 33..40 for
@@ -545,33 +519,8 @@ class MavsdkLink:
             log.warning("SERVOn_FUNCTION names %d of %d motors: taking channel k as motor k", len(chan),
                         self.n_motors)
         self._servo_map_known = True
-
-    def _on_servo(self, m: Any, arrival: int) -> None:
-        if m.system_id != self.target_system_id:
-            return
-        if self.autopilot == "ardupilot" and not self._servo_map_known:
-            return  # motor order not known yet: no duty rather than a wrong one
-        f = json.loads(m.fields_json)
-        chans = self._servo_channels or list(range(min(self.n_motors, 16)))
-        vals = [output_to_duty(f.get(f"servo{c + 1}_raw", 0)) for c in chans]
-        if vals and all(v is not None for v in vals):
-            self._tel.duty = tuple(vals)  # type: ignore[arg-type]
-
-    def _on_esc_status(self, m: Any, arrival: int) -> None:
-        if m.system_id != self.target_system_id:
-            return
-        f = json.loads(m.fields_json)
-        base = int(f.get("index", 0))
-        n = self.n_motors
-        if len(self._tel.rpm_rad_s) != n:
-            self._tel.rpm_rad_s = [None] * n
-            self._tel.esc_current = [None] * n
-        for i, (rpm, cur) in enumerate(zip(f.get("rpm", []), f.get("current", []))):
-            k = base + i
-            if k < n:
-                self._tel.rpm_rad_s[k] = abs(float(rpm)) * 2.0 * math.pi / 60.0
-                self._tel.esc_current[k] = _finite(cur)
-        self._tel.esc_t = time.monotonic()
+        self._asm.servo_channels = self._servo_channels
+        self._asm.servo_enabled = True
 
     def _on_mission_current(self, m: Any, arrival: int) -> None:
         if m.system_id != self.target_system_id:
@@ -591,9 +540,7 @@ class MavsdkLink:
     def _on_ext_sys_state(self, m: Any, arrival: int) -> None:
         if m.system_id != self.target_system_id or m.component_id != 1:
             return
-        state = int(json.loads(m.fields_json).get("landed_state", 0))
-        # MAV_LANDED_STATE: 1 on ground, 2 in air, 3 taking off, 4 landing; 0 undefined
-        self._tel.landed = None if state == 0 else state == 1
+        self._assemble("EXTENDED_SYS_STATE", json.loads(m.fields_json), arrival)
 
     def _on_heartbeat(self, m: Any, arrival: int) -> None:
         if m.system_id != self.target_system_id or m.component_id != 1:
@@ -602,7 +549,7 @@ class MavsdkLink:
         try:
             f = json.loads(m.fields_json)
             base = int(f.get("base_mode", 0))
-            self._tel.armed = bool(base & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+            self._assemble("HEARTBEAT", f, arrival)  # armed: MAV_MODE_FLAG_SAFETY_ARMED
             self.guard.heartbeat((f.get("type"), f.get("autopilot"), base, f.get("custom_mode"),
                                   f.get("system_status")), now)
         except (ValueError, TypeError, AttributeError):
@@ -626,62 +573,31 @@ class MavsdkLink:
     # ------------------------------------------------------------------ samples
     def vehicle_time_s(self) -> float:
         """Vehicle boot time now [s] (from the last timestamped message), or local time since connect."""
-        t = self._tel
-        now = time.monotonic()
-        if t.boot_s is None:
-            return now - self._t0
-        return t.boot_s + (now - t.boot_local)
+        return self._vclock.now(time.monotonic())
 
     def heartbeat_age_s(self) -> float:
         return time.monotonic() - self._hb_local
 
     def current_sample(self) -> Sample:
-        t = self._tel
-        now = time.monotonic()
-        main = t.battery.get(self.main_battery_id)
-        pv = t.battery.get(self.pv_battery_id) if self.pv_battery_id >= 0 else None
-        fresh_esc = now - t.esc_t < 2.0 and t.rpm_rad_s and all(x is not None for x in t.rpm_rad_s)
-        pv_i = pv_v = None
-        if pv is not None and pv[1] is not None and now - pv[3] < 5.0:
-            pv_i = self.pv_current_sign * pv[1]
-            pv_v = pv[0]  # that instance's voltage is the array side (sim_hil, PX4 BAT2 on an MPPT)
-        return Sample(
-            t_s=self.vehicle_time_s(),
-            battery_voltage_v=main[0] if main else None,
-            battery_current_a=main[1] if main else None,
-            battery_remaining_frac=main[2] if main else None,
-            pv_current_a=pv_i,
-            pv_voltage_v=pv_v,
-            motor_duty=t.duty,
-            rotor_speed_rad_s=tuple(t.rpm_rad_s) if fresh_esc else None,  # type: ignore[arg-type]
-            esc_current_a=tuple(t.esc_current) if fresh_esc and all(
-                x is not None for x in t.esc_current) else None,  # type: ignore[arg-type]
-            position_ned_m=t.position,
-            velocity_ned_m_s=t.velocity,
-            attitude_rpy_rad=t.attitude,
-            source="mavsdk",
-            armed=t.armed,
-            landed=t.landed,
-        )
+        """A Sample of the freshest values now (vehicle time), outside the emission schedule."""
+        asm = self._asm
+        last, count = asm.last_emit_t_s, asm.samples
+        s = asm.sample(self.vehicle_time_s())
+        asm.last_emit_t_s, asm.samples = last, count  # a look, not an emission: the rate is untouched
+        return s
 
-    def _maybe_emit(self, arrival: int) -> None:
-        # Rate in vehicle time: a simulator paced faster than real time still gets
-        # telemetry_rate_hz samples per simulated second (a reboot resets the clock).
-        vt = self.vehicle_time_s()
-        if (-1.0 <= vt - self._last_emit < 0.95 / self.telemetry_rate_hz) or self._queue is None:
+    def _emit(self, sample: Sample, arrival: int) -> None:
+        """Queue an assembled Sample, once the vehicle's clock is known."""
+        if self._queue is None:
             return
-        if not self._tel.battery:
-            return  # nothing to estimate from yet
-        if self._tel.boot_s is None and not self._untimed:
-            # Wait for the vehicle's clock: local time since connect would jump to its uptime later.
-            first = self._tel.first_battery_local
-            if first is None or time.monotonic() - first < self.untimed_fallback_s:
-                return
-            self._untimed = True
+        self._vclock.untimed_fallback_s = self.untimed_fallback_s
+        ready, switched = self._vclock.ready(time.monotonic())
+        if not ready:
+            return  # the vehicle's clock is not known yet
+        if switched:
             log.warning("no timestamped message from the autopilot in %.0f s: using the companion's clock",
                         self.untimed_fallback_s)
-        self._last_emit = vt
-        item = (self.current_sample(), arrival)
+        item = (sample, arrival)
         if self._queue.full():
             self._queue.get_nowait()  # keep the freshest: a late sample is worth less than a current one
             self.samples_dropped += 1

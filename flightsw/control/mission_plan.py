@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Iterable
 
 from flightsw.control.retiming import RetimedMission, RetimeLimits, Waypoint, retime_mission
+from flightsw.telemetry.conventions import geodetic_to_ned
 
 # MAVLink MAV_CMD / MAV_FRAME numbers (common.xml)
 MAV_CMD_NAV_WAYPOINT = 16
@@ -48,7 +49,6 @@ MOVING_NAV = {MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER
               MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LOITER_TO_ALT}
 #: DO_CHANGE_SPEED param1 speed types that set the horizontal speed (0 airspeed, 1 ground speed)
 HORIZONTAL_SPEED_TYPES = (0.0, 1.0)
-EARTH_RADIUS_M = 6378137.0
 _SPEED_TOL_M_S = 1e-3
 
 
@@ -111,8 +111,7 @@ def _position_ned_m(it: MissionRawItem, origin: tuple[float, float] | None) -> t
             return None                                      # 0/0: "here" (e.g. PX4's takeoff item)
         lat, lon = it.x * 1e-7, it.y * 1e-7
         lat0, lon0 = origin if origin is not None else (lat, lon)
-        n = math.radians(lat - lat0) * EARTH_RADIUS_M
-        e = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        n, e, _ = geodetic_to_ned((lat0, lon0, 0.0), lat, lon, 0.0)
         return n, e, -float(it.z)
     return None
 

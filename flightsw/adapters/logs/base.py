@@ -17,6 +17,9 @@ from itertools import islice
 from typing import Any, Callable, Iterator, Mapping
 
 from flightsw.records import Sample
+# impossible values are masked and outputs become duty as the live link does (one policy): re-exported here
+from flightsw.telemetry.assembler import PLAUSIBLE_RANGE, mask_absurd  # noqa: F401
+from flightsw.telemetry.conventions import duty_from_outputs  # noqa: F401
 
 #: Sample fields a log can provide (everything except t_s and source).
 SAMPLE_FIELDS: tuple[str, ...] = (
@@ -51,46 +54,6 @@ FIELD_CONSEQUENCE: dict[str, str] = {
     "airspeed_m_s": "no airspeed sensor (ground speed used instead when available)",
     "irradiance_w_m2": "no irradiance sensor",
 }
-
-
-#: Physically possible range of each field for any vehicle this software flies, in its SI unit.
-#: A value outside it (or +-inf) is a corrupt record or a broken sensor, never a reading: the
-#: readers mask it to NaN (so the estimator counts it as bad data) and count it in
-#: ``LogReport.masked_values``.  The vehicle-specific plausibility check is the pipeline's.
-PLAUSIBLE_RANGE: dict[str, tuple[float, float]] = {
-    "battery_voltage_v": (-1.0, 1000.0),        # V
-    "battery_current_a": (-10000.0, 10000.0),   # A
-    "battery_remaining_frac": (0.0, 1.0),
-    "pv_current_a": (-1000.0, 1000.0),          # A
-    "pv_voltage_v": (-1.0, 1000.0),             # V
-    "motor_duty": (-1.0, 1.5),
-    "rotor_speed_rad_s": (-1.0e5, 1.0e5),       # rad/s (about 1e6 rpm)
-    "esc_current_a": (-1000.0, 1000.0),         # A
-    "position_ned_m": (-1.0e7, 1.0e7),          # m (local frame; more than the Earth's radius is absurd)
-    "velocity_ned_m_s": (-1000.0, 1000.0),      # m/s
-    "attitude_rpy_rad": (-7.0, 7.0),            # rad (Euler angles lie in [-pi, 2 pi])
-    "airspeed_m_s": (-1000.0, 1000.0),          # m/s
-    "irradiance_w_m2": (-100.0, 10000.0),       # W/m^2 (the solar constant is 1361)
-}
-
-
-def mask_absurd(name: str, value: Any) -> tuple[Any, int]:
-    """(value with every element outside ``PLAUSIBLE_RANGE[name]`` or infinite set to NaN, how many).
-
-    NaN stays NaN and is not counted (the source already said "bad"); None passes through.
-    """
-    rng = PLAUSIBLE_RANGE.get(name)
-    if rng is None or value is None:
-        return value, 0
-    lo, hi = rng
-    if isinstance(value, tuple):
-        if all(lo <= x <= hi for x in value):
-            return value, 0
-        bad = sum(1 for x in value if not (lo <= x <= hi) and x == x)
-        return tuple(x if lo <= x <= hi else math.nan for x in value), bad
-    if lo <= value <= hi or value != value:
-        return value, 0
-    return math.nan, 1
 
 
 class LogFormatError(ValueError):
@@ -519,6 +482,10 @@ class LogReader:
     def _iterate(self) -> Iterator[Sample]:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _finish_fields(self) -> None:
+        """Fill the report's fields_present / fields_missing (a reader with its own assembly overrides it)."""
+        self.merger.finish()
+
     def _params(self, new: Mapping[str, float]) -> None:
         changed = {k: v for k, v in new.items() if self.report.params.get(k) != v}
         if not changed:
@@ -547,7 +514,7 @@ class LogReader:
             if not rep.stopped_at:
                 rep.stopped_at = f"after {rep.messages_read} messages"
         finally:
-            self.merger.finish()
+            self._finish_fields()
             if not rep.stop_reason:
                 rep.stop_reason = "end of file"
             if rep.samples == 0:
@@ -568,34 +535,16 @@ class LogReader:
         return self.samples()
 
 
-def duty_from_outputs(values: list[float], count: int | None) -> tuple[float, ...] | None:
-    """Normalized motor outputs in [0, 1] from PWM [us] or normalized actuator values.
-
-    PWM values (> 3) map 1000..2000 us to 0..1; normalized values in [-1, 1]
-    are clipped to [0, 1] (motors do not run backwards on these vehicles).
-    Channels reporting 0 / NaN beyond ``count`` are dropped.  With ``count``
-    None, the leading run of active channels is used.
-    """
-    out: list[float] = []
-    for v in values:
-        if v is None or not math.isfinite(v):
-            out.append(math.nan)
-            continue
-        if v > 3.0:
-            d = (v - 1000.0) / 1000.0
-        else:
-            d = v
-        out.append(min(1.0, max(0.0, d)))
-    if count is None:
-        n = 0
-        for v in values:
-            if v is None or not math.isfinite(v) or v == 0:
-                break
-            n += 1
-        count = n
-    if count <= 0:
-        return None
-    out = out[:count]
-    if len(out) < count or all(math.isnan(x) for x in out):
-        return None
-    return tuple(out)
+def report_from_assembler(rep: LogReport, asm: Any) -> None:
+    """Copy what a :class:`~flightsw.telemetry.assembler.TelemetryAssembler` saw into the report."""
+    rep.fields_present = [f for f in SAMPLE_FIELDS if f in asm.present]
+    rep.fields_missing = {f: FIELD_CONSEQUENCE[f] for f in SAMPLE_FIELDS if f not in asm.present}
+    for name, srcs in asm.sources.items():
+        have = rep.sources.setdefault(name, [])
+        have.extend(x for x in srcs if x not in have)
+    for name, n in asm.masked.items():
+        rep.masked_values[name] = rep.masked_values.get(name, 0) + n
+    for name, n in asm.stale_drops.items():
+        rep.stale_drops[name] = rep.stale_drops.get(name, 0) + n
+    for bid in sorted(asm.no_current_ids):
+        rep.notes.append(f"battery {bid} reports no current (PX4 sends -1 A): left out")
