@@ -53,7 +53,8 @@ def main() -> int:
     args = ap.parse_args()
 
     from flightsw.adapters.config import load_settings
-    from flightsw.service import Service, build_pipeline
+    from flightsw.pipeline_factory import pipeline_from_settings
+    from flightsw.service import Service
 
     port = _free_port()
     tmp = tempfile.mkdtemp(prefix="flightsw-bench-")
@@ -111,7 +112,7 @@ def main() -> int:
     wall = win["wall1"] - win["wall0"]
     cpu_share = (win["cpu1"] - win["cpu0"]) / wall
     # baseline in the same run: the bare pipeline on the same samples
-    pipe = build_pipeline(vehicle, settings, "px4")
+    pipe = pipeline_from_settings(settings, vehicle, "px4")
     pipe_ms = []
     for s in samples:
         t = time.perf_counter()

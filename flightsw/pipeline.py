@@ -21,16 +21,22 @@ Stages (each a small class with its own frozen params dataclass):
 2. :class:`~flightsw.ouq.MarginMonitor` - OUQ bounds U(A), L(A) on
    P[P_non > 1] (Eq. 21-23) and the certified solar-powered speed (Sec. VI).
 3. :class:`~flightsw.control.policy.RetunePolicy` - NONE / RETUNE_GAINS /
-   LIMIT_SPEED / RESTORE with hysteresis and dwell, writes within bounds.
+   LIMIT_SPEED / RESTORE with hysteresis and dwell, deciding inside the
+   parameter table narrowed by ``PipelineConfig.bounds`` (the config's
+   ``[bounds]``), every value through the write plan the live writer applies.
+
+Build it from the validated settings with
+:func:`flightsw.pipeline_factory.pipeline_from_settings` (the service, replay,
+the demo, the benches and the tests do), so live and replay compute the same.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Any, Mapping
 
-from flightsw.control.autopilot_params import param_map
+from flightsw.control.autopilot_params import ParamMap
 from flightsw.control.policy import PolicyParams, RetunePolicy
 from flightsw.estimation import EstimatorParams, PowerEstimator
 from flightsw.estimation.clock_guard import ClockGuard, ClockVerdict
@@ -52,10 +58,14 @@ class PipelineConfig:
         sample); between evaluations the last margin is carried forward, so the
         policy still sees one margin per sample.
     autopilot: parameter naming, "px4" or "ardupilot".
-    assume_writes_applied: treat each decision's writes as confirmed at once
-        (replay and advise mode, where nothing reads the values back); the live
-        active service leaves it False and calls :meth:`Pipeline.note_params`
-        with read-back values only.
+    bounds: the config's ``[bounds]`` (name -> object with min, max and
+        optionally max_step, max_frac; or (lo, hi)), narrowing the published
+        parameter table the policy decides in (:meth:`ParamMap.with_limits`).
+    assume_writes_applied: after each decision, believe the vehicle holds what
+        the live writer would leave on it: the decision's planned values and the
+        firmware's own side effects (:meth:`ParamMap.expected_after`).  Replay of
+        a log flightsw did not fly sets it; the live active service leaves it
+        False and calls :meth:`Pipeline.note_params` with read-back values.
     max_forward_jump_s, clock_confirm_samples: the :class:`ClockGuard` (a
         forward step longer than this [s], or any step back, is believed only
         after this many samples agree with it).
@@ -69,6 +79,7 @@ class PipelineConfig:
     monitor: MonitorParams = field(default_factory=MonitorParams)
     policy: PolicyParams = field(default_factory=PolicyParams)
     autopilot: str = "px4"
+    bounds: Mapping[str, Any] = field(default_factory=dict)
     margin_period_s: float = 0.0
     assume_writes_applied: bool = False
     max_forward_jump_s: float = 5.0
@@ -79,6 +90,7 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOTS:
             raise ValueError(f"autopilot: must be one of {AUTOPILOTS}, got {self.autopilot!r}")
+        ParamMap(self.autopilot).with_limits(self.bounds)  # an unknown or disjoint bound: ParamError naming it
         if not (math.isfinite(self.margin_period_s) and 0 <= self.margin_period_s <= 3600):
             raise ValueError(f"margin_period_s: must be a finite number in [0, 3600], got {self.margin_period_s!r}")
         for name, lo, hi in (("max_forward_jump_s", 0.01, 3600.0), ("stale_estimate_s", 0.01, 3600.0)):
@@ -106,7 +118,8 @@ class Pipeline:
                  *, originals: Mapping[str, float] | None = None):
         self.vehicle = vehicle
         self.config = config or PipelineConfig()
-        self.param_map = param_map(self.config.autopilot)
+        # the one parameter table, narrowed by the config's [bounds]: the policy decides inside it
+        self.param_map = ParamMap(self.config.autopilot).with_limits(self.config.bounds)
         self.estimator = PowerEstimator(vehicle, self.config.estimator)
         self.monitor = MarginMonitor(vehicle, self.config.monitor)
         self.policy = RetunePolicy(self.config.policy, self.param_map, vehicle.mass_kg,
@@ -204,7 +217,8 @@ class Pipeline:
                 self.notes.append(f"t = {estimate.t_s:.3f} s: {margin.note}; no retune")
             decision = Decision(estimate.t_s, Action.NONE, "no PV on this vehicle: nothing to retune for lack of sun")
         if self.config.assume_writes_applied and decision.writes:
-            self.note_params({w.name: w.value for w in decision.writes})
+            self.note_params(self.param_map.expected_after({w.name: w.value for w in decision.writes},
+                                                           self._params))
         self.steps += 1
         step = Step(sample=sample, estimate=estimate, margin=margin, decision=decision)
         self._last = step

@@ -25,7 +25,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 from flightsw.adapters.logs import LogFormatError, LogReport, find_logs, open_log
 from flightsw.records import Action, Step
@@ -44,10 +44,11 @@ class ReplayOptions:
     pv_battery_id: BATTERY_STATUS id of the PV/MPPT channel in a tlog.
     integration_gap_s: energy is not integrated across sample gaps longer than this.
     plots: write PNG plots and report.html.
-    apply_writes: after a decision with parameter writes, tell the pipeline
-        the new values (``note_params``) as the service does once the autopilot
-        confirms them in active mode, so later decisions start from them.  False
-        replays monitor mode: the log's own parameter values stay in force.
+    apply_writes: the pipeline believes each decision's writes took effect as
+        the live writer leaves them (planned values and the firmware's own side
+        effects: ``PipelineConfig.assume_writes_applied``), as the service learns
+        from the read-back in active mode, so later decisions start from them.
+        False replays monitor mode: the log's own parameter values stay in force.
     """
 
     fmt: str | None = None
@@ -136,6 +137,10 @@ class ReplayResult:
     step_error_samples: list[str] = field(default_factory=list)
     wall_s: float = 0.0
     summary: dict[str, Any] = field(default_factory=dict)
+    #: issue 18: what the log says (flightinfo.FlightInfo), the analysis (replay_analysis.analyze), the vehicle used
+    info: Any = None
+    analysis: dict[str, Any] = field(default_factory=dict)
+    vehicle: dict[str, Any] = field(default_factory=dict)
 
     @property
     def readable(self) -> bool:
@@ -146,39 +151,67 @@ class ReplayResult:
 # the pipeline
 
 
-def pipeline_config(config_path: str | os.PathLike | None = None, *, autopilot: str = "px4"):
-    """A :class:`flightsw.pipeline.PipelineConfig` from the service config file's
-    [estimator] / [monitor] / [policy] tables (the core's defaults without a file)."""
-    from flightsw.adapters.config import core_params, load_settings
-    from flightsw.pipeline import PipelineConfig
-
-    settings = load_settings(config_path)
-    kw = {sec: core_params(settings, sec) for sec in ("estimator", "monitor", "policy")}
-    kw = {k: v for k, v in kw.items() if v is not None}
-    return PipelineConfig(**kw, autopilot=autopilot)
-
-
 def _resolve_vehicle(vehicle):
     from flightsw.vehicle import Vehicle, load_vehicle
 
     return vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
 
 
-def replay_log(path: str | os.PathLike, vehicle, config=None, *, options: ReplayOptions | None = None,
-               config_path: str | os.PathLike | None = None,
-               pipeline_factory: Callable[[Any, Any], Any] | None = None) -> ReplayResult:
+def _log_info_and_vehicle(path: str, vehicle, opts: "ReplayOptions"):
+    """(FlightInfo or None, Vehicle, vehicle note) for one log: the given vehicle, or the generic one
+    built from what the log says when ``vehicle`` is None (issue 18)."""
+    from flightsw.adapters.logs import detect_format
+    from flightsw.adapters.logs.flightinfo import FlightInfo, read_flight_info
+    from flightsw.replay_analysis import generic_vehicle
+
+    try:
+        info = read_flight_info(path, opts.fmt or detect_format(path))
+    except (LogFormatError, OSError, ValueError):
+        info = None  # the reader says why the file cannot be read
+    if vehicle is None:
+        veh, why = generic_vehicle(info or FlightInfo())
+        note = {"name": veh.name, "generic": True, "why": why}
+    else:
+        veh = _resolve_vehicle(vehicle)
+        note = {"name": veh.name, "generic": False, "why": f"vehicle file {vehicle if isinstance(vehicle, str) else veh.name}"}
+    note.update(has_pv=bool(veh.has_pv), rotor_count=veh.rotors.count, cells=veh.battery.cells_series)
+    return info, veh, note
+
+
+def _attach_analysis(res: "ReplayResult", info, veh_note: dict) -> None:
+    from flightsw.replay_analysis import analyze
+
+    res.vehicle = veh_note
+    res.info = info
+    if info is not None:
+        try:
+            res.analysis = analyze(info, res.columns)
+        except Exception as exc:  # the replay stands without it; say why
+            res.analysis = {"error": f"analysis failed: {type(exc).__name__}: {exc}"}
+
+
+def replay_log(path: str | os.PathLike, vehicle, settings=None, *, options: ReplayOptions | None = None,
+               config_path: str | os.PathLike | None = None) -> ReplayResult:
     """Run the pipeline over one log in log time.
 
-    vehicle: a Vehicle, or a shipped name / TOML path.  config: a
-    PipelineConfig (its ``autopilot`` is used as given), or None to build one
-    from ``config_path`` with the autopilot the log names (options.autopilot).
-    pipeline_factory(vehicle, config) -> object with step()/note_params();
-    default ``flightsw.pipeline.Pipeline``.
+    vehicle: a Vehicle, or a shipped name / TOML path.  settings: the service
+    :class:`~flightsw.adapters.config.Settings` the flight ran with, or None to
+    load ``config_path`` (the defaults without one); the pipeline is built from
+    them by the one factory (:func:`flightsw.pipeline_factory.pipeline_from_settings`)
+    with the autopilot the log names (options.autopilot), so [estimator],
+    [monitor], [policy], [bounds] and service.margin_period_s are the live ones.
+    With ``options.apply_writes`` the pipeline believes each decision's writes
+    took effect as the live writer would leave them (``assume_writes_applied``).
     Never raises on a bad log: an unreadable file gives a result with
     ``readable`` False and the reason in ``report.stop_reason``.
     """
+    from flightsw.pipeline_factory import pipeline_from_settings
+
     opts = options or ReplayOptions()
-    veh = _resolve_vehicle(vehicle)
+    info, veh, veh_note = _log_info_and_vehicle(os.fspath(path), vehicle, opts)  # issue 18: vehicle optional
+    if settings is None:
+        from flightsw.adapters.config import load_settings
+        settings = load_settings(config_path)
     t_wall = time.perf_counter()
     pending_params: dict[str, float] = {}
     state: dict[str, Any] = {"pipe": None}
@@ -199,6 +232,7 @@ def replay_log(path: str | os.PathLike, vehicle, config=None, *, options: Replay
         rep = LogReport(path=path, format=opts.fmt or "unknown")
         rep.stop_reason = f"cannot open: {exc}"
         res = ReplayResult(path=path, report=rep, columns={c: [] for c in COLUMNS}, decisions=[])
+        res.vehicle = veh_note
         res.wall_s = time.perf_counter() - t_wall
         res.summary = summarize(res, opts)
         return res
@@ -207,19 +241,12 @@ def replay_log(path: str | os.PathLike, vehicle, config=None, *, options: Replay
     decisions: list[dict] = []
     errors = 0
     error_samples: list[str] = []
-    factory = pipeline_factory
     for sample in reader.samples():
         pipe = state["pipe"]
         if pipe is None:
             # built at the first sample: by then the log has said which autopilot it is
-            if config is None:
-                ap = opts.autopilot if opts.autopilot != "auto" else (reader.report.autopilot or "px4")
-                cfg = pipeline_config(config_path, autopilot=ap)
-            else:
-                cfg = config
-            if factory is None:
-                from flightsw.pipeline import Pipeline as factory  # noqa: N813
-            pipe = state["pipe"] = factory(veh, cfg)
+            ap = opts.autopilot if opts.autopilot != "auto" else (reader.report.autopilot or "px4")
+            pipe = state["pipe"] = pipeline_from_settings(settings, veh, ap, assume_writes_applied=opts.apply_writes)
             if pending_params:
                 pipe.note_params(dict(pending_params))
                 pending_params.clear()
@@ -232,8 +259,6 @@ def replay_log(path: str | os.PathLike, vehicle, config=None, *, options: Replay
                 error_samples.append(f"t_s={sample.t_s:.3f}: {type(exc).__name__}: {exc}")
             continue
         d = step.decision
-        if d.writes and opts.apply_writes:
-            pipe.note_params({w.name: w.value for w in d.writes})
         if d.action is not Action.NONE:
             decisions.append({
                 "t_s": d.t_s, "action": d.action.value, "reason": d.reason,
@@ -243,6 +268,7 @@ def replay_log(path: str | os.PathLike, vehicle, config=None, *, options: Replay
     columns = {c: [r[k] for r in rows] for k, c in enumerate(COLUMNS)}
     res = ReplayResult(path=path, report=reader.report, columns=columns, decisions=decisions,
                        step_errors=errors, step_error_samples=error_samples)
+    _attach_analysis(res, info, veh_note)
     res.wall_s = time.perf_counter() - t_wall
     res.summary = summarize(res, opts)
     return res
@@ -410,6 +436,14 @@ def summarize(res: ReplayResult, opts: ReplayOptions) -> dict[str, Any]:
         "notes": list(rep.notes),
         "wall_s": wall,
         "log_s_per_wall_s": (duration / wall) if wall > 0 else None,
+        # issue 18: what the log measured and says, labelled apart from what flightsw estimates
+        "vehicle": dict(res.vehicle),
+        "measured": (res.analysis or {}).get("measured"),
+        "battery_health": (res.analysis or {}).get("battery_health"),
+        "flight": (res.analysis or {}).get("flight"),
+        "modes": (res.analysis or {}).get("modes", []),
+        "events": (res.analysis or {}).get("events", []),
+        "analysis_error": (res.analysis or {}).get("error"),
     }
 
 
@@ -423,10 +457,20 @@ def _fmt(x: Any, nd: int = 3) -> str:
     return str(x)
 
 
+def _headline(s: Mapping[str, Any]) -> list[str]:
+    from flightsw.replay_analysis import headline
+
+    return headline(s) + ([f"vehicle: {s['vehicle']['why']}"] if (s.get("vehicle") or {}).get("why") else [])
+
+
 def summary_markdown(s: Mapping[str, Any]) -> str:
     ub = s["ouq_upper_bound"]
     lines = [
         f"# Replay of `{os.path.basename(s['log'])}`",
+        "",
+        "## Headline: measured by the log, then estimated by flightsw",
+        "",
+        *[f"- {ln.strip()}" for ln in _headline(s)],
         "",
         f"- format: {s['format']} ({s['clock']}), autopilot: {s['autopilot'] or 'unknown'}",
         f"- read: {s['messages_read']} messages, {s['samples']} samples, {s['bad_messages']} bad records; "
@@ -571,7 +615,14 @@ def write_outputs(res: ReplayResult, out_dir: str | os.PathLike, *, plots: bool 
     files["summary.md"].write_text(summary_markdown(res.summary))
     if plots and res.columns["t_s"]:
         files["report.html"] = out / "report.html"
-        files["report.html"].write_text(report_html(res.summary, [p.name for k, p in files.items() if k.endswith(".png")]))
+        try:  # issue 18: the interactive, self-contained report (bokeh, scripts inlined)
+            from flightsw.replay_report import write_report
+
+            write_report(res, files["report.html"])
+        except Exception as exc:  # the static page still says what the replay found
+            res.summary.setdefault("notes", []).append(f"interactive report not written: {type(exc).__name__}: {exc}")
+            files["report.html"].write_text(report_html(res.summary, [p.name for k, p in files.items()
+                                                                      if k.endswith(".png")]))
     return files
 
 
@@ -613,7 +664,7 @@ td,th{{border:1px solid #ccc;padding:2px 6px;text-align:left}} img{{max-width:10
 # one log to a directory (the unit of work of the fleet)
 
 
-def replay_to_dir(path: str, vehicle: str, out_dir: str, config_path: str | None = None,
+def replay_to_dir(path: str, vehicle: str | None, out_dir: str, config_path: str | None = None,
                   options: ReplayOptions | None = None) -> dict[str, Any]:
     """Replay ``path`` and write its outputs into ``out_dir``; returns the summary.
 
@@ -685,14 +736,18 @@ def expand_logs(inputs: Iterable[str | os.PathLike]) -> list[Path]:
     return out
 
 
-def replay_many(paths: Sequence[str | os.PathLike], vehicle: str, out_root: str | os.PathLike, *,
+def replay_many(paths: Sequence[str | os.PathLike], vehicle: str | None, out_root: str | os.PathLike, *,
                 jobs: int = 1, scheduler: str | None = None, config_path: str | None = None,
-                options: ReplayOptions | None = None, progress: bool = True) -> dict[str, Any]:
+                options: ReplayOptions | None = None, progress: bool = True,
+                vehicles: Sequence[str | None] | None = None, configs: Sequence[str | None] | None = None,
+                skipped: Sequence[tuple[str, str]] = ()) -> dict[str, Any]:
     """Replay many logs in parallel and write the fleet summary into ``out_root``.
 
     jobs: worker processes (concurrent.futures); scheduler: a Dask scheduler
     address (``tcp://host:port``) to run the same :func:`replay_to_dir` there.
-    The vehicle is passed as a name or path so workers load it themselves.
+    The vehicle is passed as a name or path so workers load it themselves; None builds the generic
+    one from each log.  vehicles / configs: one per log (a manifest), overriding vehicle / config_path.
+    skipped: (file, why) of the files found that are not logs; listed in the fleet summary.
     """
     opts = options or ReplayOptions()
     logs = [Path(p) for p in paths]
@@ -702,7 +757,9 @@ def replay_many(paths: Sequence[str | os.PathLike], vehicle: str, out_root: str 
     bar = Progress(len(logs)) if progress else None
     t0 = time.perf_counter()
     results: list[dict[str, Any] | None] = [None] * len(logs)
-    args = [(str(p), vehicle, str(d), config_path, opts) for p, d in zip(logs, dirs)]
+    vs = list(vehicles) if vehicles is not None else [vehicle] * len(logs)
+    cs = list(configs) if configs is not None else [config_path] * len(logs)
+    args = [(str(p), v, str(d), c, opts) for p, d, v, c in zip(logs, dirs, vs, cs)]
     if scheduler:
         from dask.distributed import Client, as_completed
 
@@ -741,6 +798,7 @@ def replay_many(paths: Sequence[str | os.PathLike], vehicle: str, out_root: str 
                     bar.advance(logs[k].name)
     fleet = fleet_summary([r or {} for r in results], wall_s=time.perf_counter() - t0,
                           jobs=jobs, scheduler=scheduler)
+    fleet["skipped_files"] = [{"file": f, "why": why} for f, why in skipped]
     write_fleet(fleet, out)
     return fleet
 
@@ -761,24 +819,17 @@ def fleet_summary(results: Sequence[Mapping[str, Any]], *, wall_s: float, jobs: 
             missing[f] = missing.get(f, 0) + 1
     p95 = [r["ouq_upper_bound"]["p95"] for r in readable
            if r.get("ouq_upper_bound") and r["ouq_upper_bound"].get("p95") is not None]
-    rows = []
-    for r in results:
-        ub = r.get("ouq_upper_bound") or {}
-        rows.append({
-            "log": r.get("log"), "format": r.get("format"), "readable": bool(r.get("readable")),
-            "complete": r.get("complete"), "duration_s": r.get("duration_s"), "samples": r.get("samples"),
-            "energy_consumed_wh": r.get("energy_consumed_wh"), "energy_generated_wh": r.get("energy_generated_wh"),
-            "time_pnon_above_1_s": r.get("time_pnon_above_1_s"), "ouq_bound_p95": ub.get("p95"),
-            "ouq_bound_max": ub.get("max"), "acting_decisions": (r.get("decisions") or {}).get("acting"),
-            "stop_reason": r.get("stop_reason") or r.get("error"), "out_dir": r.get("out_dir"),
-            "wall_s": r.get("wall_s"),
-        })
+    from flightsw.replay_fleet import fleet_row
+
+    rows = [fleet_row(r) for r in results]  # measured (from the log) first, then estimated (issue 18)
+    meas = [x["measured_energy_wh"] for x in rows if isinstance(x["measured_energy_wh"], (int, float))]
     return {
         "logs": len(results),
         "readable_logs": len(readable),
         "unreadable_logs": [r.get("log") for r in results if not r.get("readable")],
         "incomplete_logs": [r.get("log") for r in readable if not r.get("complete")],
         "duration_s": tot("duration_s"),
+        "measured_energy_wh": sum(meas) if meas else None,
         "energy_consumed_wh": tot("energy_consumed_wh"),
         "energy_generated_wh": tot("energy_generated_wh"),
         "time_pnon_above_1_s": tot("time_pnon_above_1_s"),
@@ -793,28 +844,38 @@ def fleet_summary(results: Sequence[Mapping[str, Any]], *, wall_s: float, jobs: 
 
 
 def write_fleet(fleet: Mapping[str, Any], out: Path) -> None:
+    from flightsw.replay_fleet import write_fleet_table
+
     (out / "fleet_summary.json").write_text(json.dumps(_clean(dict(fleet)), indent=2, default=_json_default) + "\n")
-    keys = list(fleet["per_log"][0].keys()) if fleet["per_log"] else ["log"]
-    with open(out / "fleet.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        for r in fleet["per_log"]:
-            w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+    write_fleet_table(fleet["per_log"], out)
+    try:
+        from flightsw.replay_report import write_index
+
+        write_index(fleet, out / "index.html")
+    except ImportError as exc:  # bokeh is a dependency; an install without it still gets the tables
+        fleet.setdefault("notes", []).append(f"index.html not written: {exc}")
+    skipped = fleet.get("skipped_files") or []
     lines = [
         "# Fleet replay",
         "",
         f"- logs: {fleet['logs']} ({fleet['readable_logs']} readable), wall {_fmt(fleet['wall_s'])} s, "
         f"jobs {fleet['jobs']}{', scheduler ' + fleet['scheduler'] if fleet['scheduler'] else ''}",
-        f"- log time: {_fmt(fleet['duration_s'])} s; consumed {_fmt(fleet['energy_consumed_wh'])} Wh, "
-        f"generated {_fmt(fleet['energy_generated_wh'])} Wh; P_non > 1 for {_fmt(fleet['time_pnon_above_1_s'])} s",
+        f"- files not replayed: {len(skipped)}" + "".join(f"\n  - {x['file']}: {x['why']}" for x in skipped),
+        f"- log time: {_fmt(fleet['duration_s'])} s; **measured** battery energy {_fmt(fleet.get('measured_energy_wh'))} Wh; "
+        f"estimated consumed {_fmt(fleet['energy_consumed_wh'])} Wh, generated {_fmt(fleet['energy_generated_wh'])} Wh; "
+        f"estimated P_non > 1 for {_fmt(fleet['time_pnon_above_1_s'])} s",
         "- decisions: " + (", ".join(f"{k}: {v}" for k, v in sorted(fleet["decisions"].items())) or "none"),
         "",
-        "| log | format | duration [s] | consumed [Wh] | generated [Wh] | P_non>1 [s] | U p95 | acting | stop |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| log | format | firmware | measured energy [Wh] | measured charge [mAh] | measured mean / peak power [W] "
+        "| measured flight time [s] | measured min cell [V] | estimated consumed [Wh] | estimated R [mOhm/cell] "
+        "| estimated U p95 | acting | stop |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in fleet["per_log"]:
-        lines.append(f"| {os.path.basename(str(r['log']))} | {r['format']} | {_fmt(r['duration_s'])} | "
-                     f"{_fmt(r['energy_consumed_wh'])} | {_fmt(r['energy_generated_wh'])} | "
-                     f"{_fmt(r['time_pnon_above_1_s'])} | {_fmt(r['ouq_bound_p95'])} | {r['acting_decisions']} | "
-                     f"{r['stop_reason']} |")
+        lines.append(f"| {os.path.basename(str(r['log']))} | {r['format']} | {r['firmware'] or 'n/a'} | "
+                     f"{_fmt(r['measured_energy_wh'])} | {_fmt(r['measured_charge_mah'], 4)} | "
+                     f"{_fmt(r['measured_mean_power_w'], 4)} / {_fmt(r['measured_peak_power_w'], 4)} | "
+                     f"{_fmt(r['measured_flight_time_s'], 4)} | {_fmt(r['measured_min_cell_v'])} | "
+                     f"{_fmt(r['estimated_energy_consumed_wh'])} | {_fmt(r['estimated_r_cell_mohm'])} | "
+                     f"{_fmt(r['estimated_ouq_bound_p95'])} | {r['acting_decisions']} | {r['stop_reason']} |")
     (out / "fleet_summary.md").write_text("\n".join(lines) + "\n")

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, TextIO
 
 from flightsw.adapters.aiotools import cancel_and_wait, with_timeout
-from flightsw.adapters.config import Bound, Settings, core_params
+from flightsw.adapters.config import Settings
 from flightsw.adapters.journal import Journal
 from flightsw.adapters.param_writer import ParamWriter, TxnResult
 from flightsw.quantiles import StreamingQuantiles
@@ -86,25 +86,17 @@ class SdNotify:
 # pieces built from the settings
 
 
-def effective_bounds(settings: Settings, autopilot: str) -> dict[str, Bound]:
-    """The configured bounds narrowed by the autopilot's hard bounds (ParamMap).
+def effective_bounds(settings: Settings, autopilot: str) -> dict[str, Any]:
+    """The writer's bounds: the one parameter table narrowed by the config's ``[bounds]``, exactly
+    the specs the policy decides in (:meth:`ParamMap.with_limits`), as write-plan
+    :class:`~flightsw.control.write_plan.Limits` (resolution and safe direction included).
 
-    Never falls back to the un-narrowed bounds: a failure here is an error, not
-    a wider envelope."""
+    Never falls back to the un-narrowed bounds: a failure here is an error, not a wider envelope.
+    The other autopilot's names keep their configured bound (they are never written here)."""
     from flightsw.control.autopilot_params import ParamMap
-    out = dict(settings.bounds)
-    pm = ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4")
-    for name, b in list(out.items()):
-        if name not in pm.names:
-            continue
-        s = pm.spec(name)
-        lo, hi = max(b.min, s.lo), min(b.max, s.hi)
-        if lo > hi:
-            raise ValueError(f"bounds.{name}: [{b.min}, {b.max}] does not overlap {autopilot}'s [{s.lo}, {s.hi}]")
-        out[name] = dataclasses.replace(b, min=lo, max=hi, max_step=min(b.max_step, s.max_step),
-                                        step_limits_raise_only=b.step_limits_raise_only
-                                        or name in pm.speed_names())
-    return out
+    from flightsw.control.write_plan import limits_of
+    pm = ParamMap(autopilot if autopilot in ("px4", "ardupilot") else "px4").with_limits(settings.bounds)
+    return {n: pm.spec(n).limits if n in pm.names else limits_of(b) for n, b in settings.bounds.items()}
 
 
 def firmware_clamps(autopilot: str) -> dict[str, tuple[str, ...]]:
@@ -143,15 +135,6 @@ def relevant_params(settings: Settings, autopilot: str) -> list[str]:
         px4 = autopilot != "ardupilot"
         names = [n for n in settings.bounds if n.startswith("MPC_") == px4]
     return names
-
-
-def build_pipeline(vehicle: Any, settings: Settings, autopilot: str) -> Any:
-    from flightsw.pipeline import Pipeline, PipelineConfig
-    cfg = PipelineConfig(estimator=core_params(settings, "estimator"), monitor=core_params(settings, "monitor"),
-                         policy=core_params(settings, "policy"),
-                         autopilot=autopilot if autopilot in ("px4", "ardupilot") else "px4",
-                         margin_period_s=settings.service.margin_period_s)
-    return Pipeline(vehicle, cfg)
 
 
 def merge_can(sample: Sample, reader: Any, use_battery_info: bool = False) -> Sample:
@@ -236,14 +219,16 @@ class Service:
     """One run of the service; ``await Service(settings, vehicle).run()``."""
 
     def __init__(self, settings: Settings, vehicle: Any, *, out: TextIO | None = None,
-                 pipeline_factory: Callable[[Any, Settings, str], Any] = build_pipeline,
+                 pipeline_factory: Callable[[Settings, Any, str], Any] | None = None,
                  install_signal_handlers: bool = True, notify: SdNotify | None = None,
                  on_step: Callable[[Step, int], None] | None = None):
         self.settings = settings
         self.vehicle = vehicle
         self.mode = settings.service.mode
         self.out = out if out is not None else sys.stdout
-        self.pipeline_factory = pipeline_factory
+        if pipeline_factory is None:
+            from flightsw.pipeline_factory import pipeline_from_settings as pipeline_factory
+        self.pipeline_factory = pipeline_factory   # (settings, vehicle, autopilot) -> Pipeline
         self.install_signal_handlers = install_signal_handlers
         self.notify = notify if notify is not None else SdNotify()
         self.on_step = on_step
@@ -311,7 +296,7 @@ class Service:
             self._spawn(self._after_link_event(kind), f"after-{kind}")
 
     async def _after_link_event(self, kind: str) -> None:
-        if kind == "reboot" and self.pipeline is not None and hasattr(self.pipeline, "note_reset"):
+        if kind == "reboot" and self.pipeline is not None:
             # the old estimate, margin and timers describe a vehicle that is gone
             self.summary.pipeline_resets += 1
             await asyncio.get_running_loop().run_in_executor(
@@ -360,7 +345,7 @@ class Service:
             self._confirmed.update(res.applied)
             self.summary.writes.append(dict(res.applied))
             await self._note_params()
-            if self.journal is not None and hasattr(self.pipeline, "set_originals"):
+            if self.journal is not None:
                 await asyncio.get_running_loop().run_in_executor(self._pipe_exec, self.pipeline.set_originals,
                                                                  self.journal.originals())
             await self.say(f"{d.action.value}: {res.summary}")
@@ -654,14 +639,15 @@ class Service:
                 self.can = CanPowerReader(s.can.channel, node_id=s.can.node_id, stale_s=s.can.stale_s)
                 await self.can.start()
                 self._print(f"[can] reading DroneCAN power frames on {s.can.channel}")
-            self.pipeline = self.pipeline_factory(self.vehicle, s, self.link.autopilot)
+            ap = self.link.autopilot if self.link.autopilot in ("px4", "ardupilot") else "px4"
+            self.pipeline = self.pipeline_factory(s, self.vehicle, ap)
             bounds = effective_bounds(s, self.link.autopilot)
             self.writer = ParamWriter(self.link, self.journal, bounds, s.write, say=self.say,
                                       rollback_wait_s=max(5.0, 2 * c.heartbeat_timeout_s + c.param_timeout_s),
                                       dependents=firmware_clamps(self.link.autopilot))
             await self._refresh_params()
             held = self.journal.originals()
-            if held and hasattr(self.pipeline, "set_originals"):
+            if held:
                 # originals from an earlier run that was not restored: RESTORE returns to those
                 self.pipeline.set_originals(held)
             self.notify.notify("READY=1")
@@ -704,9 +690,8 @@ class Service:
             except Exception as exc:
                 self.summary.restored = False
                 self._print(f"[exit] restore failed: {exc}; run `flightsw restore` when the link is back")
-        policy = getattr(self.pipeline, "policy", None)
-        if policy is not None and hasattr(policy, "write_counts"):
-            self.summary.write_counts = dict(policy.write_counts)
+        if self.pipeline is not None:
+            self.summary.write_counts = dict(self.pipeline.policy.write_counts)
             if self.journal is not None:
                 self.journal.event("write_budget", " ".join(f"{n}={k}" for n, k in sorted(
                     self.summary.write_counts.items())) or "no writes")

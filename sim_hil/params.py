@@ -5,10 +5,14 @@ position in :meth:`ParamStore.names`); the autopilot emulation reads the
 values every control step, so a change takes effect at the next step, as on a
 real autopilot.
 
-Ranges: ``min_value``/``max_value`` are what the *simulator* accepts.  Some are
-wider than PX4's recommended ranges (noted in the description) because the
-paper's force-PID gains (Table 1) map to velocity gains beyond PX4's GUI
-ranges; real PX4 also stores out-of-range values (it only warns).
+Ranges: the parameters flightsw writes take their published range from
+flightsw's one parameter table (``flightsw.control.autopilot_params``; PX4's
+@min/@max), so the simulator and the companion agree on what PX4 publishes.
+Like real PX4, a value outside a published range is stored (PX4 only warns:
+the paper's force-PID gains, Table 1, map to velocity gains beyond PX4's GUI
+ranges) and counted in :attr:`ParamStore.outside_published`; a negative value
+for a parameter whose published range is non-negative is refused.  The other
+parameters' ranges are the simulator's own.
 """
 from __future__ import annotations
 
@@ -36,6 +40,7 @@ class ParamSpec:
     unit: str = ""
     description: str = ""
     value: float = math.nan
+    published: bool = False   # min/max are PX4's published range (flightsw's table): stored outside it
 
     def __post_init__(self) -> None:
         if math.isnan(self.value):
@@ -51,19 +56,34 @@ def _i(name: str, default: int, lo: int, hi: int, unit: str, desc: str) -> Param
 
 
 def default_specs() -> list[ParamSpec]:
-    """The parameter list with PX4 default values (v1.14 multicopter)."""
+    """The parameter list with PX4 default values (v1.14 multicopter); published ranges from
+    flightsw's parameter table where it has the name."""
+    from flightsw.control.autopilot_params import table
+    published = {p.name: p for p in table("px4")}
+    out = []
+    for s in _own_specs():
+        p = published.get(s.name)
+        if p is not None:
+            s.min_value, s.max_value, s.published = p.lo, p.hi, True
+            s.param_type = p.param_type
+        out.append(s)
+    return out
+
+
+def _own_specs() -> list[ParamSpec]:
     return [
         # --- position / velocity cascade (mc_pos_control) ---------------------
-        _r("MPC_XY_P", 0.95, 0.0, 20.0, "1/s", "Horizontal position P gain: v_sp = MPC_XY_P * e (PX4 range 0-2)"),
-        _r("MPC_Z_P", 1.0, 0.0, 20.0, "1/s", "Vertical position P gain (PX4 range 0-1.5)"),
-        _r("MPC_XY_VEL_P_ACC", 1.8, 0.0, 100.0, "1/s", "Horizontal velocity P: a_sp = VP (v_sp - v) (PX4 range 1.2-5)"),
-        _r("MPC_XY_VEL_I_ACC", 0.4, 0.0, 100.0, "1/s^2", "Horizontal velocity I gain (PX4 range 0-60)"),
-        _r("MPC_XY_VEL_D_ACC", 0.2, 0.0, 100.0, "-", "Horizontal velocity D gain on measured acceleration (PX4 range 0.1-2)"),
-        _r("MPC_Z_VEL_P_ACC", 4.0, 0.0, 100.0, "1/s", "Vertical velocity P gain (PX4 range 2-15)"),
-        _r("MPC_Z_VEL_I_ACC", 2.0, 0.0, 100.0, "1/s^2", "Vertical velocity I gain (PX4 range 0.2-3)"),
-        _r("MPC_Z_VEL_D_ACC", 0.0, 0.0, 100.0, "-", "Vertical velocity D gain on measured acceleration (PX4 range 0-2)"),
+        # ranges of the names in flightsw's table are replaced by its published ones (default_specs)
+        _r("MPC_XY_P", 0.95, 0.0, 20.0, "1/s", "Horizontal position P gain: v_sp = MPC_XY_P * e"),
+        _r("MPC_Z_P", 1.0, 0.0, 20.0, "1/s", "Vertical position P gain"),
+        _r("MPC_XY_VEL_P_ACC", 1.8, 0.0, 100.0, "1/s", "Horizontal velocity P: a_sp = VP (v_sp - v)"),
+        _r("MPC_XY_VEL_I_ACC", 0.4, 0.0, 100.0, "1/s^2", "Horizontal velocity I gain"),
+        _r("MPC_XY_VEL_D_ACC", 0.2, 0.0, 100.0, "-", "Horizontal velocity D gain on measured acceleration"),
+        _r("MPC_Z_VEL_P_ACC", 4.0, 0.0, 100.0, "1/s", "Vertical velocity P gain"),
+        _r("MPC_Z_VEL_I_ACC", 2.0, 0.0, 100.0, "1/s^2", "Vertical velocity I gain"),
+        _r("MPC_Z_VEL_D_ACC", 0.0, 0.0, 100.0, "-", "Vertical velocity D gain on measured acceleration"),
         _r("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, "m/s", "Maximum horizontal velocity (all modes)"),
-        _r("MPC_XY_CRUISE", 5.0, 0.0, 20.0, "m/s", "Default horizontal cruise speed in missions (PX4 range 3-20)"),
+        _r("MPC_XY_CRUISE", 5.0, 0.0, 20.0, "m/s", "Default horizontal cruise speed in missions"),
         _r("MPC_VEL_MANUAL", 10.0, 0.0, 20.0, "m/s", "Maximum horizontal velocity setpoint in position mode"),
         _r("MPC_ACC_HOR", 3.0, 0.1, 100.0, "m/s^2", "Horizontal acceleration limit in auto modes"),
         _r("MPC_ACC_HOR_MAX", 5.0, 0.1, 100.0, "m/s^2", "Maximum horizontal acceleration (velocity controller output)"),
@@ -143,6 +163,7 @@ class ParamStore:
         self._order = list(self._specs)
         self.values: dict[str, float] = {n: s.value for n, s in self._specs.items()}
         self.version = 0
+        self.outside_published: dict[str, float] = {}   # values stored outside PX4's published range
         # PX4's own side effects (flightsw's parameter table says which): names changed by the last set()
         from flightsw.control.autopilot_params import ParamMap
         self._clamps = {c: tuple(d for d in ds if d in self._specs)
@@ -196,13 +217,21 @@ class ParamStore:
             if abs(v - round(v)) > 1e-6:
                 raise ParamError(f"{name}: INT32 parameter needs an integer, got {value!r}")
             v = float(round(v))
-        if not s.min_value <= v <= s.max_value:
+        if s.published and (s.min_value >= 0 > v):
+            raise ParamError(f"{name}: {v:g} is negative; PX4 publishes [{s.min_value:g}, {s.max_value:g}] "
+                             f"{s.unit}".rstrip())
+        if not s.published and not s.min_value <= v <= s.max_value:
             raise ParamError(f"{name}: {v:g} outside [{s.min_value:g}, {s.max_value:g}] {s.unit}".rstrip())
         return v
 
     def set(self, name: str, value: float) -> float:
         """Set and return the stored value; ParamError when unknown or out of range."""
         v = self.check(name, value)
+        s = self._specs[name]
+        if s.published and not s.min_value <= v <= s.max_value:
+            self.outside_published[name] = v   # stored, as PX4 does (it only warns)
+        else:
+            self.outside_published.pop(name, None)
         self.last_side_effects = []
         if self.values[name] != v:
             self.values[name] = v

@@ -43,6 +43,7 @@ def test_user_file_overrides_only_given_keys(tmp_path):
     ({"bounds": {"MPC_XY_P": {"min": 2.0, "max": 1.0}}}, "bounds.MPC_XY_P"),
     ({"bounds": {"MPC_XY_P": {"min": 0.1, "max": 1.0, "max_stp": 1}}}, "bounds.MPC_XY_P.max_stp"),
     ({"bounds": {"NEW_PARAM": {"max": 1.0}}}, "bounds.NEW_PARAM.min"),
+    ({"bounds": {"MPC_XY_VEL_MAXX": {"min": 1.0, "max": 9.0}}}, "bounds.MPC_XY_VEL_MAXX"),  # in neither table
     ({"bogus": {}}, "bogus"),
     ({"service": {"restore_on_exit": "yes"}}, "service.restore_on_exit"),
 ])
@@ -96,12 +97,14 @@ def test_build_params_generic():
 
 
 def test_bound_clamp():
-    b = Bound(min=1.0, max=12.0, max_step=2.0, max_frac=0.5)
-    assert b.clamp(0.0) == 1.0
-    assert b.clamp(20.0) == 12.0
-    assert b.clamp(3.0, current=10.0) == 8.0                  # step limit
-    assert b.clamp(2.0, current=10.0, original=10.0) == 8.0
-    assert b.clamp(4.5, current=5.5, original=10.0) == 5.0    # 50 % of the original
+    # a config bound goes through the core's write plan (the policy's and the writer's)
+    from flightsw.control.write_plan import limits_of, plan_value
+    b = limits_of(Bound(min=1.0, max=12.0, max_step=2.0, max_frac=0.5))
+    assert plan_value(b, 0.0) == 1.0
+    assert plan_value(b, 20.0) == 12.0
+    assert plan_value(b, 3.0, present=10.0) == 8.0                  # step limit
+    assert plan_value(b, 2.0, present=10.0, original=10.0) == 8.0
+    assert plan_value(b, 4.5, present=5.5, original=10.0) == 5.0    # 50 % of the original
     assert b.contains(1.0) and not b.contains(12.5)
     assert math.isinf(Bound(0, 1).max_step)
 

@@ -60,9 +60,12 @@ def test_ardupilot_names_and_units():
 def test_bad_inputs_named():
     pm = ParamMap("px4")
     with pytest.raises(ParamError, match="MPC_XY_P"):
-        pm.clamp_write("MPC_XY_P", math.nan, 0.5)
+        pm.plan("MPC_XY_P", math.nan, 0.5)
     with pytest.raises(ParamError, match="NOT_A_PARAM"):
-        pm.clamp_write("NOT_A_PARAM", 1.0)
+        pm.plan("NOT_A_PARAM", 1.0)
+    with pytest.raises(ParamError, match="NOT_A_PARAM"):   # a [bounds] name neither table knows
+        pm.with_limits(bounds={"NOT_A_PARAM": (0.0, 1.0)})
+    assert pm.with_limits(bounds={"WPNAV_SPEED": (100.0, 500.0)}).names == pm.names  # the other autopilot's
     with pytest.raises(ParamError, match="kd_f"):
         force_pid_to_px4(1.0, 0.0, 0.0, 11.3)
     with pytest.raises(ParamError, match="autopilot"):
@@ -87,12 +90,33 @@ def map_and_name(draw):
 
 
 @settings(max_examples=300, deadline=None)
-@given(map_and_name(), finite, st.one_of(st.none(), finite))
-def test_clamp_write_never_leaves_bounds(mn, target, previous):
+@given(map_and_name(), finite, st.one_of(st.none(), finite), st.one_of(st.none(), finite))
+def test_plan_never_leaves_bounds_and_is_idempotent(mn, target, previous, original):
     pm, name = mn
+    spec = pm.spec(name)
     lo, hi = pm.bounds(name)
-    w = pm.clamp_write(name, target, previous)
-    assert w.name == name
-    assert lo <= w.value <= hi
+    v = pm.plan(name, target, previous, original)
+    assert lo <= v <= hi
     if previous is not None and lo <= previous <= hi:
-        assert abs(w.value - previous) <= pm.spec(name).max_step * (1 + 1e-12) + 1e-12
+        up_or_limited = v > previous or spec.safe_direction != "down"
+        if up_or_limited:  # lowering a speed cap is the safe direction: no step limit down
+            assert abs(v - previous) <= spec.max_step * (1 + 1e-9) + 1e-9
+        # the writer applies the same plan to the policy's value: it changes nothing
+        assert pm.plan(name, v, previous, original) == v
+
+
+def test_speed_cap_steps_down_at_once_but_up_by_max_step():
+    pm = ParamMap("px4").with_limits({"MPC_XY_VEL_MAX": (1.0, 12.0)}, {"MPC_XY_VEL_MAX": 4.0})
+    assert pm.spec("MPC_XY_VEL_MAX").safe_direction == "down"
+    assert pm.plan("MPC_XY_VEL_MAX", 1.5, present=12.0) == 1.5
+    assert pm.plan("MPC_XY_VEL_MAX", 12.0, present=1.5) == 5.5
+    assert pm.plan("MPC_XY_P", 0.2, present=0.95) == 0.7   # a gain: 0.25 per write both ways
+    assert pm.plan("MPC_XY_VEL_MAX", 0.2, present=12.0) == 1.0   # the configured minimum
+
+
+def test_config_bounds_narrow_the_table_and_step_limit():
+    pm = ParamMap("px4").with_limits({"MPC_XY_CRUISE": (1.0, 12.0), "MPC_XY_P": (0.2, 2.0)},
+                                     {"MPC_XY_CRUISE": 4.0})
+    assert pm.bounds("MPC_XY_CRUISE") == (1.0, 12.0)          # the policy may go down to the configured 1.0
+    assert pm.plan("MPC_XY_CRUISE", 1.0, present=5.0) == 1.0
+    assert pm.plan("MPC_XY_P", 0.16, present=0.2) == 0.2       # never below the configured minimum

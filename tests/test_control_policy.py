@@ -53,7 +53,7 @@ step_st = st.tuples(
 def test_policy_invariants_over_random_margin_sequences(raw, autopilot):
     params = PolicyParams()
     pm = ParamMap(autopilot)
-    eff = pm.with_limits(params.bounds, params.max_change)
+    eff = pm
     current = dict(PX4_START if autopilot == "px4" else AP_START)
     pol = RetunePolicy(params, pm, MASS)
     t = 0.0
@@ -159,9 +159,11 @@ def test_restore_to_given_originals_and_bad_input():
 def test_configured_bounds_are_respected():
     # 0.95 -> 0.6 in steps of 0.05 takes 7 writes (and 7 more to restore): a budget that allows them,
     # so that this test is about the bounds (tests/test_policy_discipline.py tests the default budget)
-    p = PolicyParams(bounds={"MPC_XY_P": (0.6, 1.2)}, max_change={"MPC_XY_P": 0.05},
-                     max_writes_per_param=20, max_writes_per_flight=60)
-    pol = RetunePolicy(p, ParamMap("px4"), MASS)
+    p = PolicyParams(max_writes_per_param=20, max_writes_per_flight=60)
+    # the policy decides inside the table narrowed by the config's [bounds] (no envelope of its own)
+    eff = ParamMap("px4").with_limits({"MPC_XY_P": (0.6, 1.2), "MPC_XY_CRUISE": (3.0, 12.0),
+                                       "MPC_XY_VEL_MAX": (3.0, 12.0)}, {"MPC_XY_P": 0.05})
+    pol = RetunePolicy(p, eff, MASS)
     cur = dict(PX4_START, MPC_XY_CRUISE=3.0, MPC_XY_VEL_MAX=3.0)  # speed at its floor: only gains can move
     hist = run(pol, [(t, 0.9, 0.9, 3.0) for t in range(0, 300)], cur)
     writes = [w for h in hist for w in h[3].writes if w.name == "MPC_XY_P"]

@@ -26,6 +26,9 @@ AP_DEFAULTS = {"WPNAV_SPEED": 1000.0, "PSC_POSXY_P": 1.0, "PSC_VELXY_P": 2.0, "P
 PX4_START = {"MPC_XY_CRUISE": 5.0, "MPC_XY_VEL_MAX": 8.0, "MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 1.8,
              "MPC_XY_VEL_I_ACC": 0.4, "MPC_XY_VEL_D_ACC": 0.2}
 
+#: ArduPilot's table narrowed as the shipped config narrows WPNAV_SPEED (the policy has no envelope of its own)
+AP_BOUNDED = ParamMap("ardupilot").with_limits({"WPNAV_SPEED": (100.0, 2000.0)})
+
 
 def est(t, *, converged=True, degraded=False, why=""):
     return Estimate(t_s=float(t), ipv_a=0.5, ipv_std_a=0.05, pg_w=7.5, pg_std_w=1.0, pc_w=200.0, pc_std_w=3.0,
@@ -88,17 +91,17 @@ def assert_disciplined(pol, decisions, originals):
 
 def test_the_converging_psc_velxy_i_sequence_cannot_happen():
     def flight(params):
-        pol = RetunePolicy(params, ParamMap("ardupilot"), QUAD.mass_kg)
+        pol = RetunePolicy(params, AP_BOUNDED, QUAD.mass_kg)
         cur = dict(AP_DEFAULTS)
         return pol, fly(pol, cur, 600)
 
     # without the discipline the same input reproduces the field log's geometric tail
-    loose, dec = flight(PolicyParams(bounds={"WPNAV_SPEED": (100.0, 2000.0)}, deadband_frac=0.0,
+    loose, dec = flight(PolicyParams(deadband_frac=0.0,
                                      max_writes_per_param=1000, max_writes_per_flight=1000))
     tail = [w.value for w in writes_by_param(dec)["PSC_VELXY_I"]]
     assert tail[3:7] == pytest.approx([0.6, 0.56, 0.546, 0.541], abs=1e-3) and len(tail) > 5
 
-    pol, dec = flight(PolicyParams(bounds={"WPNAV_SPEED": (100.0, 2000.0)}))
+    pol, dec = flight(PolicyParams())
     seq = writes_by_param(dec)
     assert_disciplined(pol, dec, AP_DEFAULTS)
     assert not any(0.53 < w.value < 0.56 for w in seq.get("PSC_VELXY_I", []))
@@ -113,8 +116,8 @@ def test_the_converging_psc_velxy_i_sequence_cannot_happen():
 
 def test_the_deadband_alone_ends_a_gain_retune():
     # a budget too large to matter: the deadband must stop the tail by itself
-    pol = RetunePolicy(PolicyParams(bounds={"WPNAV_SPEED": (100.0, 2000.0)}, max_writes_per_param=1000,
-                                    max_writes_per_flight=1000), ParamMap("ardupilot"), QUAD.mass_kg)
+    pol = RetunePolicy(PolicyParams(max_writes_per_param=1000,
+                                    max_writes_per_flight=1000), AP_BOUNDED, QUAD.mass_kg)
     dec = fly(pol, dict(AP_DEFAULTS), 600)
     seq = writes_by_param(dec)
     assert_disciplined(pol, dec, AP_DEFAULTS)
@@ -123,7 +126,7 @@ def test_the_deadband_alone_ends_a_gain_retune():
 
 
 def test_restore_stops_when_the_parameter_budget_is_spent():
-    pol = RetunePolicy(PolicyParams(bounds={"WPNAV_SPEED": (100.0, 2000.0)}), ParamMap("ardupilot"), QUAD.mass_kg)
+    pol = RetunePolicy(PolicyParams(), AP_BOUNDED, QUAD.mass_kg)
     cur = dict(AP_DEFAULTS)
     dec = fly(pol, cur, 300)
     for k in range(300):  # sun: WPNAV_SPEED climbs back 200 cm/s per write, 100 -> 1000 needs 5 of them
@@ -165,16 +168,16 @@ def test_no_tiny_values_from_float32_read_back():
             assert w.value == 0.0 or abs(w.value) >= 0.01, w
 
 
-def test_quantize_rounds_to_the_resolution_inside_the_bounds():
+def test_plan_rounds_to_the_resolution_inside_the_bounds():
     m = ParamMap("px4")
-    assert m.quantize("MPC_XY_VEL_D_ACC", 1.49012e-09) == 0.0
-    assert m.quantize("MPC_XY_VEL_MAX", 2.1266) == 2.13
-    assert m.quantize("MPC_XY_VEL_P_ACC", 1.0) == 1.2  # below the bound: the bound
-    assert m.quantize("MPC_XY_VEL_MAX", -1e-12) == 0.0 and math.copysign(1, m.quantize("MPC_XY_VEL_MAX", -1e-12)) > 0
+    assert m.plan("MPC_XY_VEL_D_ACC", 1.49012e-09) == 0.0
+    assert m.plan("MPC_XY_VEL_MAX", 2.1266) == 2.13
+    assert m.plan("MPC_XY_VEL_P_ACC", 1.0) == 1.2  # below the bound: the bound
+    assert m.plan("MPC_XY_VEL_MAX", -1e-12) == 0.0 and math.copysign(1, m.plan("MPC_XY_VEL_MAX", -1e-12)) > 0
     # rounding never takes a change past max_step (0.25 for MPC_XY_P): 0.5 -> 0.2496 stays 0.25
-    assert m.quantize("MPC_XY_P", 0.2496, previous=0.5) == 0.25
+    assert m.plan("MPC_XY_P", 0.2496, 0.5) == 0.25
     a = ParamMap("ardupilot")
-    assert a.quantize("PSC_VELXY_I", 0.539385) == 0.539 and a.quantize("WPNAV_SPEED", 283.4) == 283.0
+    assert a.plan("PSC_VELXY_I", 0.539385) == 0.539 and a.plan("WPNAV_SPEED", 283.4) == 283.0
     assert a.with_limits({"PSC_VELXY_I": (0.0, 0.8)}).resolution("PSC_VELXY_I") == 0.001
     with pytest.raises(ParamError, match="resolution"):
         ParamSpec("X", "1", 0.0, 1.0, 0.1, resolution=0.0)
@@ -191,8 +194,8 @@ def test_no_same_value_twice_when_writes_are_not_confirmed():
 
 
 def test_flight_budget_holds_with_a_reason_and_reset_starts_a_new_flight():
-    p = PolicyParams(bounds={"WPNAV_SPEED": (100.0, 2000.0)}, max_writes_per_flight=3)
-    pol = RetunePolicy(p, ParamMap("ardupilot"), QUAD.mass_kg)
+    p = PolicyParams(max_writes_per_flight=3)
+    pol = RetunePolicy(p, AP_BOUNDED, QUAD.mass_kg)
     cur = dict(AP_DEFAULTS)
     dec = fly(pol, cur, 100)  # 1000 -> 100 cm/s; a gain retune would not leave room for its RESTORE
     assert [w.name for d in dec for w in d.writes] == ["WPNAV_SPEED"]

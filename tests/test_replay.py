@@ -9,10 +9,11 @@ from pathlib import Path
 
 import pytest
 
+from flightsw.adapters.config import load_settings
 from flightsw.adapters.logs import open_log
 from flightsw.cli import main as cli_main
-from flightsw.pipeline import Pipeline
-from flightsw.replay import COLUMNS, ReplayOptions, pipeline_config, replay_log, replay_many, write_outputs
+from flightsw.pipeline_factory import pipeline_from_settings
+from flightsw.replay import COLUMNS, ReplayOptions, replay_log, replay_many, write_outputs
 from flightsw.vehicle import load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,7 +45,7 @@ def test_replay_runs_the_live_pipeline_and_writes_every_output(sim_logs, tmp_pat
 
     # the same Pipeline object the service uses, fed the same samples, gives the same timeline
     veh = load_vehicle("section7-sphere")
-    pipe = Pipeline(veh, pipeline_config(None, autopilot="px4"))
+    pipe = pipeline_from_settings(load_settings(), veh, "px4", assume_writes_applied=True)
     direct = [pipe.step(s) for s in open_log(tlog, motor_count=veh.rotors.count).samples()]
     assert [st.estimate.pnon for st in direct] == pytest.approx(c["pnon"], nan_ok=True)
     assert [st.margin.upper_bound for st in direct] == pytest.approx(c["upper_bound"], nan_ok=True)
@@ -195,10 +196,10 @@ def test_fleet_replay_in_a_process_pool_matches_serial(fleet_serial, tmp_path, c
     assert [Path(p).name for p in fleet["incomplete_logs"]] == ["b.tlog"]
     par, ser = _per_log(fleet), _per_log(serial)
     for name in ("a.tlog", "b.tlog", "c-truth.csv"):
-        assert par[name]["energy_consumed_wh"] == pytest.approx(ser[name]["energy_consumed_wh"], rel=1e-12)
+        assert par[name]["estimated_energy_consumed_wh"] == pytest.approx(ser[name]["estimated_energy_consumed_wh"], rel=1e-12)
         assert (Path(par[name]["out_dir"]) / "summary.json").is_file()
-    assert fleet["energy_consumed_wh"] == pytest.approx(sum(r["energy_consumed_wh"] for r in ser.values()
-                                                            if r["energy_consumed_wh"] is not None))
+    assert fleet["energy_consumed_wh"] == pytest.approx(sum(r["estimated_energy_consumed_wh"] for r in ser.values()
+                                                            if r["estimated_energy_consumed_wh"] is not None))
     assert (tmp_path / "par" / "fleet_summary.md").is_file() and (tmp_path / "par" / "fleet.csv").is_file()
 
 
@@ -216,5 +217,5 @@ def test_fleet_replay_on_a_local_dask_cluster(fleet_serial, tmp_path):
     assert fleet["scheduler"] == addr and fleet["readable_logs"] == 3
     par, ser = _per_log(fleet), _per_log(serial)
     for name in ("a.tlog", "b.tlog", "c-truth.csv"):
-        assert par[name]["energy_consumed_wh"] == pytest.approx(ser[name]["energy_consumed_wh"], rel=1e-12)
-        assert par[name]["time_pnon_above_1_s"] == pytest.approx(ser[name]["time_pnon_above_1_s"])
+        assert par[name]["estimated_energy_consumed_wh"] == pytest.approx(ser[name]["estimated_energy_consumed_wh"], rel=1e-12)
+        assert par[name]["estimated_time_pnon_above_1_s"] == pytest.approx(ser[name]["estimated_time_pnon_above_1_s"])

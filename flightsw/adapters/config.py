@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import collections.abc
 import dataclasses
-import importlib
 import math
 import re
 import tomllib
@@ -117,19 +116,9 @@ class Bound:
     max: float
     max_step: float = math.inf          # largest change of one write
     max_frac: float = math.inf          # largest change relative to the saved original, |v/orig - 1|
-    # Speed caps: lowering one is the safe direction, so max_step limits raises only
-    # (set by the service for the autopilot's speed parameters; see control.policy).
+    # Lowering is the safe direction, so max_step limits raises only (set from the parameter
+    # table's safe_direction by flightsw.service.effective_bounds; see control.write_plan).
     step_limits_raise_only: bool = False
-
-    def clamp(self, value: float, *, current: float | None = None, original: float | None = None) -> float:
-        v = min(max(float(value), self.min), self.max)
-        if current is not None and math.isfinite(self.max_step):
-            lo = -math.inf if self.step_limits_raise_only else current - self.max_step
-            v = min(max(v, lo), current + self.max_step)
-        if original is not None and math.isfinite(self.max_frac) and original != 0.0:
-            lo, hi = sorted((original * (1 - self.max_frac), original * (1 + self.max_frac)))
-            v = min(max(v, lo), hi)
-        return min(max(v, self.min), self.max)
 
     def contains(self, value: float) -> bool:
         return self.min <= value <= self.max
@@ -314,40 +303,26 @@ def build_params(cls: type, table: Mapping[str, Any] | None, section: str) -> An
 
 
 # ---------------------------------------------------------------------------
-# the core's parameter classes, found lazily (they are built concurrently)
-
-_PARAM_CLASSES = {
-    "estimator": ("EstimatorParams", ("flightsw.estimation", "flightsw.estimation.estimator",
-                                      "flightsw.estimation.params")),
-    "monitor": ("MonitorParams", ("flightsw.ouq", "flightsw.ouq.monitor", "flightsw.ouq.params")),
-    "policy": ("PolicyParams", ("flightsw.control.policy", "flightsw.control", "flightsw.control.params")),
-}
+# the core's parameter classes
 
 
-def param_class(section: str) -> type | None:
-    """The core dataclass for ``section`` (estimator | monitor | policy), or None if not importable."""
-    name, modules = _PARAM_CLASSES[section]
-    for m in modules:
-        try:
-            mod = importlib.import_module(m)
-        except ImportError:
-            continue
-        cls = getattr(mod, name, None)
-        if cls is not None:
-            return cls
-    return None
+def param_class(section: str) -> type:
+    """The core dataclass for ``section`` (estimator | monitor | policy)."""
+    if section == "estimator":
+        from flightsw.estimation import EstimatorParams
+        return EstimatorParams
+    if section == "monitor":
+        from flightsw.ouq import MonitorParams
+        return MonitorParams
+    if section == "policy":
+        from flightsw.control.policy import PolicyParams
+        return PolicyParams
+    raise ConfigError(section, "not a core section (estimator, monitor, policy)")
 
 
 def core_params(settings: Settings, section: str) -> Any:
     """Instance of the core's parameter dataclass for ``section`` from the config table."""
-    cls = param_class(section)
-    table = getattr(settings, section)
-    if cls is None:
-        if table:
-            raise ConfigError(section, f"the core's {_PARAM_CLASSES[section][0]} is not available to check "
-                                       f"these keys: {', '.join(table)}")
-        return None
-    return build_params(cls, table, section)
+    return build_params(param_class(section), getattr(settings, section), section)
 
 
 # ---------------------------------------------------------------------------
@@ -433,7 +408,10 @@ def _bound_problems(name: str, b: Bound, known: Mapping[str, Any]) -> list[tuple
         out.append((key, f"need min <= max, got min={b.min} max={b.max}"))
         ok = False
     spec = known.get(name)
-    if ok and spec is not None:
+    if spec is None:
+        out.append((key, f"{name} is not a parameter of the PX4 or ArduPilot table "
+                         "(flightsw/control/autopilot_params.py); a bound for it would never apply"))
+    elif ok:
         if spec.lo >= 0 and b.min < 0:
             out.append((f"{key}.min", f"must be >= 0 ({name} is never negative), got {b.min!r}"))
         elif b.max < spec.lo or b.min > spec.hi:
@@ -449,12 +427,9 @@ def _bound_problems(name: str, b: Bound, known: Mapping[str, Any]) -> list[tuple
 
 
 def _known_param_specs() -> dict[str, Any]:
-    """The PX4 and ArduPilot parameter specs the control layer knows (empty if it cannot be imported)."""
-    try:
-        from flightsw.control.autopilot_params import ParamMap
-        return {n: pm.spec(n) for pm in (ParamMap("px4"), ParamMap("ardupilot")) for n in pm.names}
-    except Exception:  # noqa: BLE001 - the generic checks still apply
-        return {}
+    """The PX4 and ArduPilot parameter specs of the one parameter table, by name."""
+    from flightsw.control.autopilot_params import table
+    return {s.name: s for ap in ("px4", "ardupilot") for s in table(ap)}
 
 
 def _validate(s: Settings) -> None:

@@ -7,8 +7,9 @@ parameters (e.g. the PX4 velocity gains and ``MPC_XY_VEL_MAX`` together):
 2. read the present values (``before``: the known-good values to fall back to);
 3. save the originals to the journal before the first change ever (first save
    wins, so a restarted service never takes its own retuned values for them);
-4. clamp each request into the bound ``[min, max]``, the step limit around the
-   present value and the fraction limit around the original;
+4. plan each value with the core's write plan (:func:`flightsw.control.write_plan.plan_value`,
+   the one the policy and replay apply): the bound ``[min, max]``, the step limit
+   around the present value, the fraction limit around the original, the resolution;
 5. write each, read it back, compare; also check that the link did not drop and
    the autopilot did not reboot meanwhile (the link's ``generation``);
 6. on a failed read-back, a timeout, a link loss or a reboot: write every
@@ -53,10 +54,11 @@ import itertools
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Awaitable, Callable, Iterable, Mapping, Protocol, Sequence
 
 from flightsw.adapters.config import Bound, WriteConfig
+from flightsw.control.write_plan import limits_of, plan_value
 from flightsw.records import ParamWrite
 
 log = logging.getLogger("flightsw.params")
@@ -324,12 +326,12 @@ class ParamWriter:
         for w in items:
             b = self.bounds.get(w.name)
             v = w.value
-            if b is not None:
-                v = b.clamp(w.value, current=before[w.name], original=originals.get(w.name))
-            if w.is_int:
+            if b is not None:  # the core's write plan, the one the policy and replay apply
+                lim = limits_of(b)
+                v = plan_value(replace(lim, is_int=lim.is_int or w.is_int), w.value, before[w.name],
+                               originals.get(w.name))
+            elif w.is_int:
                 v = float(round(v))
-                if b is not None and not b.contains(v):
-                    v = float(math.ceil(b.min)) if v < b.min else float(math.floor(b.max))
             if not self._close(v, w.value, w.is_int):
                 clamped[w.name] = (w.value, v)
             plan.append((w, v))

@@ -25,18 +25,24 @@ mc_pos_control_params.c @min/@max; ArduCopter parameter docs "Range"), except
 MPC_XY_VEL_D_ACC whose published @min 0.1 is a UI hint that would forbid the
 cascade's VD = 0 (PX4 does not enforce @min).  Configured bounds can only
 narrow the published ones (see :meth:`ParamMap.with_limits`).
+
+This is the one parameter table: the policy decides inside the narrowed table
+(:func:`flightsw.pipeline_factory.pipeline_from_settings`), the live writer's
+bounds are the same narrowed specs (``flightsw.service.effective_bounds``), every
+value goes through :func:`flightsw.control.write_plan.plan_value`, and sim_hil's
+emulated PX4 takes its published ranges from here (``sim_hil/params.py``).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Mapping
+from typing import Any, Mapping
 
-from flightsw.records import ParamWrite
+from flightsw.control.write_plan import Limits, expected_after, plan_value
 
 __all__ = [
     "ParamSpec", "ParamMap", "ParamError", "param_map", "force_pid_to_px4", "px4_to_force_pid",
-    "force_pid_to_cascade", "cascade_to_force_pid",
+    "force_pid_to_cascade", "cascade_to_force_pid", "known_parameter", "table",
 ]
 
 
@@ -59,6 +65,9 @@ class ParamSpec:
     parameter changes (PX4's position controller keeps ``MPC_XY_CRUISE`` and
     ``MPC_VEL_MANUAL`` <= ``MPC_XY_VEL_MAX``): a side effect a writer must
     order around (raise the cap first, lower it last) and check afterwards.
+    safe_direction: "down" when lowering is the safe direction (speed caps: the
+    step limit then applies to raises only), else "".
+    max_frac: largest change relative to the saved original (config ``[bounds]``).
     """
 
     name: str
@@ -71,6 +80,19 @@ class ParamSpec:
     is_int: bool = False
     resolution: float = 0.01
     clamps: tuple[str, ...] = ()
+    safe_direction: str = ""
+    max_frac: float = math.inf
+
+    @property
+    def param_type(self) -> str:
+        """MAVLink parameter type (MAV_PARAM_TYPE_INT32 / _REAL32)."""
+        return "INT32" if self.is_int else "REAL32"
+
+    @property
+    def limits(self) -> Limits:
+        """The effective limits the write plan applies (:func:`~flightsw.control.write_plan.plan_value`)."""
+        return Limits(self.lo, self.hi, self.max_step, self.max_frac, self.resolution, self.is_int,
+                      self.safe_direction == "down")
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo <= self.hi):
@@ -81,11 +103,15 @@ class ParamSpec:
             raise ParamError(f"{self.name}: resolution must be finite and > 0, got {self.resolution!r}")
         if self.is_int and self.resolution < 1:
             raise ParamError(f"{self.name}: an integer parameter needs resolution >= 1, got {self.resolution!r}")
+        if self.safe_direction not in ("", "down"):
+            raise ParamError(f"{self.name}: safe_direction must be 'down' or '', got {self.safe_direction!r}")
+        if not self.max_frac > 0:
+            raise ParamError(f"{self.name}: max_frac must be > 0, got {self.max_frac!r}")
 
 
-def _s(name, unit, lo, hi, step, role, scale=1.0, res=0.01, clamps=()):
+def _s(name, unit, lo, hi, step, role, scale=1.0, res=0.01, clamps=(), safe=""):
     return ParamSpec(name, unit, float(lo), float(hi), float(step), float(scale), role, resolution=float(res),
-                     clamps=tuple(clamps))
+                     clamps=tuple(clamps), safe_direction=safe)
 
 
 # Resolutions: PX4 shows these parameters with two decimals (@decimal 2), so
@@ -93,6 +119,7 @@ def _s(name, unit, lo, hi, step, role, scale=1.0, res=0.01, clamps=()):
 # increments are 0.001-0.1) and its cm/s, cm/s^2 limits 1 cm/s (1 cm/s^2).
 # Roles: "<axis>.P" position gain, "<axis>.VP"/"VI"/"VD" velocity PID,
 # "speed.xy" cruise limit, "speed.xy_max", "accel.xy", "speed.up", "speed.down".
+# Safe direction "down": the horizontal speed caps (lowering one only slows the vehicle).
 _PX4 = (
     _s("MPC_XY_P", "1/s", 0.0, 2.0, 0.25, "xy.P"),
     _s("MPC_XY_VEL_P_ACC", "1/s", 1.2, 5.0, 0.5, "xy.VP"),
@@ -102,10 +129,11 @@ _PX4 = (
     _s("MPC_Z_VEL_P_ACC", "1/s", 2.0, 15.0, 1.0, "z.VP"),
     _s("MPC_Z_VEL_I_ACC", "1/s^2", 0.2, 3.0, 0.3, "z.VI"),
     _s("MPC_Z_VEL_D_ACC", "1", 0.0, 2.0, 0.1, "z.VD"),
-    _s("MPC_XY_VEL_MAX", "m/s", 0.0, 20.0, 2.0, "speed.xy_max", clamps=("MPC_XY_CRUISE", "MPC_VEL_MANUAL")),
+    _s("MPC_XY_VEL_MAX", "m/s", 0.0, 20.0, 2.0, "speed.xy_max", clamps=("MPC_XY_CRUISE", "MPC_VEL_MANUAL"),
+       safe="down"),
     # @min 3 is a UI hint: PX4 itself clamps the cruise speed to MPC_XY_VEL_MAX, which may be lower
-    _s("MPC_XY_CRUISE", "m/s", 0.0, 20.0, 2.0, "speed.xy"),
-    _s("MPC_VEL_MANUAL", "m/s", 0.0, 20.0, 2.0, "speed.manual"),
+    _s("MPC_XY_CRUISE", "m/s", 0.0, 20.0, 2.0, "speed.xy", safe="down"),
+    _s("MPC_VEL_MANUAL", "m/s", 0.0, 20.0, 2.0, "speed.manual", safe="down"),
     _s("MPC_ACC_HOR", "m/s^2", 2.0, 15.0, 1.0, "accel.xy"),
     _s("MPC_ACC_HOR_MAX", "m/s^2", 2.0, 15.0, 1.0, "accel.xy_max"),
     _s("MPC_Z_VEL_MAX_UP", "m/s", 0.5, 8.0, 0.5, "speed.up"),
@@ -125,11 +153,30 @@ _ARDUPILOT = (
     _s("PSC_VELZ_D", "1", 0.0, 1.0, 0.1, "z.VD", res=0.001),
     _s("PSC_ACCZ_P", "1", 0.2, 1.5, 0.1, "z.ACC_P", res=0.001),
     _s("PSC_ACCZ_I", "1", 0.0, 3.0, 0.2, "z.ACC_I", res=0.001),
-    _s("WPNAV_SPEED", "cm/s", 20.0, 2000.0, 200.0, "speed.xy", 100.0, res=1.0),
+    _s("WPNAV_SPEED", "cm/s", 20.0, 2000.0, 200.0, "speed.xy", 100.0, res=1.0, safe="down"),
     _s("WPNAV_ACCEL", "cm/s^2", 50.0, 500.0, 100.0, "accel.xy", 100.0, res=1.0),
     _s("WPNAV_SPEED_UP", "cm/s", 10.0, 1000.0, 50.0, "speed.up", 100.0, res=1.0),
     _s("WPNAV_SPEED_DN", "cm/s", 10.0, 500.0, 50.0, "speed.down", 100.0, res=1.0),
 )
+
+_TABLES: dict[str, tuple[ParamSpec, ...]] = {"px4": _PX4, "ardupilot": _ARDUPILOT}
+
+
+def table(autopilot: str) -> tuple[ParamSpec, ...]:
+    """The published parameter specs of "px4" or "ardupilot" (loaded once, immutable)."""
+    try:
+        return _TABLES[autopilot]
+    except KeyError:
+        raise ParamError(f"autopilot: must be one of {tuple(_TABLES)}, got {autopilot!r}") from None
+
+
+def known_parameter(name: str) -> ParamSpec | None:
+    """The table spec of ``name`` on either autopilot, or None (names do not overlap)."""
+    for specs in _TABLES.values():
+        for s in specs:
+            if s.name == name:
+                return s
+    return None
 
 
 def force_pid_to_cascade(kp_f: float, ki_f: float, kd_f: float, mass_kg: float) -> tuple[float, float, float]:
@@ -180,7 +227,7 @@ class ParamMap:
         if ap not in self.AUTOPILOTS:
             raise ParamError(f"autopilot: must be one of {self.AUTOPILOTS}, got {autopilot!r}")
         self.autopilot = ap
-        base = specs if specs is not None else (_PX4 if ap == "px4" else _ARDUPILOT)
+        base = specs if specs is not None else table(ap)
         self._specs: dict[str, ParamSpec] = {s.name: s for s in base}
         self._by_role: dict[str, ParamSpec] = {s.role: s for s in base if s.role}
 
@@ -210,17 +257,29 @@ class ParamMap:
         s = self.spec(name)
         return s.lo, s.hi
 
-    def with_limits(self, bounds: Mapping[str, tuple[float, float]] | None = None,
+    def with_limits(self, bounds: Mapping[str, Any] | None = None,
                     max_step: Mapping[str, float] | None = None) -> "ParamMap":
-        """A copy with configured bounds (intersected with the hard ones) and step limits."""
+        """A copy narrowed by configured bounds: the config's ``[bounds]`` (objects with
+        ``min``, ``max`` and optionally ``max_step``, ``max_frac``) or ``(lo, hi)`` pairs.
+
+        The bounds are intersected with the published ones and the step limit is the
+        smaller of the two.  A name of the other autopilot is skipped (one config serves
+        both); a name neither table knows is a :class:`ParamError` that names it."""
         specs = dict(self._specs)
-        for name, (lo, hi) in (bounds or {}).items():
-            s = self.spec(name)
+        for name, b in (bounds or {}).items():
+            if name not in specs:
+                if known_parameter(name) is not None:
+                    continue  # the other autopilot's parameter
+                self.spec(name)  # raises, naming it
+            s = specs[name]
+            lo, hi = (b if isinstance(b, (tuple, list)) else (b.min, b.max))
             nlo, nhi = max(s.lo, float(lo)), min(s.hi, float(hi))
             if not nlo <= nhi:
-                raise ParamError(f"{name}: configured bounds [{lo}, {hi}] do not overlap the hard "
-                                 f"bounds [{s.lo}, {s.hi}]")
-            specs[name] = replace(s, lo=nlo, hi=nhi)
+                raise ParamError(f"{name}: configured bounds [{lo}, {hi}] do not overlap the published "
+                                 f"bounds [{s.lo}, {s.hi}] {s.unit}")
+            step = float(getattr(b, "max_step", math.inf))
+            frac = float(getattr(b, "max_frac", math.inf))
+            specs[name] = replace(s, lo=nlo, hi=nhi, max_step=min(s.max_step, step), max_frac=min(s.max_frac, frac))
         for name, step in (max_step or {}).items():
             s = specs.get(name) or self.spec(name)
             if not (step > 0 and math.isfinite(step)):
@@ -245,46 +304,26 @@ class ParamMap:
             raise ParamError(f"{name}: value must be a finite number, got {value!r}")
         return min(max(float(value), s.lo), s.hi)
 
-    def clamp_write(self, name: str, target: float, previous: float | None = None) -> ParamWrite:
-        """A :class:`ParamWrite` toward ``target`` that never leaves the bounds.
-
-        The change from ``previous`` (the autopilot's present value) is limited
-        to ``max_step``; the result is then clamped into [lo, hi], so a present
-        value outside the bounds is pulled back inside even if that takes a
-        larger step.  Raises :class:`ParamError` for an unknown name or a
-        non-finite target.
-        """
+    def plan(self, name: str, target: float, present: float | None = None,
+             original: float | None = None) -> float:
+        """The value the write plan makes of ``target`` (autopilot unit): bounds, step limit
+        (raises only for a safe-direction-down parameter), change limit around the original,
+        resolution (:func:`~flightsw.control.write_plan.plan_value`).  Raises
+        :class:`ParamError` for an unknown name or a non-finite target."""
         s = self.spec(name)
-        value = self.clamp(name, target)
-        prev_ok = previous is not None and isinstance(previous, (int, float)) and math.isfinite(previous)
-        if prev_ok:
-            value = min(max(value, previous - s.max_step), previous + s.max_step)
-            value = min(max(value, s.lo), s.hi)
-        return ParamWrite(name=name, value=float(value), previous=float(previous) if prev_ok else None,
-                          unit=s.unit, is_int=s.is_int)
+        try:
+            return plan_value(s.limits, target, present, original)
+        except ValueError as exc:
+            raise ParamError(f"{name}: {exc}") from None
 
     def resolution(self, name: str) -> float:
         """The smallest meaningful change of ``name`` (autopilot unit)."""
         return self.spec(name).resolution
 
-    def quantize(self, name: str, value: float, previous: float | None = None) -> float:
-        """``value`` rounded to the parameter's resolution, inside [lo, hi] (autopilot unit).
-
-        A value within half a resolution of 0 becomes exactly 0 (never 1.49e-09);
-        a rounded value outside the bounds becomes the bound.  With ``previous``
-        (the present value), rounding never makes the change from it exceed
-        ``max_step`` (beyond float32 read-back noise, 1e-6 of the value): the
-        value then rounds toward ``previous`` instead.
-        """
-        s = self.spec(name)
-        v = self.clamp(name, value)
-        res = s.resolution
-        q = round(round(v / res) * res, 12)
-        if (previous is not None and math.isfinite(previous)
-                and abs(q - previous) > s.max_step + 1e-6 * max(1.0, abs(previous))):
-            q = round((math.floor(v / res) if q > previous else math.ceil(v / res)) * res, 12)
-        q = min(max(q, s.lo), s.hi)
-        return 0.0 if q == 0 else q  # no -0.0
+    def expected_after(self, values: Mapping[str, float], present: Mapping[str, float]) -> dict[str, float]:
+        """The values the vehicle holds after ``values`` are written, with the firmware's own
+        side effects (:attr:`ParamSpec.clamps`); see :func:`~flightsw.control.write_plan.expected_after`."""
+        return expected_after(values, present, self.firmware_clamps())
 
     def in_bounds(self, name: str, value: float) -> bool:
         lo, hi = self.bounds(name)
@@ -300,7 +339,7 @@ class ParamMap:
 
     def gains_to_params(self, kp_f: float, ki_f: float, kd_f: float, mass_kg: float,
                         axis: str = "xy") -> dict[str, float]:
-        """Force-PID gains -> {autopilot name: value} (unbounded; use clamp_write to send)."""
+        """Force-PID gains -> {autopilot name: value} (unbounded; :meth:`plan` makes them writable)."""
         p, vp, vi = force_pid_to_cascade(kp_f, ki_f, kd_f, mass_kg)
         n_p, n_vp, n_vi, n_vd = self.gain_names(axis)
         return {n_p: p, n_vp: vp, n_vi: vi, n_vd: 0.0}

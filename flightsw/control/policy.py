@@ -19,10 +19,12 @@ forward jump of t_s longer than max_sample_gap_s, so a clock jump cannot
 confirm a window.  Two actions are at least min_action_interval_s
 apart.  Low state of charge (SoC < low_soc_frac) makes the policy act sooner
 (lower epsilon_fail, no confirmation delay, shorter interval) and restore
-later.  Time is ``margin.t_s``; no clock is read.  Every write goes through
-:meth:`ParamMap.clamp_write`, so it is inside the configured bounds and the
-per-step change limit.  The policy is deterministic: the same input sequence
-gives the same decisions.
+later.  Time is ``margin.t_s``; no clock is read.  The policy has no envelope
+of its own: it decides inside the :class:`ParamMap` it is given (the parameter
+table narrowed by the config's ``[bounds]``), and every value goes through the
+write plan (:meth:`ParamMap.plan`: bounds, step limit, change limit around the
+original, resolution), the same plan the live writer applies before sending.
+The policy is deterministic: the same input sequence gives the same decisions.
 
 Act only on information: no action (NONE, with the reason; the margin is still
 computed and reported in ``numbers``) without an estimate, before the
@@ -32,7 +34,7 @@ act_on_degraded), and while the sample says disarmed or landed (unless
 act_when_disarmed; ``None`` = not reported never blocks).
 
 Write discipline (issue 14): every value is rounded to the parameter's
-resolution (:meth:`ParamMap.quantize`: no 1.49e-09, a value below the
+resolution (:meth:`ParamMap.plan`: no 1.49e-09, a value below the
 resolution becomes 0 or the bound); a write whose change from the present
 value is below the resolution or the deadband is dropped; the same value is
 never written twice in a row; each parameter gets at most max_writes_per_param
@@ -48,7 +50,7 @@ change is within the deadband.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Mapping
 
 from flightsw.control.autopilot_params import ParamError, ParamMap
@@ -76,8 +78,6 @@ class PolicyParams:
     retune_kp_scale: float = 0.7
     low_power_gains: tuple[float, float, float] | None = None  # (k_P,F, k_I,F, k_D,F)
     axis: str = "xy"
-    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
-    max_change: Mapping[str, float] = field(default_factory=dict)
     # --- write discipline and acting on information (issue 14) ---
     #: a write must change its parameter by at least this fraction of the parameter's
     #: configured range [hi - lo], but never needs more than this fraction of the value itself
@@ -128,14 +128,6 @@ class PolicyParams:
                     and g[2] > 0):
                 raise ValueError(f"PolicyParams.low_power_gains must be (kp >= 0, ki >= 0, kd > 0), "
                                  f"each at most 1e6, got {g!r}")
-        for name, b in dict(self.bounds).items():
-            if not (isinstance(b, (tuple, list)) and len(b) == 2 and all(number(x) and abs(x) <= 1e6 for x in b)
-                    and b[0] <= b[1]):
-                raise ValueError(f"PolicyParams.bounds: {name!r} needs finite (lo, hi) with lo <= hi and "
-                                 f"|x| <= 1e6, got {b!r}")
-        for name, c in dict(self.max_change).items():
-            if not (number(c) and 0 < c <= 1e6):
-                raise ValueError(f"PolicyParams.max_change: {name!r} must be in (0, 1e6], got {c!r}")
 
     def _check_discipline(self) -> None:
         """Validate the write-discipline and information fields (names the field)."""
@@ -157,6 +149,8 @@ class PolicyParams:
 class RetunePolicy:
     """Decides NONE / RETUNE_GAINS / LIMIT_SPEED / RESTORE from margins over time.
 
+    ``param_map``: the effective parameter table (published ranges narrowed by the
+    config's ``[bounds]``, :meth:`ParamMap.with_limits`); the policy decides inside it.
     ``originals``: the autopilot values to RESTORE to (by autopilot name); when
     not given, the present values of the touched parameters are saved at the
     first degrading action (and forgotten once fully restored).
@@ -167,7 +161,7 @@ class RetunePolicy:
         if not (isinstance(mass_kg, (int, float)) and math.isfinite(mass_kg) and mass_kg > 0):
             raise ValueError(f"mass_kg must be a finite number > 0, got {mass_kg!r}")
         self.params = params
-        self.map = param_map.with_limits(params.bounds, params.max_change)
+        self.map = param_map
         self.mass_kg = float(mass_kg)
         self._given_originals = dict(originals) if originals else None
         self.reset()
@@ -392,39 +386,35 @@ class RetunePolicy:
                 skipped: list[str] | None = None) -> tuple[ParamWrite, ...]:
         """Bounded, change-limited, rounded writes toward ``targets``, with the write discipline.
 
-        lower_only: drop a write that would raise its parameter (a hard lower
-        bound such as PX4's MPC_XY_CRUISE >= 3 m/s must never turn "limit the
-        speed" into a speed-up).  Lowering a speed cap is the safe direction,
-        so speed caps step down to their target at once; their per-step change
-        limit applies to raises (RESTORE) only.
+        lower_only: drop a write that would raise its parameter (a present
+        value below the configured minimum, clamped up by the plan, must never
+        turn "limit the speed" into a speed-up).  Lowering a speed cap is the
+        safe direction (safe_direction "down" in the table), so speed caps step
+        down to their target at once; their step limit applies to raises only.
 
-        Values are rounded to the parameter's resolution, except a write that
-        reaches its value in ``exact`` (a saved original, written verbatim; it
-        is also exempt from the deadband, so a restore can finish).  Dropped:
+        Values go through the write plan (:meth:`ParamMap.plan`), so they are
+        rounded to the parameter's resolution, except a write that reaches its
+        value in ``exact`` (a saved original, written verbatim; it is also
+        exempt from the deadband, so a restore can finish).  Dropped:
         a change below the resolution, or below the deadband; the value last
         written to that parameter; a parameter whose budget is spent; writes
         beyond the flight budget.  Why each was dropped goes to ``skipped``.
         """
         p = self.params
         exact = exact or {}
-        speed_names = set(self.map.speed_names())
         out = []
         note = skipped.append if skipped is not None else (lambda _msg: None)
+        saved = self._originals or {}
         for name, target in targets.items():
             prev = current.get(name)
             prev = float(prev) if is_finite(prev) else None
-            w = self.map.clamp_write(name, target, prev)
-            limited = prev
-            if name in speed_names and prev is not None and target < prev:
-                w = self.map.clamp_write(name, target, None)
-                limited = None
-            value = w.value
-            reaches = name in exact and value == self.map.clamp(name, exact[name])
-            if reaches:
-                value = float(exact[name]) if self.map.in_bounds(name, exact[name]) else value
-            else:
-                value = self.map.quantize(name, value, limited)
-            w = ParamWrite(name=w.name, value=value, previous=prev, unit=w.unit, is_int=w.is_int)
+            # the original the change limit max_frac is taken around: the saved one, else the present
+            # value (it becomes the saved original at this first degrading action), as the writer does
+            orig = exact.get(name, saved.get(name, prev))
+            s = self.map.spec(name)
+            value = self.map.plan(name, target, prev, orig)
+            reaches = name in exact and abs(value - self.map.clamp(name, exact[name])) < 0.5 * s.resolution
+            w = ParamWrite(name=name, value=value, previous=prev, unit=s.unit, is_int=s.is_int)
             if lower_only and prev is not None and w.value > prev:
                 continue
             res = self.map.resolution(name)

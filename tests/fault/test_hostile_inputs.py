@@ -34,6 +34,7 @@ from hypothesis import strategies as st
 from flightsw.adapters.config import ConfigError, Settings, load_settings, settings_from_mapping
 from flightsw.adapters.journal import Journal
 from flightsw.control.policy import PolicyParams
+from flightsw.pipeline import PipelineConfig
 from flightsw.estimation.params import EstimatorParams
 from flightsw.ouq.bounds import solve
 from flightsw.ouq.monitor import MonitorParams
@@ -127,8 +128,8 @@ def test_overrides_are_held_to_the_same_limits():
     (PolicyParams, {"epsilon_fail": 1.0}, "epsilon_fail"),
     (PolicyParams, {"fail_confirm_s": math.inf}, "fail_confirm_s"),
     (PolicyParams, {"speed_margin": float("nan")}, "speed_margin"),
-    (PolicyParams, {"bounds": {"MPC_XY_VEL_MAX": (12.0, 1.0)}}, "bounds"),
-    (PolicyParams, {"max_change": {"MPC_XY_P": math.inf}}, "max_change"),
+    (PipelineConfig, {"bounds": {"MPC_XY_VEL_MAX": (12.0, 1.0)}}, "MPC_XY_VEL_MAX"),   # the policy's envelope
+    (PipelineConfig, {"bounds": {"NOT_A_PARAM": (0.0, 1.0)}}, "NOT_A_PARAM"),
 ])
 def test_core_params_reject_out_of_range(cls, kw, field):
     with pytest.raises(ValueError, match=field):

@@ -114,7 +114,8 @@ def test_service_wiring_keeps_rss_flat(tmp_path):
     import io
 
     from flightsw.adapters.config import load_settings
-    from flightsw.service import Service, build_pipeline
+    from flightsw.pipeline_factory import pipeline_from_settings
+    from flightsw.service import Service
     from sim_hil.samples import state_to_sample
     from sim_hil.scenario import load_scenario
     from sim_hil.simulation import Simulation
@@ -133,7 +134,7 @@ def test_service_wiring_keeps_rss_flat(tmp_path):
         service={"mode": "monitor", "status_line": False},
         journal={"path": str(tmp_path / "months.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
     svc = Service(settings, vehicle, out=io.StringIO(), install_signal_handlers=False)
-    svc.pipeline = build_pipeline(vehicle, settings, "px4")
+    svc.pipeline = pipeline_from_settings(settings, vehicle, "px4")
     svc.journal = Journal(settings.journal.path, synchronous="NORMAL")
     svc.journal.start_writer(settings.journal.flush_interval_s)
     warm_at = SERVICE_STEPS // 4
