@@ -28,7 +28,27 @@ the worst case of each figure over all seeds under ``worst``.
 
 ``--drop esc_current_a`` withholds ESC current telemetry (motor model only).
 
-``python bench/estimation.py [--json] [--duration S] [--scenario NAME ...] [--seeds 11 12] [--drop FIELD]``.
+``--plant VEHICLE.toml`` flies that vehicle in every scenario while the estimator
+is given the scenario's own vehicle file (the plant is not the model).
+
+``--mismatch-seeds N`` scores plants drawn within the scenario vehicle's
+``[uncertainty]`` (:func:`mismatched_vehicle`, seeds 1..N) in each scenario and
+in two configurations, as flown (ESC current reported) and ``no-esc`` (ESC
+current withheld); under ``mismatch`` per configuration: the figures of every
+seed, and ``worst`` over seeds (max P_c / I_PV RMSE, min NEES in-band fraction).
+``--jobs`` runs them in parallel processes.
+
+``--logs [DIR]`` replays every real log in DIR (default ``../shared/data``; ArduPilot
+.bin / .log, PX4 .ulg) through the estimator with the vehicle built from the log
+(non-solar ``generic-multirotor``) and prints per log the P_c integral against
+the measured integral of V I_b (%), the fraction of measured battery-current
+samples rejected, and times the estimator on the first log's samples.
+
+The timing (``ratio_to_filterpy``) is always measured: our step against a bare
+filterpy ``predict`` + ``update`` of the same size (5 states, 4 rows) in the same run.
+
+``python bench/estimation.py [--json] [--duration S] [--scenario NAME ...] [--seeds 11 12] [--drop FIELD]
+[--plant VEHICLE.toml] [--mismatch-seeds N [--jobs J]] [--logs [DIR]]``.
 """
 from __future__ import annotations
 
@@ -213,16 +233,16 @@ def synthetic_samples(n: int = 4000, seed: int = 0) -> list[Sample]:
 def time_updates(vehicle, samples: list[Sample], repeat: int = 15) -> dict:
     """Best-of-``repeat`` time of one estimator step, and of bare filterpy in the same run.
 
-    The bare filterpy loop is ``predict`` + ``update`` on the same 4-state
-    filter, with 4 measurement rows (what one sim sample fuses: battery
-    current, motor model, ESC current, PV current) and, as the earlier figure
-    did, with 2 rows.  The three loops are interleaved so machine load hits
-    them alike.
+    The bare filterpy loop is ``predict`` + ``update`` on a filter of the same
+    size (5 states), with 4 measurement rows (what one sim sample fuses:
+    battery current, motor model, ESC current, PV current) and, as the earlier
+    figure did, with 2 rows.  The three loops are interleaved so machine load
+    hits them alike.
     """
     from filterpy.kalman import predict, update
 
-    x, P, F, Q = np.zeros(4), np.eye(4), np.eye(4), np.eye(4) * 1e-3
-    H4 = np.array([[-1.0, 1, 1, 0], [0, 1, 0, -3.0], [0, 1, 0, 0], [1.0, 0, 0, 0]])
+    x, P, F, Q = np.zeros(5), np.eye(5), np.eye(5), np.eye(5) * 1e-3
+    H4 = np.array([[-1.0, 1, 1, 0, 0], [0, 1, 0, -3.0, -1.0], [0, 1, 0, 0, -1.0], [1.0, 0, 0, 0, 0]])
     R4, z4 = np.diag([0.01, 0.02, 0.03, 0.04]), np.array([1.0, 0.5, 0.2, 0.1])
     H2, R2, z2 = H4[:2].copy(), R4[:2, :2].copy(), z4[:2].copy()
     n = len(samples)
@@ -245,10 +265,108 @@ def time_updates(vehicle, samples: list[Sample], repeat: int = 15) -> dict:
         base2 = min(base2, bare(z2, R2, H2))
     return {"updates_per_s": n / best, "us_per_update": best / n * 1e6,
             "baseline_filterpy_predict_update_per_s": n / base4, "baseline_us": base4 / n * 1e6,
-            "baseline_rows": 4,
+            "baseline_rows": 4, "baseline_states": 5,
             "baseline_2row_filterpy_predict_update_per_s": n / base2, "baseline_2row_us": base2 / n * 1e6,
             "timed_samples": n, "timing_repeats": repeat}
 
+
+#: Figures kept per mismatch seed (see ``--mismatch-seeds``).
+_MISMATCH_KEYS = ("pc_rmse_pct", "ipv_rmse_pct_isc", "nees_in_band_frac", "nees_below_upper_frac",
+                  "nis_in_band_frac", "converge_s", "mean_pc_w", "mean_ipv_a", "degraded_frac")
+
+
+def _mismatch_run(job: tuple) -> tuple:
+    """One (configuration, seed) of ``--mismatch-seeds`` (a module-level function: picklable)."""
+    name, drop, seed, duration_s, sample_dt_s = job
+    try:
+        r = score(name, duration_s=duration_s, sample_dt_s=sample_dt_s, mismatch_seed=seed, drop=drop)
+        out = {k: r[k] for k in _MISMATCH_KEYS}
+        out["battery_current_rejected"] = r["stats"].get("battery_current_a.rejected", 0)
+        out["samples"] = r["samples"]
+        out["pv_sensor"] = r["pv_sensor"]
+    except Exception as exc:  # one failing plant must not hide the others
+        out = {"error": f"{type(exc).__name__}: {exc}"}
+    return name, drop, seed, out
+
+
+def mismatch_table(names, n_seeds: int, *, duration_s: float, sample_dt_s: float = 0.05,
+                   drops: tuple[tuple[str, ...], ...] = ((), ("esc_current_a",)), jobs: int = 1) -> dict:
+    """Per configuration (scenario, withheld fields): figures of seeds 1..n_seeds and ``worst`` over them.
+
+    Configuration label: the scenario name, with `` no-esc`` when ESC current is
+    withheld.  ``observable``: I_PV is observable in that configuration (a PV
+    sensor or ESC current); where it is not, I_PV and P_c are as good as the
+    model's tolerances allow and only the NEES (honesty) target applies.
+    """
+    work = [(name, drop, seed, duration_s, sample_dt_s) for name in names for drop in drops
+            for seed in range(1, n_seeds + 1)]
+    if jobs > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(jobs) as pool:
+            done = pool.map(_mismatch_run, work, chunksize=1)
+    else:
+        done = [_mismatch_run(j) for j in work]
+    table: dict = {}
+    for name, drop, seed, out in done:
+        label = name + (" no-esc" if "esc_current_a" in drop else "") + "".join(
+            f" -{f}" for f in drop if f != "esc_current_a")
+        cfg = table.setdefault(label, {"scenario": name, "withheld": list(drop), "seeds": {}})
+        cfg["seeds"][str(seed)] = out
+    for label, cfg in table.items():
+        runs = [r for r in cfg["seeds"].values() if "error" not in r]
+        if not runs:
+            continue
+        cfg["observable"] = bool(runs[0]["pv_sensor"] or "esc_current_a" not in cfg["withheld"])
+        w = {k: max(r[k] for r in runs) for k in ("pc_rmse_pct", "ipv_rmse_pct_isc", "battery_current_rejected")}
+        w.update({k: min(r[k] for r in runs) for k in ("nees_in_band_frac", "nis_in_band_frac")})
+        w["worst_seed_pc"] = max(cfg["seeds"], key=lambda k: cfg["seeds"][k].get("pc_rmse_pct", -1.0))
+        w["worst_seed_nees"] = min(cfg["seeds"], key=lambda k: cfg["seeds"][k].get("nees_in_band_frac", 2.0))
+        w["nees_runs_ge_0.8"] = sum(r["nees_in_band_frac"] >= 0.8 for r in runs)
+        w["runs"] = len(runs)
+        cfg["worst"] = w
+        cfg["median"] = {k: float(np.median([r[k] for r in runs]))
+                         for k in ("pc_rmse_pct", "ipv_rmse_pct_isc", "nees_in_band_frac")}
+    return table
+
+
+def log_figures(path) -> tuple[dict, object, list]:
+    """(figures, vehicle, samples) of the estimator over one real log (non-solar generic vehicle from the log).
+
+    ``pc_integral_err_pct``: (integral of P_c dt - integral of V I_b dt) / the latter, over the
+    samples that carry both; ``battery_rejected_frac``: battery-current samples rejected by the gate
+    over those reported.
+    """
+    from flightsw.commands.calibrate import log_samples_and_vehicle
+
+    samples, veh, why = log_samples_and_vehicle(path)
+    est = PowerEstimator(veh)
+    e_meas = e_est = 0.0
+    t_prev = None
+    n_bat = 0
+    pg_max = 0.0
+    for smp in samples:
+        e = est.update(smp)
+        pg_max = max(pg_max, e.pg_w)
+        ib, vb = smp.battery_current_a, smp.battery_voltage_v
+        ok = ib is not None and vb is not None and math.isfinite(ib) and math.isfinite(vb)
+        n_bat += ok
+        if t_prev is not None and ok:
+            e_meas += vb * ib * (smp.t_s - t_prev)
+            e_est += e.pc_w * (smp.t_s - t_prev)
+        t_prev = smp.t_s
+    rej = est.stats.get("battery_current_a.rejected", 0)
+    out = {"vehicle": veh.name, "vehicle_from_log": why, "rotors": veh.rotors.count,
+           "cells": veh.battery.cells_series, "samples": len(samples), "battery_samples": n_bat,
+           "measured_wh": e_meas / 3600.0, "pc_integral_wh": e_est / 3600.0,
+           "pc_integral_err_pct": (e_est - e_meas) / abs(e_meas) * 100.0 if e_meas else math.nan,
+           "battery_rejected": rej, "battery_rejected_frac": rej / n_bat if n_bat else math.nan,
+           "max_pg_w": pg_max, "stats": {k: v for k, v in est.stats.items() if v}}
+    return out, veh, samples
+
+
+#: Real log suffixes ``--logs`` reads.
+LOG_SUFFIXES = (".bin", ".ulg", ".log", ".tlog")
 
 #: Figures summarized over seeds (worst case: max for errors, min for fractions).
 _WORST_MAX = ("ipv_rmse_pct_isc", "pc_rmse_pct", "converge_s")
@@ -267,24 +385,56 @@ def main(argv: list[str] | None = None) -> int:
                     help="withhold a Sample field from the estimator (repeatable), e.g. esc_current_a")
     ap.add_argument("--seeds", type=int, nargs="*", default=[],
                     help="extra seeds: every scenario is re-run with each and reported under 'seeds'")
+    ap.add_argument("--plant", metavar="VEHICLE.toml", default=None,
+                    help="the vehicle sim_hil flies in every scenario (the estimator gets the scenario's)")
+    ap.add_argument("--mismatch-seeds", type=int, default=0, metavar="N",
+                    help="score N plants drawn within the vehicle's [uncertainty], with and without ESC current")
+    ap.add_argument("--jobs", type=int, default=1, help="parallel processes for --mismatch-seeds")
+    ap.add_argument("--logs", nargs="?", const=str(Path(__file__).resolve().parents[2] / "shared" / "data"),
+                    default=None, metavar="DIR", help="score every real log in DIR (default ../shared/data)")
     a = ap.parse_args(argv)
+    if a.mismatch_seeds < 0 or a.jobs < 1:
+        ap.error("--mismatch-seeds must be >= 0 and --jobs >= 1")
+    plant = None
+    if a.plant is not None:
+        plant = load_vehicle(a.plant)
     result: dict = {"scenarios": {}}
     kept: list[Sample] = []
     vehicle = None
+    if a.logs is not None:
+        logs = sorted(p for p in Path(a.logs).iterdir() if p.suffix.lower() in LOG_SUFFIXES)
+        if not logs:
+            ap.error(f"--logs: no {'/'.join(LOG_SUFFIXES)} file in {a.logs}")
+        result["logs"] = {}
+        for path in logs:
+            try:
+                figs, veh, smp = log_figures(path)
+            except Exception as exc:  # an unreadable log must not hide the others
+                result["logs"][path.name] = {"error": f"{type(exc).__name__}: {exc}"}
+                continue
+            result["logs"][path.name] = figs
+            if not kept and len(smp) >= 200:
+                kept, vehicle = smp, veh
+                result["timing_log"] = path.name
     try:
         import sim_hil.simulation  # noqa: F401
         have_sim = True
     except ImportError as exc:
         have_sim = False
         result["sim_missing"] = str(exc)
-    if have_sim:
+    run_scenarios = a.logs is None or bool(a.scenario) or a.mismatch_seeds > 0 or plant is not None
+    if have_sim and run_scenarios:
         names = a.scenario or SCENARIOS
-        for name in names:
+        if a.mismatch_seeds:
+            drops = (tuple(a.drop),) if a.drop else ((), ("esc_current_a",))
+            result["mismatch"] = mismatch_table(names, a.mismatch_seeds, duration_s=a.duration,
+                                                sample_dt_s=a.sample_dt, drops=drops, jobs=a.jobs)
+        for name in (names if not a.mismatch_seeds or a.seeds else names[:1]):
             keep = kept if not kept else None
             try:
                 result["scenarios"][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
                                                   seed=a.seed, keep_samples=keep,
-                                                  drop=tuple(a.drop))
+                                                  drop=tuple(a.drop), plant=plant)
             except Exception as exc:  # a missing scenario must not hide the others
                 result["scenarios"][name] = {"error": f"{type(exc).__name__}: {exc}"}
                 continue
@@ -297,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
                 for name in names:
                     try:
                         per[str(seed)][name] = score(name, duration_s=a.duration, sample_dt_s=a.sample_dt,
-                                                     seed=seed, drop=tuple(a.drop))
+                                                     seed=seed, drop=tuple(a.drop), plant=plant)
                     except Exception as exc:
                         per[str(seed)][name] = {"error": f"{type(exc).__name__}: {exc}"}
             result["seeds"] = per
@@ -338,6 +488,25 @@ def main(argv: list[str] | None = None) -> int:
         for seed, rs in result.get("seeds", {}).items():
             for name, r in rs.items():
                 line(f"{name} [{seed}]", r)
+        for label, cfg in result.get("mismatch", {}).items():
+            w = cfg.get("worst")
+            if w is None:
+                print(f"{label:28s} ERROR {next(iter(cfg['seeds'].values()))}")
+                continue
+            med = cfg["median"]
+            print(f"{label:28s} worst of {w['runs']} plants: P_c RMSE {w['pc_rmse_pct']:6.2f} %"
+                  f" (median {med['pc_rmse_pct']:5.2f})  I_PV RMSE {w['ipv_rmse_pct_isc']:5.2f} % Isc"
+                  f" (median {med['ipv_rmse_pct_isc']:5.2f})  NEES in band min {w['nees_in_band_frac']:.2f}"
+                  f" (median {med['nees_in_band_frac']:.2f}, {w['nees_runs_ge_0.8']}/{w['runs']} runs >= 0.8)"
+                  f"  I_b rejected max {w['battery_current_rejected']}"
+                  f"  {'observable' if cfg.get('observable') else 'I_PV unobservable'}")
+        for name, r in result.get("logs", {}).items():
+            if "error" in r:
+                print(f"{name:40s} ERROR {r['error']}")
+                continue
+            print(f"{name:40s} {r['rotors']} rotors {r['cells']}S: P_c integral {r['pc_integral_wh']:.4f} Wh vs "
+                  f"measured V*I_b {r['measured_wh']:.4f} Wh ({r['pc_integral_err_pct']:+.2f} %); battery current "
+                  f"rejected {r['battery_rejected']} of {r['battery_samples']} ({100 * r['battery_rejected_frac']:.2f} %)")
         if "sim_missing" in result:
             print(f"sim_hil.simulation not available ({result['sim_missing']}): timing only")
         print(f"updates_per_s {result['updates_per_s']:.0f} ({result['us_per_update']:.1f} us); "

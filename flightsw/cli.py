@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "replay": "replay",       # the pipeline over flight logs
     "retime": "retime",       # re-time the vehicle's mission under the solar power budget
     "endurance": "endurance", # day/night margins and the perpetual-flight OUQ certificate (issue 17)
+    "calibrate": "calibrate", # learn motor-model scale / avionics load from real logs (issue 12)
 }
 
 

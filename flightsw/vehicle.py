@@ -152,6 +152,25 @@ class Uncertainty:
     thrust_constant_n_s2_rad2: float = 0.15
     avionics_power_w: float = 0.50
     pv_efficiency: float = 0.10
+    # Learned from real logs by ``flightsw calibrate`` (defaults: not calibrated).  The
+    # estimator starts its motor-model scale s and additive load a there, and uses the
+    # residual, not the tolerances above, for what the data cannot reveal.
+    motor_current_scale: float = 1.0       # s of I_L = I_av + a + s I_m (Eq. 12-15) [-]
+    motor_current_scale_std: float = 0.0   # its one-sigma; 0 = not calibrated [-]
+    load_offset_w: float = 0.0             # a V: load the model does not see [W]
+    load_offset_std_w: float = 0.0         # its one-sigma [W]
+    model_residual_a: float = 0.0          # RMS model residual after calibration [A]
+    calibrated_from: tuple[str, ...] = ()  # the logs it was learned from
+
+    @property
+    def calibrated(self) -> bool:
+        """True when the file carries a learned scale (``motor_current_scale_std > 0``)."""
+        return self.motor_current_scale_std > 0.0
+
+
+#: [uncertainty] keys that are relative half-widths (the rest: the calibration learned from logs).
+UNCERTAINTY_HALF_WIDTHS = ("kt_nm_a", "ke_v_s_rad", "resistance_ohm", "esc_efficiency", "prop_damping_nm_s_rad",
+                           "prop_drag_nm_s2_rad2", "thrust_constant_n_s2_rad2", "avionics_power_w", "pv_efficiency")
 
 
 #: The PV array of a vehicle without one (``pv.area_m2 = 0`` or no ``[pv]`` table): P_g = 0.
@@ -313,11 +332,18 @@ def vehicle_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Veh
         parts = {name: _build(cls, data[name], name) for name, cls in sections.items() if name in data}
         if "pv" not in parts or parts["pv"].area_m2 == 0.0:
             parts["pv"] = NO_PV
-        for key in (f.name for f in fields(Uncertainty)):
-            val = getattr(parts.get("uncertainty", Uncertainty()), key)
+        unc = parts.get("uncertainty", Uncertainty())
+        for key in UNCERTAINTY_HALF_WIDTHS:
+            val = getattr(unc, key)
             if not 0.0 <= val <= _UNCERTAINTY_MAX:
                 raise VehicleError(f"uncertainty.{key}: must be in [0, {_UNCERTAINTY_MAX:g}] "
                                    f"(a relative half-width), got {val!r}")
+        if not 0.0 < unc.motor_current_scale <= _UNCERTAINTY_MAX:
+            raise VehicleError(f"uncertainty.motor_current_scale: must be in (0, {_UNCERTAINTY_MAX:g}], "
+                               f"got {unc.motor_current_scale!r}")
+        for key in ("motor_current_scale_std", "load_offset_std_w", "model_residual_a"):
+            if getattr(unc, key) < 0.0:
+                raise VehicleError(f"uncertainty.{key}: must be >= 0, got {getattr(unc, key)!r}")
         vehicle_fields = {f.name for f in fields(Vehicle)} - set(sections)
         unknown = set(top) - vehicle_fields
         if unknown:

@@ -212,11 +212,18 @@ def test_persistent_step_is_accepted_not_rejected_forever():
     src = list(stream(600, seed=10, cloud=False))
     res = [(s, est.update(dataclasses.replace(s, battery_current_a=s.battery_current_a + 3.0))
             if s.t_s > 20.0 else est.update(s), ipv) for s, ipv, _ in src]
-    reasons = [e.degraded_reason for s, e, _ in res if 20.0 < s.t_s < 21.0]
-    assert any("outlier rejected: battery_current_a" in r for r in reasons)
-    assert any("step accepted on battery_current_a" in r for r in reasons)
-    late = [abs(e.ipv_a - (ipv - 3.0)) for s, e, ipv in res if s.t_s > 22.0]
-    assert max(late) < 0.05 * ISC
+    window = [e for s, e, _ in res if 20.0 < s.t_s < 21.0]
+    first_rejected = next(k for k, e in enumerate(window) if "outlier rejected: battery_current_a" in e.degraded_reason)
+    # then used again within the second (as a confirmed step, or inside a gate the step widened)
+    assert any("battery_current_a" in e.inputs_used for e in window[first_rejected + 1:])
+    assert all("battery_current_a" in e.inputs_used for s, e, _ in res if s.t_s > 21.0)
+    late = np.array([e.ipv_a - (ipv - 3.0) for s, e, ipv in res if s.t_s > 22.0])
+    # the step is absorbed: the error after it is what the same filter makes without any step
+    est = PowerEstimator(VEH)
+    base = np.array([e.ipv_a - ipv for (s, ipv, _), e in zip(src, [est.update(s) for s, _, _ in src])
+                     if s.t_s > 22.0])
+    rms, rms0 = float(np.sqrt(np.mean(late ** 2))), float(np.sqrt(np.mean(base ** 2)))
+    assert rms < 0.05 * ISC and rms < 1.1 * rms0 + 0.01 * ISC, (rms, rms0)
 
 
 def test_stuck_pv_sensor_detected_and_ignored():

@@ -171,8 +171,22 @@ class PowerEstimator:
         self._scale_std0 = max(p.prior_scale_std, w_tol * self.model_scale_std)
         u = vehicle.uncertainty
         self._offset_std0_w = math.hypot(p.prior_offset_std_w, u.avionics_power_w * vehicle.avionics_power_w / _SQRT3)
-        self._scale_lo = max(0.05, 1.0 - 4.0 * self._scale_std0)
-        self._scale_hi = 1.0 + 4.0 * self._scale_std0
+        self._scale0, self._offset0_w = 1.0, 0.0
+        # a vehicle file calibrated from real logs (``flightsw calibrate``): the learned
+        # scale and offset, their one-sigmas and the model residual seen then
+        self._calibrated = u.calibrated
+        if u.calibrated:
+            self._scale0, self._scale_std0 = u.motor_current_scale, u.motor_current_scale_std
+            self._offset0_w, self._offset_std0_w = u.load_offset_w, max(u.load_offset_std_w, 1e-3)
+        # Unobservable-subspace floor (see "Observability"): the model error a plant
+        # within the declared tolerances has, per parameter over |duty|.
+        self._err_tab = model_error_table(vehicle, self._motor)
+        self._du_rel2 = self.model_scale_std ** 2 + self.model_spread_rel ** 2  # [-]
+        self._av_tol_w2 = (u.avionics_power_w * vehicle.avionics_power_w) ** 2 / 3.0
+        # physical range of the scale: the prior's, or the declared tolerances' where wider
+        s_span = 4.0 * max(self._scale_std0, self.model_scale_std)
+        self._scale_lo = max(0.05, self._scale0 - s_span)
+        self._scale_hi = self._scale0 + s_span
         # white model-form error: the configured floor and the spread of the
         # tolerance-driven error over operating points (not a constant scale)
         self._model_rel = math.hypot(p.motor_model_rel_std, w_tol * self.model_spread_rel)
@@ -237,6 +251,13 @@ class PowerEstimator:
         self._rotor.reset()
         self._last_acc: dict[str, tuple] = {}  # channel -> (t, z, I_m) of its last accepted row
         self._model_y2 = 0.0  # mean squared model-row innovation while the load is measured [A^2]
+        # vehicle time the load was measured (scale and offset learned) [s]; a calibrated
+        # vehicle file starts learned, with its residual as the model's error
+        self._learned_s = self.params.converge_min_time_s if self._calibrated else 0.0
+        if self._calibrated:
+            self._model_y2 = self.vehicle.uncertainty.model_residual_a ** 2
+        self._floor_on = False  # the tolerance floor bound the load variance on the last sample
+        self._learn_rows = 0  # motor-model rows fused while the load was measured (calibration evidence)
         self._last: Estimate | None = None
         self._nis_src: tuple | None = None
         self._nis = 0.0
@@ -255,7 +276,7 @@ class PowerEstimator:
         ipv0 = p.prior_ipv_a if p.prior_ipv_a is not None else self.vehicle.solar_power_w / v_bus
         ipv0 = min(max(ipv0, 0.0), self._ipv_max) if self._has_pv else 0.0  # no PV: I_PV = 0 exactly
         load0 = p.prior_load_a if p.prior_load_a is not None else self.vehicle.avionics_power_w / v_bus
-        self._x = [ipv0, load0, 0.0, 1.0, 0.0]
+        self._x = [ipv0, load0, 0.0, self._scale0, self._offset0_w / v_bus]
         # Without a user prior the load mean is a placeholder (avionics only):
         # the first motor-model value re-centres it (see update).
         self._load_from_model = p.prior_load_a is None
@@ -284,6 +305,24 @@ class PowerEstimator:
                 nis += ys[k] * res / rk
             self._nis, self._nis_src = nis, None
         return self._nis
+
+    def learned(self) -> dict[str, float]:
+        """What the filter learned of the motor model (for ``flightsw calibrate``).
+
+        ``motor_current_scale`` s and ``load_offset_a`` a of I_L = I_av + a + s I_m
+        with their one-sigmas, ``model_residual_a`` (RMS motor-model innovation
+        while the load was measured), ``learned_s`` (vehicle time the load was
+        measured) and ``learning_rows`` (motor-model rows fused then: with few,
+        s and a are still their prior).
+        """
+        x, P = self._x, self._P
+        if x is None or P is None:
+            self._init_state(self._v)
+            x, P = self._x, self._P
+        return {"motor_current_scale": x[SCALE], "motor_current_scale_std": math.sqrt(max(P[NX * SCALE + SCALE], 0.0)),
+                "load_offset_a": x[OFFSET], "load_offset_std_a": math.sqrt(max(P[NX * OFFSET + OFFSET], 0.0)),
+                "model_residual_a": math.sqrt(self._model_y2), "learned_s": self._learned_s,
+                "learning_rows": self._learn_rows}
 
     @property
     def stats(self) -> dict[str, int]:
@@ -371,6 +410,9 @@ class PowerEstimator:
         est_bias = pv_fresh
         est_scale = load_measured or esc_fresh
         est_offset = load_measured
+        if load_measured or esc_fresh:
+            self._learned_s += dt if dt < p.stale_timeout_s else p.stale_timeout_s
+        learned = self._learned_s >= p.converge_min_time_s
         if dt > 0.0:
             if dt > p.max_dt_s:
                 self._counts["gap"] += 1
@@ -465,7 +507,10 @@ class PowerEstimator:
                         Pl[5 * i + 1] += du * Pl[5 * i + 3]
                 elif du != 0.0:
                     Pl[6] += du * du * Pl[18]
-                Pl[6] += (rel * du) ** 2 + var_m
+                # a load step the model predicts is off by the model's relative error:
+                # its white part, and, while the load has never been measured, the
+                # vehicle's declared tolerances (a step is as wrong as the model)
+                Pl[6] += (rel * du) ** 2 + var_m + (self._du_rel2 * du * du if not learned else 0.0)
             self._i_m_prev = i_m
             rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m, -1.0), s_ * s_ * var_m + var_av, _NZ_MOTOR,
                          self._c_duty, 2))
@@ -566,6 +611,13 @@ class PowerEstimator:
                     self._counts["numeric_reset"] += 1
                     reasons.append("numerical failure: update skipped")
 
+        # --- honest when it cannot know: while nothing measures the load (no ESC
+        # current, no PV sensor with the battery current), the load's error is the
+        # model's, which the data cannot reveal; floor the load variance there.
+        self._floor_on = False
+        if mres is not None and not (load_measured or esc_fresh) and math.isfinite(Pl[6]):
+            Pl = self._unobservable_floor(Pl, duty, mres[0], v, bat_fresh or bool(mask & 1))
+
         # --- keep the state physical (projection of the mean onto the limits).
         # filterpy's Joseph-form update keeps P symmetric to rounding.
         if not updated and not math.isfinite(sum(xl) + sum(Pl)):
@@ -591,9 +643,55 @@ class PowerEstimator:
             reasons.append("no I_PV information yet (prior only)")
         if updated and mask & 25:  # battery current (1), PV current (8), irradiance (16) rows accepted
             self._ipv_updates += 1
+        if updated and mask & 2 and (load_measured or esc_fresh):
+            self._learn_rows += 1
         est = self._make_estimate(t, tuple(used), reasons, xl, Pl, self._convergence(prior_only, Pl[0]), notes)
         self._last = est
         return est
+
+    def _unobservable_floor(self, Pl: list[float], duty: tuple[float, ...] | None, i_m: float, v: float,
+                            battery: bool) -> list[float]:
+        """P with the load variance floored by the model error the data cannot reveal.
+
+        Without a measured load, the motor model (Eq. 8-15) alone places I_L and,
+        through the battery current (Eq. 16, z_b = I_L - I_PV + b), I_PV: both
+        are off by the model's systematic error, which no amount of data
+        averages away.  Its one-sigma is, before the scale and offset were ever
+        learned, the vehicle's declared ``[uncertainty]`` propagated through
+        the model at the current duties (:func:`model_error_table`, summed over
+        motors, quadrature over parameters, plus the avionics-power tolerance);
+        after they were learned (the load measured for ``converge_min_time_s``),
+        the running mean squared model residual seen then.  The floor is added
+        along I_L + I_PV when the battery current is measured (it leaves the
+        measured I_L - I_PV untouched), along I_L otherwise.  Rank one, PSD.
+        """
+        learned = self._learned_s >= self.params.converge_min_time_s
+        if learned:
+            var_f = self._model_y2
+        elif duty is not None and self._err_tab:
+            sc = v / self._v_nom
+            var_f = self._av_tol_w2 / (v * v)
+            n = _ERR_GRID_N
+            for row in self._err_tab:
+                e = 0.0
+                for d_ in duty:
+                    x = (d_ if d_ >= 0.0 else -d_) * n
+                    j = int(x)
+                    e += row[n] if j >= n else row[j] + (x - j) * (row[j + 1] - row[j])
+                var_f += e * e * sc * sc
+        else:
+            var_f = (self.model_scale_std * i_m) ** 2 + self._av_tol_w2 / (v * v)
+        alpha = var_f - Pl[6]
+        if not alpha > 0.0:
+            return Pl
+        Pl = list(Pl)
+        Pl[6] += alpha
+        if battery and self._has_pv:
+            Pl[0] += alpha
+            Pl[1] += alpha
+            Pl[5] += alpha
+        self._floor_on = not learned
+        return Pl
 
     # ----------------------------------------------------------------- gating
     def _row_innovation(self, row: tuple, xl: list[float], Pl: list[float]) -> tuple[float, float]:
@@ -658,7 +756,8 @@ class PowerEstimator:
                 sign = -1.0 if name == "pv_current_a" or name == "irradiance_w_m2" else 1.0
                 expect = 0.0 if sign < 0 else xl[3] * dim
                 d = row[1] - z_last - expect
-                var = 2.0 * row[3] + (p.q_load_a2_s + p.q_ipv_a2_s) * dt + (self._model_rel * dim) ** 2
+                rel2 = self._model_rel ** 2 + (self._du_rel2 if self._learned_s < p.converge_min_time_s else 0.0)
+                var = 2.0 * row[3] + (p.q_load_a2_s + p.q_ipv_a2_s) * dt + rel2 * dim * dim
                 if d * d <= gate * var:
                     return f"{name} continuous with its last accepted value: the model drifted"
         return ""
@@ -900,6 +999,74 @@ class PowerEstimator:
 
 _EYES = tuple(np.eye(k) for k in range(8))
 _SQRT3 = math.sqrt(3.0)
+
+
+#: duty grid of :func:`model_error_table` (|duty| 0, 0.05, ..., 1)
+_ERR_GRID_N = 20
+
+
+def _tolerance_errors(vehicle: Vehicle, model: MotorLoadModel, duties) -> list[tuple[str, list[float], list[float]]]:
+    """Per ``[uncertainty]`` parameter: (name, model - plant bus current of one motor [A], plant's [A]) per duty.
+
+    A plant with that parameter at the edge of its tolerance (file value times
+    1 + tolerance) runs at steady state (Eq. 8 + 12 at equilibrium) at each
+    duty at the nominal bus voltage; the estimator's model is fed the plant's
+    duty and rotor speed along the route the estimator takes (the
+    filtered-speed one, Eq. 12, while the rotor remembers its speed between
+    samples at a 10 Hz telemetry period; else the combined routes).  Pure.
+    """
+    from dataclasses import replace
+
+    m = vehicle.motor
+    u = vehicle.uncertainty
+    v_bus = vehicle.battery_nominal_v
+    one = MotorLoadModel(m, 1)
+    lam0 = (model.kt * model.ke / model.r + model.b) / model.j if model.j > 0 else math.inf
+    slow_rotor = 0.1 * lam0 <= 2.0
+    out = []
+    for key in ("kt_nm_a", "ke_v_s_rad", "resistance_ohm", "esc_efficiency", "prop_damping_nm_s_rad",
+                "prop_drag_nm_s2_rad2"):
+        tol = getattr(u, key)
+        if tol <= 0.0 or getattr(m, key) <= 0.0:
+            continue
+        val = getattr(m, key) * (1.0 + tol)
+        if key == "esc_efficiency":
+            val = min(val, 1.0)
+        plant = MotorLoadModel(replace(m, **{key: val}), 1)
+        errs, trues = [], []
+        for d in duties:
+            w = plant.steady_speed_rad_s(d * v_bus)
+            true = plant.current_a((d,), None, v_bus, 0.0, duty_std=0.0, omega_std=1.0, rel_std=0.0)
+            if slow_rotor:
+                est = one.electrical_current_a([d * v_bus], [w], [25.0], v_bus, 0.0, 0.0005, 0.0)
+            else:
+                est = one.current_a((d,), (w,), v_bus, 0.0, duty_std=0.0005, omega_std=5.0, rel_std=0.0,
+                                    omega_rate=(0.0,), omega_rate_std=1.0)
+            if true is None or est is None:
+                errs.append(0.0)
+                trues.append(0.0)
+                continue
+            errs.append(est[0] - true[0])
+            trues.append(true[0])
+        out.append((key, errs, trues))
+    return out
+
+
+def model_error_table(vehicle: Vehicle, model: MotorLoadModel) -> tuple[tuple[float, ...], ...]:
+    """One-sigma model error per ``[uncertainty]`` parameter over |duty| = k / 20, k = 0..20 [A per motor].
+
+    The systematic error of the motor-load model (Eq. 8-15) that a plant
+    within the vehicle's declared tolerances has: for each parameter the
+    error of :func:`_tolerance_errors` divided by sqrt 3 (a uniform draw
+    within +-tolerance), at the nominal bus voltage.  The estimator sums the
+    rows over the motors at their duties (one parameter errs alike on every
+    motor) and in quadrature over parameters: the unobservable-subspace
+    covariance floor (see ``PowerEstimator``).  Pure arithmetic.
+    """
+    if model.n == 0:
+        return ()
+    duties = [k / _ERR_GRID_N for k in range(_ERR_GRID_N + 1)]
+    return tuple(tuple(e / _SQRT3 for e in errs) for _, errs, _ in _tolerance_errors(vehicle, model, duties))
 
 
 def model_scale_tolerance(vehicle: Vehicle, model: MotorLoadModel) -> tuple[float, float]:
