@@ -82,10 +82,9 @@ def _timed(fn, repeat: int):
 
 
 def bench_log(path: Path, vehicle: str, repeat: int, outputs: bool) -> dict:
-    import dataclasses
-
+    from flightsw.adapters.config import load_settings
     from flightsw.adapters.logs import open_log
-    from flightsw.replay import pipeline_config, replay_log, write_outputs
+    from flightsw.replay import replay_log, write_outputs
     from flightsw.vehicle import load_vehicle
 
     veh = load_vehicle(vehicle)
@@ -94,11 +93,11 @@ def bench_log(path: Path, vehicle: str, repeat: int, outputs: bool) -> dict:
     raw_c, raw_w, n_msgs = min((raw_parse(path) for _ in range(repeat)), key=lambda x: x[0])
     rd_c, _, n_samples = _timed(lambda: sum(1 for _ in open_log(path, motor_count=veh.rotors.count).samples()),
                                 repeat)
-    rep_c, rep_w, res = _timed(lambda: replay_log(path, veh), repeat)
+    every = load_settings().with_overrides(service={"margin_period_s": 0.0})  # the OUQ margin at every sample
+    rep_c, rep_w, res = _timed(lambda: replay_log(path, veh, every), repeat)
     s = res.summary
-    ap = s["autopilot"] or "px4"
-    cfg1 = dataclasses.replace(pipeline_config(None, autopilot=ap), margin_period_s=1.0)
-    m1_c, _, _ = _timed(lambda: replay_log(path, veh, cfg1), repeat)
+    m1_c, _, _ = _timed(lambda: replay_log(path, veh, every.with_overrides(service={"margin_period_s": 1.0})),
+                        repeat)
     log_s = s["duration_s"]
     row = {
         "log": path.name,

@@ -17,15 +17,20 @@ HELP = "replay flight logs (.tlog, .bin, .ulg, truth/plain CSV) through the live
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("logs", nargs="+", metavar="LOG", help="log files or directories of logs")
-    p.add_argument("--vehicle", required=True, help="shipped vehicle name or vehicle TOML path")
+    p.add_argument("logs", nargs="*", metavar="LOG", help="log files or directories of logs")
+    p.add_argument("--vehicle", default=None,
+                   help="shipped vehicle name or vehicle TOML path (default: a non-solar generic multirotor "
+                        "built from what each log says: rotor count, battery cells)")
+    p.add_argument("--manifest", default=None, metavar="FILE",
+                   help="fleet manifest (TOML [[log]] path/glob, vehicle, config; or CSV path,vehicle,config)")
     p.add_argument("--out", default="replay-out", help="output directory (default: replay-out)")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes for many logs (default 1)")
     p.add_argument("--scheduler", default=None, metavar="URL",
                    help="Dask scheduler address (tcp://host:port): replay the logs on that cluster")
     p.add_argument("--config", default=None, metavar="FILE",
                    help="service config TOML; its [estimator]/[monitor]/[policy] tables configure the pipeline")
-    p.add_argument("--format", dest="fmt", default=None, choices=["tlog", "dataflash", "ulog", "truth", "csv"],
+    p.add_argument("--format", dest="fmt", default=None,
+                   choices=["tlog", "dataflash", "dataflash-text", "ulog", "truth", "csv"],
                    help="log format (default: detect from the file)")
     p.add_argument("--autopilot", default="auto", choices=["auto", "px4", "ardupilot"],
                    help="parameter naming for the policy (default: from the log)")
@@ -39,16 +44,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flightsw.replay import ReplayOptions, expand_logs, replay_many, replay_to_dir
+    from flightsw.replay import ReplayOptions, replay_many, replay_to_dir
     from flightsw.vehicle import VehicleError, load_vehicle
 
     if args.jobs < 1:
         print("flightsw replay: --jobs must be >= 1", file=sys.stderr)
         return 2
     try:
-        load_vehicle(args.vehicle)  # fail early with the vehicle's own error message
+        if args.vehicle is not None:
+            load_vehicle(args.vehicle)  # fail early with the vehicle's own error message
     except (VehicleError, OSError, ValueError) as exc:
         print(f"flightsw replay: --vehicle {args.vehicle}: {exc}", file=sys.stderr)
+        return 2
+    vehicles = configs = None
+    if args.manifest is not None:
+        from flightsw.replay_fleet import ManifestError, load_manifest
+
+        try:
+            entries = load_manifest(args.manifest)
+            for e in entries:
+                if e.vehicle is not None:
+                    load_vehicle(e.vehicle)
+        except (ManifestError, VehicleError, OSError, ValueError) as exc:
+            print(f"flightsw replay: error: --manifest: {exc}", file=sys.stderr)
+            return 2
+        args.logs = list(args.logs) + [str(e.path) for e in entries]
+        vehicles = [args.vehicle] * (len(args.logs) - len(entries)) + [e.vehicle or args.vehicle for e in entries]
+        configs = [args.config] * (len(args.logs) - len(entries)) + [e.config or args.config for e in entries]
+    if not args.logs:
+        print("flightsw replay: error: no LOG given (and no --manifest)", file=sys.stderr)
         return 2
     if args.config is not None:
         from flightsw.adapters.config import ConfigError, load_settings
@@ -62,7 +86,12 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         print(f"flightsw replay: no such file or directory: {', '.join(missing)}", file=sys.stderr)
         return 2
-    logs = expand_logs(args.logs)
+    from flightsw.replay_fleet import scan_inputs
+
+    if vehicles is not None:
+        logs, skipped = [Path(x) for x in args.logs], []
+    else:
+        logs, skipped = scan_inputs(args.logs)  # every file in a folder: replayed, or listed with the reason
     special = [str(x) for x in logs if not Path(x).is_file()]  # a FIFO or device would block the reader forever
     if special:
         print(f"flightsw replay: error: not a regular file (a FIFO, socket or device): {', '.join(special)}",
@@ -74,12 +103,15 @@ def run(args: argparse.Namespace) -> int:
             print(f"flightsw replay: error: --scheduler {args.scheduler}: {why}", file=sys.stderr)
             return 2
     if not logs:
-        print(f"flightsw replay: no log files (.tlog .bin .ulg .csv) in {', '.join(args.logs)}", file=sys.stderr)
+        print(f"flightsw replay: no log files (.tlog .bin .log .ulg .csv) in {', '.join(args.logs)}", file=sys.stderr)
+        for f, why in skipped:
+            print(f"  not a log: {f}: {why}", file=sys.stderr)
         return 1
     opts = ReplayOptions(fmt=args.fmt, autopilot=args.autopilot, pv_battery_id=args.pv_battery_id,
                          stale_after_s=args.stale_after, plots=not args.no_plots,
                          apply_writes=not args.monitor_only)
-    single = len(logs) == 1 and Path(args.logs[0]).is_file() and len(args.logs) == 1 and not args.scheduler
+    single = (len(logs) == 1 and Path(args.logs[0]).is_file() and len(args.logs) == 1 and not args.scheduler
+              and vehicles is None)
     if single:
         s = replay_to_dir(str(logs[0]), args.vehicle, args.out, args.config, opts)
         if "error" in s:
@@ -88,13 +120,24 @@ def run(args: argparse.Namespace) -> int:
         _print_one(s)
         return 0 if s.get("readable") else 1
     fleet = replay_many(logs, args.vehicle, args.out, jobs=args.jobs, scheduler=args.scheduler,
-                        config_path=args.config, options=opts, progress=not args.quiet)
-    print(f"replayed {fleet['readable_logs']} of {fleet['logs']} logs "
-          f"({fleet['duration_s'] or 0:.1f} log s in {fleet['wall_s']:.1f} s); fleet summary: "
-          f"{Path(args.out) / 'fleet_summary.md'}")
+                        config_path=args.config, options=opts, progress=not args.quiet,
+                        vehicles=vehicles, configs=configs, skipped=skipped)
+    files = fleet["logs"] + len(skipped)
+    print(f"replayed {fleet['readable_logs']} of {files} files ({fleet['logs']} logs, {len(skipped)} not logs; "
+          f"{fleet['duration_s'] or 0:.1f} log s in {fleet['wall_s']:.1f} s); measured battery energy "
+          f"{_wh(fleet.get('measured_energy_wh'))}; fleet summary: {Path(args.out) / 'fleet_summary.md'}, "
+          f"index: {Path(args.out) / 'index.html'}")
+    for r in fleet["per_log"]:
+        if r["readable"]:
+            print(f"  {Path(str(r['log'])).name}: measured {_wh(r['measured_energy_wh'])}, "
+                  f"{_num(r['measured_charge_mah'], 'mAh', '.0f')}, flight {_num(r['measured_flight_time_s'], 's', '.0f')}, "
+                  f"min cell {_num(r['measured_min_cell_v'], 'V', '.3f')}; estimated consumed "
+                  f"{_wh(r['estimated_energy_consumed_wh'])}")
     for r in fleet["per_log"]:
         if not r["readable"]:
-            print(f"  unreadable: {r['log']}: {r['stop_reason']}", file=sys.stderr)
+            print(f"  could not read: {r['log']}: {r['stop_reason']}", file=sys.stderr)
+    for f, why in skipped:
+        print(f"  not a log: {f}: {why}", file=sys.stderr)
     return 0 if fleet["readable_logs"] > 0 else 1
 
 
@@ -123,14 +166,23 @@ def scheduler_unreachable(url: str, timeout_s: float = 3.0) -> str | None:
         return f"cannot connect ({exc.strerror or exc})"
 
 
-def _print_one(s: dict) -> None:
-    def f(x):
-        return "n/a" if x is None else f"{x:.3f}"
+def _num(x, unit: str, fmt: str = ".2f") -> str:
+    return "n/a" if x is None else f"{x:{fmt}} {unit}"
 
-    print(f"{s['log']}: {s['format']}, {s['samples']} samples, {f(s['duration_s'])} s; "
+
+def _wh(x) -> str:
+    return _num(x, "Wh")
+
+
+def _print_one(s: dict) -> None:
+    from flightsw.replay_analysis import headline
+
+    print(f"{s['log']}: {s['format']}, {s['samples']} samples, {s['duration_s']:.3f} s; "
           f"{'complete' if s['complete'] else 'INCOMPLETE: ' + s['stop_reason']}")
-    print(f"  energy consumed {f(s['energy_consumed_wh'])} Wh, generated {f(s['energy_generated_wh'])} Wh; "
-          f"P_non > 1 for {f(s['time_pnon_above_1_s'])} s; U(A) p95 {f(s['ouq_upper_bound']['p95'])}")
+    for line in headline(s):  # measured first, then estimated, each labelled (issue 18)
+        print("  " + line if not line.startswith("  ") else line)
+    if (s.get("vehicle") or {}).get("generic"):
+        print(f"  vehicle: {s['vehicle']['why']}")
     print(f"  decisions: {json.dumps(s['decisions']['counts'])}")
     if s["fields_missing"]:
         print(f"  missing: {', '.join(s['fields_missing'])}")
