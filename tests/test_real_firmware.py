@@ -310,6 +310,7 @@ class Firmware:
     gcs: GroundLink
     log_path: Path
     extra: dict[str, Any] = field(default_factory=dict)
+    booted_at: float = field(default_factory=time.monotonic)
 
     def log_text(self) -> str:
         try:
@@ -521,40 +522,76 @@ class Run:
     flight: FlightLog
     before: dict[str, tuple[float, int]]
     after: dict[str, tuple[float, int]]
+    started_at: float = 0.0             # time.monotonic() when the service was started
 
 
 def run_service_flight(fw: Firmware, tmp: Path, fly: Callable[[Firmware, float], FlightLog],
                        flight_s: float, settle_s: float = 15.0, config: Path | None = None,
                        after_before: Callable[[], Any] = lambda: None,
-                       before_after: Callable[[], Any] = lambda: None) -> Run:
-    """Parameter list, ``after_before()``, the service during the flight, ``before_after()``, list."""
+                       before_after: Callable[[], Any] = lambda: None, args: tuple[str, ...] = (),
+                       env: dict[str, str] | None = None, start_airborne_s: float | None = None) -> Run:
+    """Parameter list, ``after_before()``, the service during the flight, ``before_after()``, list.
+
+    ``start_airborne_s``: start the service that long after take-off (a vehicle already flying)
+    instead of ``settle_s`` before arming; ``Run.started_at`` is when it was started.
+    """
     before = fw.gcs.param_list()
     after_before()
     journal = tmp / "journal.sqlite"
     out_path = tmp / "flightsw.out"
     cmd = [sys.executable, "-m", "flightsw", "run", "--connect", fw.api_url, "--vehicle", "brunel-quadrotor",
-           "--mode", "active", "--journal", str(journal), "--duration", str(flight_s + 400.0), "-v"]
+           "--mode", "active", "--journal", str(journal), "--duration", str(flight_s + 400.0), "-v", *args]
     if config is not None:
         cmd += ["--config", str(config)]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    svc = subprocess.Popen(cmd, cwd=tmp, env=env, stdout=out_path.open("wb"), stderr=subprocess.STDOUT)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
     flight = FlightLog()
+    svc: subprocess.Popen | None = None
+
+    def start() -> subprocess.Popen:
+        return subprocess.Popen(cmd, cwd=tmp, env=env, stdout=out_path.open("wb"), stderr=subprocess.STDOUT)
+
+    started_at = time.monotonic()
     try:
-        time.sleep(settle_s)            # on the ground, disarmed: the service must not write
-        assert svc.poll() is None, f"flightsw run ended early:\n{out_path.read_text(errors='replace')[-3000:]}"
-        flight = fly(fw, flight_s)
+        if start_airborne_s is None:
+            svc = start()
+            time.sleep(settle_s)        # on the ground, disarmed: the service must not write
+            assert svc.poll() is None, f"flightsw run ended early:\n{out_path.read_text(errors='replace')[-3000:]}"
+            flight = fly(fw, flight_s)
+        else:
+            box: dict[str, Any] = {}
+
+            def flying() -> None:
+                try:
+                    box["log"] = fly(fw, flight_s)
+                except BaseException as exc:   # re-raised below, in the test's thread
+                    box["exc"] = exc
+
+            th = threading.Thread(target=flying, daemon=True, name="fly")
+            th.start()
+            gcs = fw.gcs
+            gcs.wait_for(lambda: "exc" in box or ((m := gcs.msg("GLOBAL_POSITION_INT")) is not None
+                                                  and m.relative_alt > 15_000), 240.0)
+            time.sleep(start_airborne_s)
+            started_at = time.monotonic()
+            svc = start()
+            th.join(flight_s + 600.0)
+            if "exc" in box:
+                raise box["exc"]
+            flight = box.get("log", flight)
         time.sleep(5.0)                 # landed and disarmed, still running
     finally:
-        if svc.poll() is None:
-            svc.send_signal(signal.SIGINT)
-        try:
-            rc = svc.wait(90)
-        except subprocess.TimeoutExpired:
-            svc.kill()
-            rc = svc.wait(10)
+        rc = -999
+        if svc is not None:
+            if svc.poll() is None:
+                svc.send_signal(signal.SIGINT)
+            try:
+                rc = svc.wait(90)
+            except subprocess.TimeoutExpired:
+                svc.kill()
+                rc = svc.wait(10)
     before_after()
     after = fw.gcs.param_list()
-    return Run(rc, out_path.read_text(errors="replace"), journal, flight, before, after)
+    return Run(rc, out_path.read_text(errors="replace"), journal, flight, before, after, started_at)
 
 
 @dataclass
@@ -564,6 +601,7 @@ class JournalFacts:
     executed: list[dict[str, Any]]       # executed decision steps with their sample and estimate
     says: list[str]
     originals_left: dict[str, float]
+    side_effects: list[dict[str, Any]] = field(default_factory=list)   # values the firmware changed itself
 
     def per_param(self) -> Counter:
         return Counter(w["name"] for w in self.writes)
@@ -585,7 +623,7 @@ def read_journal(path: Path) -> JournalFacts:
     con.close()
     return JournalFacts(writes=[w for w in pw if w["kind"] == "write"],
                         restores=[w for w in pw if w["kind"] == "restore"], executed=ex, says=says,
-                        originals_left=left)
+                        originals_left=left, side_effects=[w for w in pw if w["kind"] == "side_effect"])
 
 
 def report(fw: Firmware, run: Run, facts: JournalFacts) -> str:
@@ -602,8 +640,13 @@ def report(fw: Firmware, run: Run, facts: JournalFacts) -> str:
              f"ground NAMED_VALUE_FLOAT: {nv}",
              f"ground STATUSTEXT from flightsw: {len(flightsw_texts)} of {len(facts.says)} said "
              f"(sources {Counter((s[1], s[2]) for s in flightsw_texts)})"]
+    rel = [abs(w["requested"] - w["before"]) / max(abs(w["before"]), 1e-9) for w in facts.writes
+           if w["before"] is not None and w["requested"] is not None]
+    lines.append(f"min relative change {min(rel):.1%}" if rel else "min relative change: no writes")
     for w in facts.writes:
         lines.append(f"  write {w['name']}: {w['before']} -> {w['requested']} (read back {w['after']}, ok {w['ok']})")
+    for w in facts.side_effects:
+        lines.append(f"  firmware side effect {w['name']}: {w['before']} -> {w['after']} (in bounds {bool(w['ok'])})")
     for e in facts.executed:
         s, est = e["sample"], e["estimate"]
         lines.append(f"  executed t={e['t_s']:.1f} {e['action']} armed={s.get('armed')} landed={s.get('landed')} "
@@ -685,6 +728,34 @@ def _ardupilot_ground_checks(fw: Firmware, facts: JournalFacts) -> None:
 
 def _px4_ground_checks(fw: Firmware, facts: JournalFacts) -> None:
     assert "MAVLink only on localhost" in fw.log_text(), "PX4 MAVLink may broadcast beyond loopback"
+    gcs = fw.gcs
+    # PX4 forwards the companion's messages between its links and republishes the last NAMED_VALUE_FLOAT
+    # it received as its own (1, 1): each name must arrive on the ground link in one of the two ways
+    for name in ("P_non", "U_bound", "I_PV"):
+        assert gcs.named_values[(name, 1, 195)] + gcs.named_values[(name, 1, 1)] > 0, \
+            f"{name} not seen on PX4's ground link: {dict(gcs.named_values)}"
+    assert [s for s in gcs.statustext if "flightsw" in s[4]], "no flightsw STATUSTEXT on PX4's ground link"
+
+
+def check_started_flying(fw: Firmware, run: Run, facts: JournalFacts, booted_at: float) -> str:
+    """The service started on a vehicle in the air: vehicle time from its first sample (no local-time
+    start and jump, issue 14), and no action before the estimate converged and the margin confirmed."""
+    con = sqlite3.connect(f"file:{run.journal}?mode=ro", uri=True)
+    ts = [r[0] for r in con.execute("SELECT t_s FROM samples ORDER BY step_id")]
+    armed = [r[0] for r in con.execute("SELECT json_extract(json, '$.armed') FROM samples ORDER BY step_id")]
+    con.close()
+    assert len(ts) > 100, f"only {len(ts)} samples journaled"
+    uptime_s = run.started_at - booted_at
+    jumps = [(a, b) for a, b in zip(ts, ts[1:]) if not 0.0 < b - a < 2.0]
+    assert ts[0] > uptime_s - 20.0, f"first sample at t = {ts[0]:.2f} s, the vehicle had been up {uptime_s:.0f} s"
+    assert not jumps, f"sample time jumps or goes back: {jumps[:5]}"
+    assert armed[0] == 1, "the vehicle was not armed when the service started"
+    first = facts.executed[0]["t_s"] - ts[0] if facts.executed else None
+    if first is not None:
+        assert first >= 5.0 + 2.0, f"first action {first:.2f} s after the first sample (convergence 5 s + 2 s)"
+    return (f"started {uptime_s:.0f} s after boot (airborne); first sample t = {ts[0]:.2f} s, "
+            f"{len(ts)} samples, no jump; executed decisions {len(facts.executed)}, first "
+            f"{'none' if first is None else f'{first:.1f} s'} after the first sample")
 
 
 def _fly_and_check(fw: Firmware, tmp_path: Path, fly: Callable[[Firmware, float], FlightLog],
@@ -741,32 +812,157 @@ return update, 1000
 @pytest.mark.timeout(420)
 def test_ardupilot_sitl_with_pv_feed(tmp_path):
     """The write path on real firmware: a PV current the estimator can converge on (shipped config
-    plus the PV battery id), a sagging SITL battery (SIM_BATT_CAP_AH) so its voltage is not "stuck"."""
+    plus the PV battery id).  The "+" frame's SITL battery holds SIM_BATT_VOLTAGE (12.6 V) bit-identical:
+    the estimator holds it with a growing variance instead of calling the estimate degraded."""
     fw = start_ardupilot(tmp_path, extra_params={"SCR_ENABLE": 1, "BATT2_MONITOR": 29},
                          scripts={"pv.lua": PV_LUA}, instance=1)
     cfg = tmp_path / "pv.toml"
     cfg.write_text("[connection]\npv_battery_id = 1\npv_current_sign = 1.0\n")
-    stop = threading.Event()
-
-    def sag() -> None:
-        # The "+" frame's SITL battery holds SIM_BATT_VOLTAGE exactly (the estimator calls that a stuck
-        # sensor and never acts): the ground link lets it sag slowly, and puts it back at the end.
-        t0 = time.monotonic()
-        while not stop.wait(1.0):
-            t = time.monotonic() - t0
-            v = 12.6 - 0.002 * t + 0.02 * math.sin(t * 0.7)
-            fw.gcs.send("param_set", 1, 1, b"SIM_BATT_VOLTAGE", v, fw.gcs.mavlink.MAV_PARAM_TYPE_REAL32)
-        fw.gcs.send("param_set", 1, 1, b"SIM_BATT_VOLTAGE", 12.6, fw.gcs.mavlink.MAV_PARAM_TYPE_REAL32)
-        time.sleep(1.0)
-
-    sagger = threading.Thread(target=sag, daemon=True)
     try:
-        run = run_service_flight(fw, tmp_path, fly_ardupilot, _flight_seconds(LONG), config=cfg, after_before=sagger.start,
-                                 before_after=lambda: (stop.set(), sagger.join(5.0)))
+        run = run_service_flight(fw, tmp_path, fly_ardupilot, _flight_seconds(LONG), config=cfg)
         facts = read_journal(run.journal)
         try:
             check_acceptance(fw, run, facts)
+            assert facts.writes, "no retune on a converged estimate with a PV feed"
         finally:
             print(run.out[-4000:])
     finally:
         fw.stop()
+
+
+# ---------------------------------------------------------------------------
+# a PV feed for PX4 SITL: a DroneCAN MPPT on a CAN bus served by a socketcand-like TCP server on
+# loopback (python-can's ``socketcand`` interface, the service's ``--can socketcand:can0`` with the
+# server's host and port in CAN_CONFIG, python-can's own environment configuration)
+
+
+class SocketcandMppt:
+    """A one-client socketcand server (rawmode) on 127.0.0.1 sending ``mppt.Stream`` at 10 Hz:
+    5 A into the bus in sun, 1 A in a 30 s cloud every 2 minutes (as PV_LUA)."""
+
+    def __init__(self, node_id: int = 51):
+        from flightsw.adapters.can_bus import DroneCanEncoder
+        self.enc = DroneCanEncoder(node_id)
+        self.srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(1)
+        self.srv.settimeout(0.5)
+        self.port = self.srv.getsockname()[1]
+        self.sent = 0
+        self.clients = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True, name="socketcand")
+        self._thread.start()
+
+    @property
+    def env(self) -> dict[str, str]:
+        import json
+        return {"CAN_CONFIG": json.dumps({"host": "127.0.0.1", "port": self.port})}
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(3.0)
+        self.srv.close()
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.srv.accept()
+            except (socket.timeout, OSError):
+                continue
+            self.clients += 1
+            try:
+                self._session(conn)
+            except OSError:
+                pass
+            finally:
+                conn.close()
+
+    def _expect(self, conn: socket.socket, word: str) -> None:
+        buf = b""
+        while b">" not in buf:
+            chunk = conn.recv(256)
+            if not chunk:
+                raise OSError("client left")
+            buf += chunk
+        assert word in buf.decode("ascii", "replace"), buf
+
+    def _session(self, conn: socket.socket) -> None:
+        conn.settimeout(5.0)
+        conn.sendall(b"< hi >")
+        self._expect(conn, "open")
+        conn.sendall(b"< ok >")
+        self._expect(conn, "rawmode")
+        conn.sendall(b"< ok >")
+        conn.settimeout(None)
+        t0 = time.monotonic()
+        while not self._stop.wait(0.1):
+            t = time.monotonic() - t0
+            amps = 1.0 if 60.0 < t % 120.0 < 90.0 else 5.0
+            amps += 0.05 * math.sin(t * 1.7)
+            v_bus = 16.0 + 0.2 * math.sin(t * 0.5)
+            out = b""
+            for f in self.enc.mppt_stream(array_voltage_v=20.0, array_current_a=amps * v_bus / 20.0 / 0.97,
+                                          array_power_w=amps * v_bus / 0.97, bus_voltage_v=v_bus,
+                                          pv_current_a=amps, output_power_w=amps * v_bus):
+                out += f"< frame {f.arbitration_id:08X} {time.time():.6f} {bytes(f.data).hex().upper()} >".encode()
+            conn.sendall(out)
+            self.sent += 1
+
+
+@pytest.mark.timeout(480)
+def test_px4_sitl_with_pv_feed(px4, tmp_path):
+    """The write path on real PX4: a DroneCAN MPPT (socketcand on loopback) gives the estimator the PV
+    current SIH lacks; MPC_* writes, read-backs, PX4's MPC_XY_CRUISE / MPC_VEL_MANUAL clamp to
+    MPC_XY_VEL_MAX and the restore order are checked on the firmware itself (full list before = after)."""
+    mppt = SocketcandMppt()
+    try:
+        run = run_service_flight(px4, tmp_path, fly_px4, _flight_seconds(LONG), args=("--can", "socketcand:can0"),
+                                 env=mppt.env)
+    finally:
+        mppt.close()
+    facts = read_journal(run.journal)
+    try:
+        check_acceptance(px4, run, facts)
+        _px4_ground_checks(px4, facts)
+        assert mppt.clients >= 1 and mppt.sent > 100, f"MPPT feed: {mppt.clients} clients, {mppt.sent} sent"
+        assert "socketcand:can0" in run.out, "the service did not read the CAN bus"
+        assert facts.writes, "no retune on a converged estimate with a PV feed"
+        names = {w["name"] for w in facts.writes}
+        print(f"PX4 write path: wrote {sorted(names)}; MPPT transfers sent {mppt.sent}")
+    finally:
+        print(run.out[-4000:])
+
+
+# ---------------------------------------------------------------------------
+# starting the service on a vehicle already flying (issue 14's start-up jump, on real firmware)
+
+
+@pytest.mark.timeout(480)
+def test_ardupilot_sitl_service_started_in_flight(ardupilot, tmp_path):
+    run = run_service_flight(ardupilot, tmp_path, fly_ardupilot, SHORT_FLIGHT_S, start_airborne_s=20.0)
+    facts = read_journal(run.journal)
+    try:
+        check_acceptance(ardupilot, run, facts)
+        print(check_started_flying(ardupilot, run, facts, ardupilot.booted_at))
+        _ardupilot_ground_checks(ardupilot, facts)
+    finally:
+        print(run.out[-3000:])
+
+
+@pytest.mark.timeout(480)
+def test_px4_sitl_service_started_in_flight(px4, tmp_path):
+    """On PX4 with the MPPT feed, so that a converged margin exists and may ask for an action."""
+    mppt = SocketcandMppt()
+    try:
+        run = run_service_flight(px4, tmp_path, fly_px4, SHORT_FLIGHT_S, start_airborne_s=20.0,
+                                 args=("--can", "socketcand:can0"), env=mppt.env)
+    finally:
+        mppt.close()
+    facts = read_journal(run.journal)
+    try:
+        check_acceptance(px4, run, facts)
+        print(check_started_flying(px4, run, facts, px4.booted_at))
+        _px4_ground_checks(px4, facts)
+    finally:
+        print(run.out[-3000:])
