@@ -23,6 +23,7 @@ import asyncio
 import collections
 import concurrent.futures
 import dataclasses
+import json
 import logging
 import math
 import os
@@ -221,7 +222,7 @@ class Service:
     def __init__(self, settings: Settings, vehicle: Any, *, out: TextIO | None = None,
                  pipeline_factory: Callable[[Settings, Any, str], Any] | None = None,
                  install_signal_handlers: bool = True, notify: SdNotify | None = None,
-                 on_step: Callable[[Step, int], None] | None = None):
+                 on_step: Callable[[Step, int], None] | None = None, record_dir: str | None = None):
         self.settings = settings
         self.vehicle = vehicle
         self.mode = settings.service.mode
@@ -232,6 +233,9 @@ class Service:
         self.install_signal_handlers = install_signal_handlers
         self.notify = notify if notify is not None else SdNotify()
         self.on_step = on_step
+        self.record_dir = record_dir   # --record DIR: the MAVLink the link received, as a .tlog
+        self.recorder: Any = None
+        self._pipe_steps = 0           # pipeline steps done (counted in the pipeline's thread)
         self.summary = ServiceSummary()
         self.stop_event = asyncio.Event()
         self.link: Any = None
@@ -251,6 +255,40 @@ class Service:
         # solve cannot stall heartbeats, parameter transactions or shutdown; one thread keeps
         # step() and note_params() strictly ordered.
         self._pipe_exec = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="flightsw-pipeline")
+
+    # ------------------------------------------------------------------ pipeline inputs
+    def _pipe_step(self, sample: Sample) -> Step:
+        """One pipeline step (in the pipeline's thread)."""
+        step = self.pipeline.step(sample)
+        self._pipe_steps += 1
+        return step
+
+    def _pipe_input_now(self, call: str, arg: Any) -> None:
+        """A pipeline input other than a Sample (in the pipeline's thread), journaled with the number
+        of steps before it, so the audit replay applies it at the same point of the stream."""
+        if self.journal is not None:
+            self.journal.event("pipeline_input", json.dumps({"after_steps": self._pipe_steps, "call": call,
+                                                             "arg": arg}))
+        getattr(self.pipeline, call)(arg)
+
+    async def _pipe_input(self, call: str, arg: Any) -> None:
+        await asyncio.get_running_loop().run_in_executor(self._pipe_exec, self._pipe_input_now, call, arg)
+
+    def _start_recording(self) -> None:
+        """``--record DIR``: every message the link feeds its assembler goes to DIR/<session>.tlog on the
+        link's local time; the journal says where and on which origin (the audit replay needs both)."""
+        from flightsw.telemetry.tlog import TelemetryRecorder
+        assert self.journal is not None and self.link is not None
+        os.makedirs(self.record_dir, exist_ok=True)
+        path = os.path.join(self.record_dir, f"flight-{self.journal.session}.tlog")
+        # the link's local time 0 (its monotonic origin) on the wall clock
+        t0 = time.time() - (time.monotonic_ns() - self.link._origin_ns) * 1e-9
+        self.recorder = TelemetryRecorder(path, t0_unix_s=t0, autopilot=self.settings.connection.autopilot)
+        self.link.recorder = self.recorder
+        self.journal.set_meta("record_tlog", os.path.abspath(path))
+        self.journal.set_meta("record_t0_us", str(self.recorder.writer._t0_us))
+        self.journal.set_meta("record_first_step", str(self.journal._next_step))
+        self._print(f"[record] MAVLink received -> {path}")
 
     # ------------------------------------------------------------------ helpers
     def _spawn(self, coro, name: str) -> asyncio.Task:
@@ -299,8 +337,7 @@ class Service:
         if kind == "reboot" and self.pipeline is not None:
             # the old estimate, margin and timers describe a vehicle that is gone
             self.summary.pipeline_resets += 1
-            await asyncio.get_running_loop().run_in_executor(
-                self._pipe_exec, self.pipeline.note_reset, "the link saw the autopilot reboot")
+            await self._pipe_input("note_reset", "the link saw the autopilot reboot")
         await asyncio.sleep(0.2)
         if self.writer is not None and self.writer.pending_rollback:
             ok = await self.writer.recover()
@@ -331,8 +368,7 @@ class Service:
 
     async def _note_params(self) -> None:
         if self.pipeline is not None:
-            await asyncio.get_running_loop().run_in_executor(self._pipe_exec, self.pipeline.note_params,
-                                                             dict(self._confirmed))
+            await self._pipe_input("note_params", dict(self._confirmed))
 
     # ------------------------------------------------------------------ decisions
     async def _execute(self, step: Step) -> None:
@@ -346,8 +382,7 @@ class Service:
             self.summary.writes.append(dict(res.applied))
             await self._note_params()
             if self.journal is not None:
-                await asyncio.get_running_loop().run_in_executor(self._pipe_exec, self.pipeline.set_originals,
-                                                                 self.journal.originals())
+                await self._pipe_input("set_originals", self.journal.originals())
             await self.say(f"{d.action.value}: {res.summary}")
             speed_written = any(n in self._speed_names() for n in res.applied)
             if d.action in (Action.LIMIT_SPEED, Action.RESTORE) and speed_written and self.settings.service.command_speed:
@@ -581,7 +616,7 @@ class Service:
             sample, arrival_ns = item
             try:
                 sample = merge_can(sample, self.can, self.settings.can.use_battery_info)
-                step = await loop.run_in_executor(self._pipe_exec, self.pipeline.step, sample)
+                step = await loop.run_in_executor(self._pipe_exec, self._pipe_step, sample)
             except Exception as exc:  # bad data must never kill the loop
                 log.exception("pipeline step failed")
                 self.summary.error = repr(exc)
@@ -623,6 +658,8 @@ class Service:
                                pv_current_sign=c.pv_current_sign, n_motors=n_motors,
                                mission_timeout_s=c.mission_timeout_s)
         self.link.on_event(self._on_link_event)
+        if self.record_dir is not None:
+            self._start_recording()
         try:
             try:
                 await self.link.connect()
@@ -638,9 +675,11 @@ class Service:
                 from flightsw.adapters.can_bus import CanPowerReader
                 self.can = CanPowerReader(s.can.channel, node_id=s.can.node_id, stale_s=s.can.stale_s)
                 await self.can.start()
+                self.journal.set_meta("can_channel", s.can.channel)
                 self._print(f"[can] reading DroneCAN power frames on {s.can.channel}")
             ap = self.link.autopilot if self.link.autopilot in ("px4", "ardupilot") else "px4"
             self.pipeline = self.pipeline_factory(s, self.vehicle, ap)
+            self.journal.set_meta("autopilot", ap)
             bounds = effective_bounds(s, self.link.autopilot)
             self.writer = ParamWriter(self.link, self.journal, bounds, s.write, say=self.say,
                                       rollback_wait_s=max(5.0, 2 * c.heartbeat_timeout_s + c.param_timeout_s),
@@ -649,7 +688,7 @@ class Service:
             held = self.journal.originals()
             if held:
                 # originals from an earlier run that was not restored: RESTORE returns to those
-                self.pipeline.set_originals(held)
+                await self._pipe_input("set_originals", held)
             self.notify.notify("READY=1")
             await self.say(f"started in {self.mode} mode")
             self._spawn(self._sample_loop(), "samples")
@@ -709,6 +748,13 @@ class Service:
             await self.can.stop()
         if self.link is not None:
             await self.link.close()
+            if self.recorder is not None:
+                self.link.recorder = None
+                self.recorder.close()
+                if self.journal is not None:
+                    # the audit says so when the live queue dropped samples the recording holds
+                    self.journal.set_meta("record_samples_dropped", str(self.link.samples_dropped))
+                    self.journal.set_meta("record_errors", str(self.recorder.errors))
         if self.journal is not None:
             self.journal.event("stop", f"steps={self.summary.steps}")
             self.journal.close()

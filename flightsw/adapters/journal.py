@@ -301,6 +301,11 @@ class Journal:
         self._con.execute("COMMIT")
 
     @_locked
+    def set_meta(self, key: str, value: str) -> None:
+        """A run-level fact (e.g. the recorded .tlog and its time origin, for the audit replay)."""
+        self._con.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, str(value)))
+
+    @_locked
     def event(self, kind: str, text: str = "", *, t_s: float | None = None) -> None:
         self._con.execute("INSERT INTO events(t_s, wall_s, kind, text) VALUES (?,?,?,?)",
                           (t_s, time.time(), kind, text))
@@ -401,6 +406,9 @@ class JournalReader:
         if not include_restored:
             q += " WHERE restored_wall_s IS NULL"
         return {r[0]: r[1] for r in self._con.execute(q + " ORDER BY name")}
+
+    def meta(self) -> dict[str, str]:
+        return {r[0]: r[1] for r in self._con.execute("SELECT key, value FROM meta")}
 
     def events(self) -> list[dict[str, Any]]:
         return [dict(r) for r in self._con.execute("SELECT * FROM events ORDER BY id")]

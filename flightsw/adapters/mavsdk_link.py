@@ -58,8 +58,8 @@ from typing import Any, AsyncIterator, Callable, Sequence
 from flightsw.adapters.aiotools import cancel_and_wait, run_in_daemon_thread, with_timeout
 from flightsw.adapters.source_guard import SourceGuard
 from flightsw.records import Sample
-from flightsw.telemetry.assembler import TelemetryAssembler, TelemetryPolicy
-from flightsw.telemetry.clock import VehicleClock
+from flightsw.telemetry.assembler import TelemetryPolicy
+from flightsw.telemetry.link_stream import LinkTelemetry
 from flightsw.telemetry.conventions import output_to_duty  # noqa: F401  (the one duty <-> PWM rule)
 
 log = logging.getLogger("flightsw.link")
@@ -246,13 +246,16 @@ class MavsdkLink:
         self.telemetry_policy = TelemetryPolicy(sample_rate_hz=telemetry_rate_hz, main_battery_id=main_battery_id,
                                                 pv_battery_id=pv_battery_id, pv_current_sign=pv_current_sign,
                                                 n_motors=self.n_motors)
-        self._asm = TelemetryAssembler(self.telemetry_policy, source="mavsdk")
         self._pending_arrival = 0
         # The sample clock (vehicle boot time + local time since), shared with the tlog replay.
         # Sequence mode, not paced by the companion's clock: a simulator (or SITL --speedup)
         # runs the vehicle clock faster than real time, and MAVSDK may drop callbacks in bursts.
-        self._vclock = VehicleClock(max_forward_jump_s=5.0, confirm_samples=3)
-        self._vclock.start(time.monotonic())
+        # The vehicle clock, the assembler and the emission gate are one pure object that the audit
+        # replay runs over the recorded .tlog (local time: whole microseconds since this link started)
+        self._lt = LinkTelemetry(self.telemetry_policy, source="mavsdk")
+        self._asm = self._lt.asm
+        self._origin_ns = time.monotonic_ns()
+        self.recorder: Any = None     # a TelemetryRecorder: every message fed to the assembler, as a .tlog
         self.guard = SourceGuard()
         self.untimed_fallback_s = 5.0     # no timestamped message this long after battery data: local time
         self._servo_channels: list[int] | None = None   # ArduPilot: SERVO_OUTPUT_RAW channel of motor k
@@ -350,8 +353,7 @@ class MavsdkLink:
         ap = await system.autopilot_type()
         detected = {Autopilot.PX4: "px4", Autopilot.ARDUPILOT: "ardupilot"}.get(ap, "generic")
         self.autopilot = detected if self.autopilot_hint == "auto" else self.autopilot_hint
-        self._asm.autopilot = self.autopilot
-        self._asm.servo_enabled = self.autopilot != "ardupilot"  # ArduPilot: no duty until the motor order is known
+        self._lt.set_autopilot(self.autopilot)
         if self.autopilot in ("px4", "ardupilot"):
             from flightsw.control.autopilot_params import ParamMap
             self.guard.side_effects = ParamMap(self.autopilot).firmware_clamps()
@@ -452,27 +454,29 @@ class MavsdkLink:
         """A telemetry message from the autopilot (mavlink_direct): its fields go to the assembler."""
         if m.system_id != self.target_system_id:
             return
-        name = m.message_name
-        f = json.loads(m.fields_json)
-        if name in ("BATTERY_STATUS", "SYS_STATUS"):
-            self._vclock.battery_seen(time.monotonic())
-        elif name == "ATTITUDE":
-            ms = _finite(f.get("time_boot_ms"))
-            if ms is not None and ms > 0:
-                self._on_boot_time(ms * 1e-3, time.monotonic())
-        self._assemble(name, f, arrival)
+        self._assemble(m.message_name, json.loads(m.fields_json), arrival, m.system_id, m.component_id)
 
-    def _assemble(self, name: str, fields: Any, arrival: int) -> None:
-        """Apply one message at vehicle time; queue the Sample that became ready before it."""
-        asm = self._asm
-        vt = self.vehicle_time_s()
-        ready = asm.poll(vt)
-        if ready is not None:
-            self._emit(ready, self._pending_arrival)
-        was_pending = asm.pending_t_s is not None
-        asm.update(vt, name, fields)
-        if asm.pending_t_s is not None and not was_pending:
+    def _local_us(self) -> int:
+        """Local time of the link [whole us since it started]: the time the audit replay sees too."""
+        return (time.monotonic_ns() - self._origin_ns) // 1000
+
+    def _assemble(self, name: str, fields: Any, arrival: int, sysid: int = 1, compid: int = 1) -> None:
+        """Apply one message at its local time; queue the Samples it released."""
+        local_us = self._local_us()
+        if self.recorder is not None:
+            self.recorder.record(local_us, name, fields, sysid, compid)
+        self._lt.clock.untimed_fallback_s = self.untimed_fallback_s
+        fed = self._lt.feed(local_us * 1e-6, name, fields)
+        if fed.boot is not None:
+            self._on_boot(fed.boot, name)
+        if fed.went_untimed:
+            log.warning("no timestamped message from the autopilot in %.0f s: using the companion's clock",
+                        self.untimed_fallback_s)
+        for sample in fed.samples:
+            self._emit(sample, self._pending_arrival)
+        if fed.new_pending:
             self._pending_arrival = arrival
+        asm = self._asm
         new = asm.no_current_ids - self._no_current_said
         for bid in sorted(new):
             # PX4's battery_status.current_a = -1 means "no current sensor" (its SITL battery does
@@ -480,16 +484,12 @@ class MavsdkLink:
             self._no_current_said.add(bid)
             log.warning("battery %d reports no current (PX4 sends -1 A): estimating without it", bid)
 
-    def _on_boot_time(self, boot: float, now: float) -> None:
-        """One timestamped message: the vehicle's boot time ``boot`` [s] arrived at local ``now``."""
-        obs = self._vclock.observe(boot, now)
-        if obs.first:
-            # values stamped in local time since connect would reach the estimator as a Sample at
-            # t = 0.1 s followed by one at the vehicle's uptime (issue 14's start-up jump)
-            self._asm.rebase()
+    def _on_boot(self, obs: Any, name: str) -> None:
+        """What one timestamped message did to the vehicle clock: events and the source guard."""
+        boot = self._lt.clock.boot_s or 0.0
         if obs.glitch:
             # off the base and straight back: a glitch, or a second clock interleaved with ours
-            self.guard.clock_jump(now)
+            self.guard.clock_jump(time.monotonic())
         if obs.reboot:
             self.reboots += 1
             self.generation += 1
@@ -540,7 +540,7 @@ class MavsdkLink:
     def _on_ext_sys_state(self, m: Any, arrival: int) -> None:
         if m.system_id != self.target_system_id or m.component_id != 1:
             return
-        self._assemble("EXTENDED_SYS_STATE", json.loads(m.fields_json), arrival)
+        self._assemble("EXTENDED_SYS_STATE", json.loads(m.fields_json), arrival, m.system_id, m.component_id)
 
     def _on_heartbeat(self, m: Any, arrival: int) -> None:
         if m.system_id != self.target_system_id or m.component_id != 1:
@@ -549,7 +549,7 @@ class MavsdkLink:
         try:
             f = json.loads(m.fields_json)
             base = int(f.get("base_mode", 0))
-            self._assemble("HEARTBEAT", f, arrival)  # armed: MAV_MODE_FLAG_SAFETY_ARMED
+            self._assemble("HEARTBEAT", f, arrival, m.system_id, m.component_id)  # armed: MAV_MODE_FLAG_SAFETY_ARMED
             self.guard.heartbeat((f.get("type"), f.get("autopilot"), base, f.get("custom_mode"),
                                   f.get("system_status")), now)
         except (ValueError, TypeError, AttributeError):
@@ -573,30 +573,19 @@ class MavsdkLink:
     # ------------------------------------------------------------------ samples
     def vehicle_time_s(self) -> float:
         """Vehicle boot time now [s] (from the last timestamped message), or local time since connect."""
-        return self._vclock.now(time.monotonic())
+        return self._lt.vehicle_time_s(self._local_us() * 1e-6)
 
     def heartbeat_age_s(self) -> float:
         return time.monotonic() - self._hb_local
 
     def current_sample(self) -> Sample:
         """A Sample of the freshest values now (vehicle time), outside the emission schedule."""
-        asm = self._asm
-        last, count = asm.last_emit_t_s, asm.samples
-        s = asm.sample(self.vehicle_time_s())
-        asm.last_emit_t_s, asm.samples = last, count  # a look, not an emission: the rate is untouched
-        return s
+        return self._lt.current_sample(self._local_us() * 1e-6)
 
     def _emit(self, sample: Sample, arrival: int) -> None:
-        """Queue an assembled Sample, once the vehicle's clock is known."""
+        """Queue an assembled Sample (the stream released it: the vehicle's clock is known)."""
         if self._queue is None:
             return
-        self._vclock.untimed_fallback_s = self.untimed_fallback_s
-        ready, switched = self._vclock.ready(time.monotonic())
-        if not ready:
-            return  # the vehicle's clock is not known yet
-        if switched:
-            log.warning("no timestamped message from the autopilot in %.0f s: using the companion's clock",
-                        self.untimed_fallback_s)
         item = (sample, arrival)
         if self._queue.full():
             self._queue.get_nowait()  # keep the freshest: a late sample is worth less than a current one

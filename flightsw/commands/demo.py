@@ -32,6 +32,9 @@ def add_arguments(p) -> None:
     p.add_argument("--config", default=None, help="service config overriding the demo defaults")
     p.add_argument("--no-can", action="store_true", help="PV over MAVLink only (no virtual CAN bus)")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--record", metavar="DIR", default=None,
+                   help="record the MAVLink the service receives as DIR/flight-<session>.tlog (audit it with "
+                        "`flightsw replay TLOG --config C --against JOURNAL`; with --no-can every input is in it)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 
 
@@ -102,7 +105,7 @@ def run(args) -> int:
     t0 = time.monotonic()
     vehicle.start()
     try:
-        svc = Service(settings, sim.vehicle, out=sys.stdout)
+        svc = Service(settings, sim.vehicle, out=sys.stdout, record_dir=args.record)
         # the service stops itself when the scenario's time is up
         wall = duration / speed * 1.5 + 20.0   # a backstop; normally the vehicle clock ends it
         summary = asyncio.run(svc.run(duration_s=wall, until_t_s=duration))

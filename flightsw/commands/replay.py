@@ -41,6 +41,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--monitor-only", action="store_true",
                    help="do not assume the policy's parameter writes took effect (default: assume, as in active mode)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--against", metavar="JOURNAL", default=None,
+                   help="audit: replay a recording made with `flightsw run/demo --record DIR` and compare it step by "
+                        "step with that run's journal (exit 1 at the first difference)")
+    p.add_argument("--audit-tolerance", type=float, default=1e-9, metavar="REL",
+                   help="numbers in the audit agree to this relative (or absolute, below 1) tolerance (default 1e-9)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         print("flightsw replay: --jobs must be >= 1", file=sys.stderr)
         return 2
+    if args.against is not None:
+        return _audit(args)
     try:
         if args.vehicle is not None:
             load_vehicle(args.vehicle)  # fail early with the vehicle's own error message
@@ -189,3 +196,34 @@ def _print_one(s: dict) -> None:
     for x in s["could_not_estimate"]:
         print(f"  could not estimate: {x}")
     print(f"  outputs in {s['out_dir']}")
+
+
+def _audit(args: argparse.Namespace) -> int:
+    """``flightsw replay TLOG --config C --against JOURNAL``: the recorded flight, step by step."""
+    from flightsw.adapters.config import ConfigError, load_settings
+    from flightsw.adapters.journal import JournalError
+    from flightsw.audit import AuditError, audit_flight
+    from flightsw.vehicle import VehicleError, load_vehicle
+
+    if len(args.logs) != 1:
+        print("flightsw replay: --against takes exactly one recorded .tlog", file=sys.stderr)
+        return 2
+    if not 0.0 <= args.audit_tolerance < 1.0:
+        print(f"flightsw replay: --audit-tolerance must be in [0, 1), got {args.audit_tolerance}", file=sys.stderr)
+        return 2
+    try:
+        settings = load_settings(args.config) if args.config is not None else load_settings()
+        vehicle = load_vehicle(args.vehicle or settings.service.vehicle)
+        rep = audit_flight(args.logs[0], args.against, settings, vehicle, tol=args.audit_tolerance)
+    except (ConfigError, VehicleError, AuditError, JournalError, OSError, ValueError) as exc:
+        print(f"flightsw replay: {exc}", file=sys.stderr)
+        return 2
+    for note in rep.notes:
+        print(f"note: {note}")
+    if rep.ok:
+        print(f"audit: {rep.steps_compared} steps identical to the journal (samples, estimates, margins, decisions; "
+              f"{rep.inputs_applied} pipeline inputs applied)")
+        return 0
+    print(f"audit: {rep.steps_compared} of {rep.steps_live} steps identical; first difference: "
+          f"{rep.first_difference}")
+    return 1

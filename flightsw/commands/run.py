@@ -18,6 +18,9 @@ def add_arguments(p) -> None:
     p.add_argument("--journal", metavar="FILE", help="override journal.path")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--no-restore", action="store_true", help="keep the retuned parameters at exit")
+    p.add_argument("--record", metavar="DIR", default=None,
+                   help="record the MAVLink the link receives as DIR/flight-<session>.tlog, for "
+                        "`flightsw replay TLOG --config C --against JOURNAL`")
     p.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -56,7 +59,7 @@ def run(args) -> int:
     except (VehicleError, OSError) as exc:
         print(f"vehicle error: {exc}", file=sys.stderr)
         return 2
-    summary = asyncio.run(Service(s, vehicle).run(duration_s=args.duration))
+    summary = asyncio.run(Service(s, vehicle, record_dir=args.record).run(duration_s=args.duration))
     if not summary.link_up:
         print(f"flightsw run: {summary.error or 'the autopilot link never came up'}", file=sys.stderr)
         return summary.exit_code

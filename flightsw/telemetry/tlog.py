@@ -11,8 +11,9 @@ project's conventions (:mod:`flightsw.telemetry.conventions`), so that
 """
 from __future__ import annotations
 
+import math
 import struct
-from typing import Mapping
+from typing import Any, Mapping
 
 from flightsw.records import Sample
 from flightsw.telemetry import conventions as cv
@@ -129,3 +130,65 @@ class TlogWriter:
         return m.MAVLink_battery_status_message(bid, m.MAV_BATTERY_FUNCTION_ALL, m.MAV_BATTERY_TYPE_LIPO,
                                                 cv.INT16_MAX, cv.cells_from_voltage(voltage_v),
                                                 cv.current_to_ca(current_a), -1, -1, cv.remaining_to_pct(remaining_frac))
+
+
+def message_from_fields(name: str, fields: Mapping[str, Any]) -> Any:
+    """The pymavlink message ``name`` with ``fields`` (MAVSDK mavlink_direct's decoded ``fields_json``).
+
+    MAVSDK's JSON carries float fields exactly as their float32 values, so packing them loses
+    nothing; a missing or null float is NaN, a missing integer 0, a string a char array.
+    """
+    from flightsw.telemetry import mavlink_codec
+
+    cls = mavlink_codec.message_class(name)
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    args = []
+    for fname, ftype in zip(cls.fieldnames, cls.fieldtypes):
+        v = fields.get(fname)
+        n = lengths.get(fname, 0)
+        if ftype == "char":
+            args.append(("" if v is None else str(v)).encode("ascii", "replace"))
+        elif n:
+            vals = list(v) if isinstance(v, (list, tuple)) else []
+            fill = math.nan if ftype in ("float", "double") else 0
+            vals = [fill if x is None else x for x in vals][:n]
+            args.append(vals + [fill] * (n - len(vals)))
+        elif ftype in ("float", "double"):
+            args.append(math.nan if v is None else float(v))
+        else:
+            args.append(0 if v is None else int(v))
+    return cls(*args)
+
+
+class TelemetryRecorder:
+    """What the live link fed its assembler, as a .tlog (``flightsw run/demo --record DIR``).
+
+    Each message is recorded with the link's local time (whole microseconds since the link
+    started) on a wall-clock origin ``t0_unix_s``, as the vehicle sent it (its system and
+    component ids), so ``flightsw replay TLOG --against JOURNAL`` feeds the same fields at the
+    same local times to the same :class:`~flightsw.telemetry.link_stream.LinkTelemetry`.
+    A message that cannot be encoded is counted, never fatal to the link.
+    """
+
+    def __init__(self, path, *, t0_unix_s: float, autopilot: str = "px4") -> None:
+        self.writer = TlogWriter(path, t0_unix_s=t0_unix_s,
+                                 autopilot=autopilot if autopilot in ("px4", "ardupilot") else "px4")
+        self.path = self.writer.path
+        self.errors = 0
+        self.recorded = 0
+
+    def record(self, local_us: int, name: str, fields: Mapping[str, Any], system_id: int, component_id: int) -> None:
+        mav = self.writer._mav
+        try:
+            msg = message_from_fields(name, fields)
+            mav.srcSystem, mav.srcComponent = int(system_id), int(component_id)
+            buf = msg.pack(mav)
+            mav.seq = (mav.seq + 1) % 256
+        except Exception:
+            self.errors += 1
+            return
+        self.writer.write(local_us * 1e-6, buf)
+        self.recorded += 1
+
+    def close(self) -> None:
+        self.writer.close()

@@ -1,0 +1,94 @@
+"""Audit a flight (issue 13): the live service records what it received; the replay of that
+recording through the same objects reproduces its journal step by step.
+
+The live run is the real thing: sim_hil's MAVLink vehicle over UDP, MAVSDK, the service in active
+mode through a cloud that makes it write parameters.  The audit then replays the recorded .tlog
+(`flightsw replay TLOG --config C --against JOURNAL`) and must find every step identical: same
+samples, estimates, margins (to 1e-9) and decisions, the writes included.
+"""
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim_fixtures import cloud_scenario, free_udp_port
+
+from flightsw.adapters.config import load_settings
+from flightsw.adapters.journal import JournalReader
+from flightsw.audit import audit_flight
+
+pytestmark = pytest.mark.e2e
+ROOT = Path(__file__).resolve().parents[1]
+UNTIL_S = 110.0
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    """A recorded live run through clouds: (settings, config path, journal, tlog, vehicle, summary)."""
+    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.simulation import Simulation
+    from flightsw.service import Service
+
+    tmp = tmp_path_factory.mktemp("audit")
+    sim = Simulation(None, cloud_scenario(tmp))
+    port = free_udp_port()
+    over = dict(connection={"url": f"udpin://127.0.0.1:{port}", "system_wait_s": 15.0, "pv_battery_id": 1,
+                            "pv_current_sign": -1.0},
+                service={"mode": "active", "restore_on_exit": False, "min_write_interval_s": 0.3,
+                         "status_line": False},
+                journal={"path": str(tmp / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
+    settings = load_settings().with_overrides(**over)
+    cfg = tmp / "flight.toml"
+    cfg.write_text("\n".join(f"[{t}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in kv.items())
+                             for t, kv in over.items()) + "\n")
+    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=10.0)
+    mv.start()
+    try:
+        svc = Service(settings, sim.vehicle, out=io.StringIO(), install_signal_handlers=False,
+                      record_dir=str(tmp / "rec"))
+        summary = asyncio.run(asyncio.wait_for(svc.run(duration_s=UNTIL_S / 10.0 * 2 + 20, until_t_s=UNTIL_S), 150))
+    finally:
+        mv.close()
+    tlogs = sorted((tmp / "rec").glob("*.tlog"))
+    assert len(tlogs) == 1 and summary.steps > 100, (tlogs, summary.error)
+    return settings, cfg, tmp / "svc.sqlite", tlogs[0], sim.vehicle, summary
+
+
+def test_replay_of_the_recording_reproduces_the_journal_exactly(flight):
+    settings, _cfg, journal, tlog, vehicle, summary = flight
+    rep = audit_flight(tlog, journal, settings, vehicle)
+    assert rep.first_difference is None, (str(rep.first_difference), rep.notes)
+    assert rep.ok and rep.steps_compared == rep.steps_live == summary.steps
+    # the run acted: the audit compared decisions that wrote parameters, and the inputs fed back
+    r = JournalReader(journal)
+    acting = [s for s in r.steps() if s["writes"]]
+    assert acting and rep.inputs_applied >= 2
+
+
+def test_audit_finds_a_changed_config(flight):
+    """The same recording against another config: the first difference is found and named."""
+    settings, _cfg, journal, tlog, vehicle, _ = flight
+    other = settings.with_overrides(service={"margin_period_s": settings.service.margin_period_s + 1.0})
+    rep = audit_flight(tlog, journal, other, vehicle)
+    assert not rep.ok and rep.first_difference is not None
+    assert rep.first_difference.record in ("margin", "decision", "estimate"), str(rep.first_difference)
+
+
+def test_cli_replay_against_journal(flight):
+    _settings, cfg, journal, tlog, vehicle, _ = flight
+    run = subprocess.run([sys.executable, "-m", "flightsw", "replay", str(tlog), "--config", str(cfg),
+                          "--vehicle", vehicle.name, "--against", str(journal)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "identical" in run.stdout
+    # a journal of another flight: exit non-zero with the first difference printed
+    bad = subprocess.run([sys.executable, "-m", "flightsw", "replay", str(tlog), "--config", str(cfg),
+                          "--vehicle", vehicle.name, "--against", str(journal), "--audit-tolerance", "-1"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "tolerance" in bad.stderr
