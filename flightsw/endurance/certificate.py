@@ -7,8 +7,12 @@ bounds and optionally a mean), computed by flightsw.ouq.bounds on the registered
 bound meets the reduction solver's rigorous bracket whenever a single input carries a mean
 constraint (the closed form sup P[X < t] for one mean-constrained input; inputs with bounds only
 sit at their worst corner, which is exact for a monotone response): then the bracket's width is 0.
-With several mean-constrained inputs the result reports the rigorous bracket flightsw.ouq.bounds
-gives, which can be wider; ``tolerance`` says how wide.
+With several mean-constrained inputs flightsw.ouq.bounds' own bracket can be trivial (<= 1), so the
+certificate runs the branch and bound of bracket.py (each mean-constrained input two Diracs, the
+reduction theorem) from the solver's optimum as incumbent, until the rigorous bracket on U and on
+L is no wider than ``BRACKET_WIDTH``; the result's ``upper_bound`` is attained by its scenario and
+``upper_bound_max`` is the rigorous upper end (``tolerance`` says how wide; ``notes`` say when the
+box budget ran out first).
 
 Inverse questions: the largest airspeed (station-keeping wind or cruise speed) with U <= epsilon,
 by flightsw.ouq.bounds.inverse_solve on the constant ``airspeed_m_s``; and the window of days of
@@ -16,16 +20,22 @@ the year at a latitude with U <= epsilon, by a scan over the year.
 """
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from flightsw.endurance.bracket import lower_bracket, upper_bracket
 from flightsw.endurance.model import EnduranceError, EnduranceSpec, range_problem
 from flightsw.endurance.response import GEOMETRY_CODES, _SPEC_NUMERIC
 from flightsw.ouq.bounds import OUQResult, inverse_solve, solve
 from flightsw.ouq.problems import Input, InverseSpec, OUQProblem, ProblemError
 
 UNCERTAIN_KEYS = ("clearness", "consumption_factor", "eta", "battery_wh")
+#: the width the certificate's bracket on U and on L is refined to (issue 17: no wider than 1e-3)
+BRACKET_WIDTH = 5e-4
+#: box budget of the branch and bound per bound (a hard problem reports the bracket reached)
+BRACKET_MAX_BOXES = 200_000
 
 
 @dataclass(frozen=True)
@@ -102,7 +112,30 @@ def certify(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilo
             thorough: bool = True) -> Certificate:
     """U, L, the extremal scenario and the rigorous bracket (flightsw.ouq.bounds.solve)."""
     p = build_problem(spec, uncertain, epsilon=epsilon)
-    return Certificate(solve(p, thorough=thorough), epsilon)
+    return Certificate(bracketed(p, solve(p, thorough=thorough)), epsilon)
+
+
+def bracketed(problem: OUQProblem, result: OUQResult, *, width: float = BRACKET_WIDTH,
+              max_boxes: int = BRACKET_MAX_BOXES) -> OUQResult:
+    """``result`` with the rigorous branch-and-bound bracket (bracket.py) on each bound that the
+    solver could not certify (several mean-constrained inputs); the solver's optimum is the incumbent."""
+    changes: dict[str, Any] = {}
+    notes = [n for n in result.notes if not n.startswith("numerical optimum")]
+    for label, done, search, value, scen, fields in (
+            ("U", result.certified_upper, upper_bracket, result.upper_bound, result.upper_scenario,
+             ("upper_bound", "upper_scenario", "upper_bound_max", "certified_upper")),
+            ("L", result.certified_lower, lower_bracket, result.lower_bound, result.lower_scenario,
+             ("lower_bound", "lower_scenario", "lower_bound_min", "certified_lower"))):
+        if done:
+            continue
+        b = search(problem, incumbent=value, incumbent_scenario=scen, width=width, max_boxes=max_boxes)
+        attained, rigorous = (b.lower, b.upper) if label == "U" else (b.upper, b.lower)
+        changes.update(zip(fields, (attained, b.scenario, rigorous, b.converged and b.width <= width)))
+        notes.append(f"{label}: branch and bound, {b.boxes} boxes, rigorous bracket [{b.lower:.6g}, {b.upper:.6g}]"
+                     + ("" if b.converged else " (box budget reached)"))
+    if not changes:
+        return result
+    return dataclasses.replace(result, notes=tuple(notes), **changes)
 
 
 def largest_airspeed(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilon: float = 0.0,
