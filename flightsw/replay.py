@@ -614,15 +614,10 @@ def write_outputs(res: ReplayResult, out_dir: str | os.PathLike, *, plots: bool 
     files["summary.md"] = out / "summary.md"
     files["summary.md"].write_text(summary_markdown(res.summary))
     if plots and res.columns["t_s"]:
-        files["report.html"] = out / "report.html"
-        try:  # issue 18: the interactive, self-contained report (bokeh, scripts inlined)
-            from flightsw.replay_report import write_report
+        # issue 18: the interactive, self-contained report (bokeh is a dependency: a missing one is an error)
+        from flightsw.replay_report import write_report
 
-            write_report(res, files["report.html"])
-        except Exception as exc:  # the static page still says what the replay found
-            res.summary.setdefault("notes", []).append(f"interactive report not written: {type(exc).__name__}: {exc}")
-            files["report.html"].write_text(report_html(res.summary, [p.name for k, p in files.items()
-                                                                      if k.endswith(".png")]))
+        files["report.html"] = write_report(res, out / "report.html")
     return files
 
 
@@ -848,12 +843,9 @@ def write_fleet(fleet: Mapping[str, Any], out: Path) -> None:
 
     (out / "fleet_summary.json").write_text(json.dumps(_clean(dict(fleet)), indent=2, default=_json_default) + "\n")
     write_fleet_table(fleet["per_log"], out)
-    try:
-        from flightsw.replay_report import write_index
+    from flightsw.replay_report import write_index
 
-        write_index(fleet, out / "index.html")
-    except ImportError as exc:  # bokeh is a dependency; an install without it still gets the tables
-        fleet.setdefault("notes", []).append(f"index.html not written: {exc}")
+    write_index(fleet, out / "index.html")
     skipped = fleet.get("skipped_files") or []
     lines = [
         "# Fleet replay",

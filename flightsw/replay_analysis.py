@@ -101,6 +101,7 @@ def analyze(info: FlightInfo, columns: Mapping[str, Sequence], *, gap_s: float =
             "soc_start": soc[0] if soc else None, "soc_end": soc[-1] if soc else None,
             "remaining_end_s": rem[-1] if rem else None, "capacity_mah": h["capacity_mah"],
             "capacity_source": h["capacity_source"], "max_soc_step": h["max_soc_step"],
+            "max_remaining_jump_s": h["max_remaining_jump_s"], "flight_load_a": h["flight_load_a"],
             "rls_accepted": h["rls_accepted"], "rls_rejected": h["rls_rejected"], "notes": h["notes"],
         })
     return {
@@ -150,12 +151,15 @@ def headline(s: Mapping[str, Any]) -> list[str]:
         lines.append(f"  estimated battery {h['instance']} health: R {_f((h['r_cell_final_ohm'] or 0) * 1e3, '.1f')} "
                      f"mOhm/cell (RLS), SoC {_f(100 * h['soc_start'] if h['soc_start'] is not None else None, '.0f')}"
                      f" -> {_f(100 * h['soc_end'] if h['soc_end'] is not None else None, '.0f')} %, remaining "
-                     f"{_f(h['remaining_end_s'] / 60 if h['remaining_end_s'] is not None else None, '.1f')} min at the end")
+                     f"{_f(h['remaining_end_s'] / 60 if h['remaining_end_s'] is not None else None, '.1f')} min when the flight load ended")
     ub = (s.get("ouq_upper_bound") or {}).get("p95")
+    if veh.get("has_pv") is False:  # P_non is infinite and U = L = 1 by definition: nothing to report
+        margin = "no PV on this vehicle: generated P_g 0 Wh, never self-powered (P_non infinite, OUQ U = L = 1)"
+    else:
+        margin = (f"generated P_g {_f(s.get('energy_generated_wh'))} Wh; P_non > 1 for "
+                  f"{_f(s.get('time_pnon_above_1_s'), '.1f')} s; OUQ bound U p95 {_f(ub, '.3f')}")
     lines.append(f"  estimated by flightsw ({veh.get('name', '?')}{', generic: built from the log' if veh.get('generic') else ''}): "
-                 f"consumed P_c {_f(s.get('energy_consumed_wh'))} Wh, generated P_g {_f(s.get('energy_generated_wh'))} Wh"
-                 f"{' (no PV on this vehicle)' if veh.get('has_pv') is False else ''}; P_non > 1 for "
-                 f"{_f(s.get('time_pnon_above_1_s'), '.1f')} s; OUQ bound U p95 {_f(ub, '.3f')}")
+                 f"consumed P_c {_f(s.get('energy_consumed_wh'))} Wh, {margin}")
     modes = s.get("modes") or []
     ev = s.get("events") or []
     if modes or ev:

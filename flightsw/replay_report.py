@@ -34,13 +34,29 @@ function put(){h.setAttribute('data-js-errors', String(errs.length)); h.setAttri
 window.addEventListener('error', function(e){errs.push(String(e.message||e)); put();});
 window.addEventListener('unhandledrejection', function(e){errs.push('unhandled rejection: '+String(e.reason)); put();});
 put();
-function probe(){var n=(window.Bokeh&&window.Bokeh.documents)?window.Bokeh.documents.length:0;
-h.setAttribute('data-bokeh-docs', String(n)); if(n===0){setTimeout(probe,50);}}
+function isPlot(o){var c=o&&o.constructor; while(c){if(c.__name__==='Plot'){return true;} c=Object.getPrototypeOf(c);} return false;}
+function probe(){
+  if(!window.Bokeh){h.setAttribute('data-bokeh-docs', 'none'); return;}  // a page without plots (the index)
+  var docs=(window.Bokeh&&window.Bokeh.documents)?window.Bokeh.documents:[];
+  h.setAttribute('data-bokeh-docs', String(docs.length));
+  if(docs.length===0||!docs.every(function(d){return d.is_idle;})){setTimeout(probe,50); return;}
+  var models=0, drawn=0;
+  docs.forEach(function(d){d.all_models.forEach(function(m){if(isPlot(m)){models++;}});});
+  for(var v of window.Bokeh.index.query(function(v){return isPlot(v.model);})){
+    var r=v.el.getBoundingClientRect(); if(v.has_finished()&&r.width>0&&r.height>0){drawn++;}}
+  h.setAttribute('data-bokeh-plots', String(models)); h.setAttribute('data-bokeh-plots-drawn', String(drawn));
+  h.setAttribute('data-bokeh-idle', '1');}
 window.addEventListener('load', function(){setTimeout(probe,0);});})();
 </script>"""
 
 
 def _thin(t: np.ndarray, *ys: np.ndarray):
+    """At most MAX_POINTS samples, dropping those where the first series is missing (a column carried only on
+    some rows would otherwise draw as dashes)."""
+    if ys:
+        ok = np.isfinite(t) & np.isfinite(ys[0])
+        if not ok.all():
+            t, ys = t[ok], tuple(y[ok] for y in ys)
     if t.size <= MAX_POINTS:
         return (t, *ys)
     k = np.linspace(0, t.size - 1, MAX_POINTS).astype(int)
@@ -61,45 +77,105 @@ def _fmt(x: Any, fmt: str = ".2f") -> str:
     return f"{x:{fmt}}" if isinstance(x, (int, float)) else str(x)
 
 
+def _mode_colors(modes: Sequence[Mapping]) -> dict[str, str]:
+    names = sorted({m["mode"] for m in modes})
+    return {n: MODE_COLORS[k % len(MODE_COLORS)] for k, n in enumerate(names)}
+
+
+def _mode_spans(modes: Sequence[Mapping], t0: float, t_end: float) -> list[tuple[float, float, str]]:
+    return [(m["t_s"] - t0, (modes[k + 1]["t_s"] - t0) if k + 1 < len(modes) else t_end, m["mode"])
+            for k, m in enumerate(modes)]
+
+
 def _decorate(fig, modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float) -> None:
     """Flight-mode bands and event lines on one time plot."""
     from bokeh.models import BoxAnnotation, Span
 
-    names = sorted({m["mode"] for m in modes})
-    color = {n: MODE_COLORS[k % len(MODE_COLORS)] for k, n in enumerate(names)}
-    for k, m in enumerate(modes):
-        a = m["t_s"] - t0
-        b = (modes[k + 1]["t_s"] - t0) if k + 1 < len(modes) else t_end
-        fig.add_layout(BoxAnnotation(left=a, right=b, fill_color=color[m["mode"]], fill_alpha=0.6, level="underlay"))
+    color = _mode_colors(modes)
+    for a, b, name in _mode_spans(modes, t0, t_end):
+        fig.add_layout(BoxAnnotation(left=a, right=b, fill_color=color[name], fill_alpha=0.6, level="underlay"))
     for e in events:
         fig.add_layout(Span(location=e["t_s"] - t0, dimension="height", line_color=EVENT_COLORS.get(e["kind"], "#333"),
                             line_dash="dashed", line_width=1))
 
 
-def _event_markers(fig, events: Sequence[Mapping], t0: float, y: float) -> None:
-    """Hoverable markers naming each event (on the first plot only: the lines are on every plot)."""
+def _timeline_strip(fig, modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float) -> None:
+    """The flight timeline plot: each mode named in its band, each event a hoverable marker with its text."""
+    from bokeh.models import ColumnDataSource, HoverTool, LabelSet
+
+    spans = _mode_spans(modes, t0, t_end)
+    if spans:
+        color = _mode_colors(modes)
+        band = ColumnDataSource({"a": [x for x, _, _ in spans], "b": [y for _, y, _ in spans],
+                                 "mode": [n for _, _, n in spans], "color": [color[n] for _, _, n in spans]})
+        r = fig.quad(left="a", right="b", bottom=0.5, top=1.0, source=band, fill_color="color", fill_alpha=0.9,
+                     line_color="#999", legend_label="flight mode (hover)")
+        fig.add_tools(HoverTool(renderers=[r], tooltips=[("mode", "@mode"), ("from [s]", "@a{0.0}"),
+                                                         ("to [s]", "@b{0.0}")]))
+        # names only in bands wide enough to hold them (the rest: hover); two rows for neighbours
+        wide = [(x, n) for x, y, n in spans if (y - x) >= 0.04 * max(t_end, 1e-3)]
+        src = ColumnDataSource({"x": [x for x, _ in wide], "y": [0.8 if k % 2 == 0 else 0.58 for k in range(len(wide))],
+                                "text": [" " + n for _, n in wide]})
+        fig.add_layout(LabelSet(x="x", y="y", text="text", source=src, text_font_size="11px", text_color="#222"))
+    if events:
+        kinds = [e["kind"] for e in events]
+        src = ColumnDataSource({"t": [e["t_s"] - t0 for e in events], "y": [0.2 + 0.1 * (k % 2) for k in range(len(events))],
+                                "kind": kinds, "text": [e["text"] for e in events],
+                                "color": [EVENT_COLORS.get(k, "#333") for k in kinds]})
+        r = fig.scatter("t", "y", source=src, size=11, color="color", marker="inverted_triangle",
+                        legend_label="event (hover)")
+        fig.add_tools(HoverTool(renderers=[r], tooltips=[("time [s]", "@t{0.0}"), ("event", "@kind: @text")]))
+    else:
+        from bokeh.models import Label
+
+        fig.add_layout(Label(x=5, y=5, x_units="screen", y_units="screen", text="no events in the log",
+                             text_font_size="11px", text_color="#555"))
+
+
+def _note(fig, text: str) -> None:
+    """A sentence drawn inside a plot that has nothing to show, saying why."""
+    from bokeh.models import Label
+
+    fig.add_layout(Label(x=12, y=12, x_units="screen", y_units="screen", text=text, text_font_size="13px",
+                         text_color="#a00", background_fill_color="white", background_fill_alpha=0.85))
+
+
+def _chips(names_colors: Mapping[str, str]) -> str:
+    return " ".join(f'<span class="chip" style="background:{c}">{_esc(n)}</span>' for n, c in names_colors.items())
+
+
+def _track_plot(track: Mapping[str, Sequence[float]], t0: float):
+    """The GPS track in metres east / north of the first fix (flat earth: one Earth radius, the project's),
+    equal scales; latitude, longitude, altitude and time on hover.  No map tiles: they need the network."""
     from bokeh.models import ColumnDataSource, HoverTool
+    from bokeh.plotting import figure
 
-    if not events:
-        return
-    src = ColumnDataSource({"t": [e["t_s"] - t0 for e in events], "y": [y] * len(events),
-                            "text": [f"{e['kind']}: {e['text']}" for e in events],
-                            "color": [EVENT_COLORS.get(e["kind"], "#333") for e in events]})
-    r = fig.scatter("t", "y", source=src, size=9, color="color", marker="inverted_triangle", legend_label="events")
-    fig.add_tools(HoverTool(renderers=[r], tooltips=[("t [s]", "@t{0.0}"), ("event", "@text")]))
+    from flightsw.telemetry.conventions import EARTH_RADIUS_M
 
-
-def _mode_legend(modes: Sequence[Mapping]) -> str:
-    names = sorted({m["mode"] for m in modes})
-    color = {n: MODE_COLORS[k % len(MODE_COLORS)] for k, n in enumerate(names)}
-    return " ".join(f'<span class="chip" style="background:{color[n]}">{_esc(n)}</span>' for n in names)
+    tt, lat, lon, alt = _thin(np.asarray(track["t_s"], float) - t0, np.asarray(track["lat_deg"], float),
+                              np.asarray(track["lon_deg"], float), np.asarray(track["alt_m"], float))
+    north = np.radians(lat - lat[0]) * EARTH_RADIUS_M
+    east = np.radians(lon - lon[0]) * EARTH_RADIUS_M * math.cos(math.radians(float(lat[0])))
+    where = f"{abs(lat[0]):.6f} deg {'N' if lat[0] >= 0 else 'S'}, {abs(lon[0]):.6f} deg {'E' if lon[0] >= 0 else 'W'}"
+    tr = figure(title=f"GPS track from the first fix ({where}; no map: the report needs no network)", height=460, sizing_mode="stretch_width", match_aspect=True,
+                tools="pan,wheel_zoom,box_zoom,reset,save", x_axis_label="east of the first fix [m]",
+                y_axis_label="north of the first fix [m]")
+    src = ColumnDataSource({"e": east, "n": north, "lat": lat, "lon": lon, "t": tt, "alt": alt})
+    tr.line("e", "n", source=src, color="#1f77b4", legend_label="track")
+    r = tr.scatter("e", "n", source=src, size=3, color="#1f77b4")
+    tr.add_tools(HoverTool(renderers=[r], tooltips=[("time [s]", "@t{0.0}"), ("latitude [deg]", "@lat{0.000000}"),
+                                                    ("longitude [deg]", "@lon{0.000000}"),
+                                                    ("altitude [m]", "@alt{0.0}")]))
+    tr.scatter([east[0]], [north[0]], size=11, color="#2ca02c", legend_label="start")
+    tr.scatter([east[-1]], [north[-1]], size=11, color="#d62728", legend_label="end")
+    return tr
 
 
 def report_html(res) -> str:
     """The interactive report of one ReplayResult (with its summary and analysis)."""
     from bokeh.embed import file_html
     from bokeh.layouts import column
-    from bokeh.models import Range1d, Span
+    from bokeh.models import DataRange1d, HoverTool, Range1d, Span
     from bokeh.plotting import figure
     from bokeh.resources import INLINE
 
@@ -110,6 +186,7 @@ def report_html(res) -> str:
     health = a.get("health_series") or []
     info = res.info
     bats = list(info.batteries) if info is not None else []
+    has_pv = bool((s.get("vehicle") or {}).get("has_pv", True))
     starts = [x for x in [t_abs[0] if t_abs.size else None] + [b.t_s[0] for b in bats if b.t_s] if x is not None]
     t0 = min(starts) if starts else 0.0
     ends = [x for x in [t_abs[-1] if t_abs.size else None] + [b.t_s[-1] for b in bats if b.t_s] if x is not None]
@@ -118,111 +195,156 @@ def report_html(res) -> str:
     events = a.get("events") or []
     t = t_abs - t0
     x_range = Range1d(0.0, max(t_end, 1e-3))
-    tools = "xpan,xwheel_zoom,box_zoom,reset,save,hover"
     figs = []
 
-    def fig(title: str, ylabel: str, **kw):
-        f = figure(title=title, x_range=x_range, height=260, sizing_mode="stretch_width", tools=tools,
-                   x_axis_label="time since the start of the log [s]", y_axis_label=ylabel, **kw)
+    def fig(title: str, ylabel: str, height: int = 260, **kw):
+        f = figure(title=title, x_range=x_range, height=height, sizing_mode="stretch_width",
+                   tools="xpan,xwheel_zoom,box_zoom,reset,save", x_axis_label="time since the start of the log [s]",
+                   y_axis_label=ylabel, **kw)
+        f.add_tools(HoverTool(tooltips=[("time [s]", "$x{0.0}"), (ylabel, "$y{0.000}")]))
         _decorate(f, modes, events, t0, t_end)
         figs.append(f)
         return f
 
+    # 0. the flight timeline: modes named, events hoverable
+    f = fig("Flight timeline: flight modes (bands, on every plot) and events (dashed lines, on every plot; "
+            "hover the triangles)", "", height=130, y_range=Range1d(0, 1))
+    f.yaxis.visible = False
+    _timeline_strip(f, modes, events, t0, t_end)
+    if not modes:
+        _note(f, "the log records no flight mode")
     # 1. battery voltage: measured, and sag-compensated (estimated)
-    f = fig("Battery voltage: measured, and sag-compensated V + R I (estimated)", "voltage [V]")
+    f = fig("Battery voltage: measured by the log, and sag-compensated V + R I (estimated)", "battery voltage [V]")
     palette = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
     for k, b in enumerate(bats):
         tb, vb = _thin(np.asarray(b.t_s, float) - t0, np.asarray(b.voltage_v, float))
         f.line(tb, vb, color=palette[k % 4], legend_label=f"battery {b.instance} measured")
     for k, h in enumerate(health):
         th, vc = _thin(np.asarray(h["t_s"], float) - t0, np.asarray(h["v_comp_v"], float))
-        f.line(th, vc, color=palette[k % 4], line_dash="dotted", legend_label=f"battery {h['instance']} sag-compensated")
-    _event_markers(f, events, t0, float(np.nanmax([np.nanmax(b.voltage_v) for b in bats])) if bats and any(
-        np.isfinite(b.voltage_v).any() for b in bats) else 0.0)
-    f.legend.click_policy = "hide"
+        f.line(th, vc, color=palette[k % 4], line_dash="dotted", legend_label=f"battery {h['instance']} sag-comp. (est.)")
+    if not bats:
+        _note(f, "the log has no battery voltage")
     # 2. power: measured V I per battery; estimated consumed P_c
-    f = fig("Power: measured V I per battery, and consumed power P_c (estimated by flightsw)", "power [W]")
+    f = fig("Power: V I per battery measured by the log, and consumed power P_c estimated by flightsw", "power [W]")
     for k, b in enumerate(bats):
         tb, pb = _thin(np.asarray(b.t_s, float) - t0, np.asarray(b.voltage_v, float) * np.asarray(b.current_a, float))
-        f.line(tb, pb, color=palette[k % 4], legend_label=f"battery {b.instance} measured V I")
+        f.line(tb, pb, color=palette[k % 4], legend_label=f"battery {b.instance} V I (measured)")
     pc, pcs = _col(c, "pc_w"), _col(c, "pc_std_w")
     if t.size and np.isfinite(pc).any():
         tt, y, sd = _thin(t, pc, pcs)
-        f.varea(tt, y - sd, y + sd, fill_color="#ff7f0e", fill_alpha=0.2, legend_label="P_c +- 1 sigma (estimated)")
+        f.varea(tt, y - sd, y + sd, fill_color="#ff7f0e", fill_alpha=0.2, legend_label="P_c +- 1 sigma (est.)")
         f.line(tt, y, color="#ff7f0e", legend_label="P_c (estimated)")
-    if (s.get("vehicle") or {}).get("has_pv"):
+    if has_pv:
         pg, pgs = _col(c, "pg_w"), _col(c, "pg_std_w")
         if np.isfinite(pg).any():
             tt, y, sd = _thin(t, pg, pgs)
-            f.varea(tt, y - sd, y + sd, fill_color="#2ca02c", fill_alpha=0.2, legend_label="P_g +- 1 sigma (estimated)")
-            f.line(tt, y, color="#2ca02c", legend_label="generated P_g (estimated)")
-    f.legend.click_policy = "hide"
+            f.varea(tt, y - sd, y + sd, fill_color="#2ca02c", fill_alpha=0.2, legend_label="P_g +- 1 sigma (est.)")
+            f.line(tt, y, color="#2ca02c", legend_label="generated P_g (est.)")
     # 3. P_non on a log axis
-    f = fig("Self-power ratio P_non = P_c / P_g (estimated; above 1: not self-powered)", "P_non [-] (log scale)",
-            y_axis_type="log", y_range=Range1d(*PNON_RANGE))
+    f = fig("Self-power ratio P_non = P_c / P_g (estimated by flightsw; above the red line at 1: not self-powered)",
+            "P_non [-] (log scale)", y_axis_type="log", y_range=Range1d(*PNON_RANGE))
     pn = _col(c, "pnon")
-    if t.size:
+    f.line([0.0, t_end], [1.0, 1.0], color="#d62728", line_width=1.5, legend_label="P_non = 1 (break-even)")
+    if has_pv and t.size and (np.isfinite(pn) & (pn > 0)).any():
         shown = np.where(np.isfinite(pn) & (pn > 0), np.clip(pn, PNON_RANGE[0], PNON_RANGE[1]), np.nan)
         tt, y = _thin(t, shown)
-        f.line(tt, y, color="#1f77b4", legend_label="P_non (clipped to the axis)")
-    f.add_layout(Span(location=1.0, dimension="width", line_color="#d62728", line_width=1.5))
-    if not np.isfinite(pn).any() or not (s.get("vehicle") or {}).get("has_pv", True):
-        f.title.text += " - no PV on this vehicle: P_g = 0, P_non is not finite"
+        f.line(tt, y, color="#1f77b4", legend_label="P_non (est., clipped to the axis)")
+    elif not has_pv:
+        _note(f, "no PV on this vehicle: P_g = 0, so P_non = P_c / P_g is infinite throughout (nothing to draw)")
+    else:
+        _note(f, "P_non was not estimated on this log")
     # 4. OUQ band
-    f = fig("OUQ bounds on P[P_non > 1] (estimated): band from lower bound L to upper bound U", "probability [-]",
-            y_range=Range1d(-0.02, 1.02))
+    f = fig("OUQ bounds on P[P_non > 1] (estimated by flightsw): shaded band from the lower bound L to the upper "
+            "bound U; dotted red: epsilon", "probability [-]", y_range=Range1d(-0.02, 1.02))
     ub, lb = _col(c, "upper_bound"), _col(c, "lower_bound")
-    if t.size and np.isfinite(ub).any():
+    if t.size and np.isfinite(ub).any() and has_pv:
         tt, u, l = _thin(t, ub, lb)
         f.varea(tt, np.where(np.isfinite(l), l, 0.0), u, fill_color="#9467bd", fill_alpha=0.35,
                 legend_label="[L, U] band")
-        f.line(tt, u, color="#9467bd", legend_label="U (upper bound)")
-        f.line(tt, l, color="#9467bd", line_dash="dashed", legend_label="L (lower bound)")
+        f.line(tt, u, color="#6a3d9a", line_width=1.5, legend_label="U (upper bound)")
+        f.line(tt, l, color="#6a3d9a", line_dash="dashed", legend_label="L (lower bound)")
+    elif not has_pv:
+        _note(f, "no PV on this vehicle: never self-powered, U = L = 1 by definition (nothing to bound)")
+    else:
+        _note(f, "the OUQ bounds were not computed on this log")
     eps = s.get("epsilon")
     if isinstance(eps, (int, float)) and math.isfinite(eps):
-        f.add_layout(Span(location=eps, dimension="width", line_color="#d62728", line_dash="dotted"))
+        f.line([0.0, t_end], [eps, eps], color="#d62728", line_dash="dotted", line_width=1.5,
+               legend_label=f"epsilon = {eps:g}")
     # 5. battery health
     if health:
-        f = fig("Internal resistance per cell (estimated, recursive least squares on V and I)", "resistance [mOhm per cell]")
+        f = fig("Internal resistance per cell (estimated: recursive least squares on V and I, as PX4's battery library)",
+                "resistance [mOhm per cell]")
         for k, h in enumerate(health):
             th, r = _thin(np.asarray(h["t_s"], float) - t0, np.asarray(h["r_cell_ohm"], float) * 1e3)
-            f.line(th, r, color=palette[k % 4], legend_label=f"battery {h['instance']}")
-        f = fig("State of charge (estimated)", "state of charge [%]", y_range=Range1d(-2, 102))
+            f.line(th, r, color=palette[k % 4], legend_label=f"battery {h['instance']} (est.)")
+        f = fig("State of charge: flightsw's estimate (coulomb counted, leaning on the sag-compensated voltage) and "
+                "the autopilot's own", "state of charge [%]", y_range=Range1d(-2, 102))
         for k, h in enumerate(health):
             th, soc, socv = _thin(np.asarray(h["t_s"], float) - t0, np.asarray(h["soc"], float) * 100,
                                   np.asarray(h["soc_voltage"], float) * 100)
-            f.line(th, soc, color=palette[k % 4], legend_label=f"battery {h['instance']} SoC")
-            f.line(th, socv, color=palette[k % 4], line_dash="dotted", legend_label=f"battery {h['instance']} from voltage")
-        if any(np.isfinite(np.asarray(h["remaining_s"], float)).any() for h in health):
-            f = fig("Remaining flight time at the present load (estimated)", "remaining time [min]")
-            for k, h in enumerate(health):
-                th, rem = _thin(np.asarray(h["t_s"], float) - t0, np.asarray(h["remaining_s"], float) / 60.0)
-                f.line(th, rem, color=palette[k % 4], legend_label=f"battery {h['instance']}")
+            f.line(th, soc, color=palette[k % 4], line_width=2, legend_label=f"battery {h['instance']} SoC (est.)")
+            f.line(th, socv, color=palette[k % 4], line_dash="dotted",
+                   legend_label=f"battery {h['instance']} from voltage (est.)")
+        rep = _col(c, "battery_remaining_frac")
+        if t.size and np.isfinite(rep).any():
+            tt, y = _thin(t, rep * 100)
+            f.line(tt, y, color="#555", line_dash="dashdot", legend_label="autopilot's own (logged)")
+        f = fig("Remaining flight time at the present load (estimated; given only while the pack carries a flight "
+                "load and its capacity is known)", "remaining time [min]", y_range=DataRange1d(start=0))
+        any_rem = False
+        for k, h in enumerate(health):
+            rem = np.asarray(h["remaining_s"], float)
+            if np.isfinite(rem).any():
+                any_rem = True
+                th, y = _thin(np.asarray(h["t_s"], float) - t0, rem / 60.0)
+                f.line(th, y, color=palette[k % 4], legend_label=f"battery {h['instance']} (est.)")
+        if not any_rem:
+            f.line([], [], legend_label="(none)")
+            _note(f, "no remaining time: " + "; ".join(n for h in health for n in h.get("notes", [])
+                                                          if "remaining" in n or "capacity" in n)[:160])
+    for f in figs:
+        if not f.legend:  # an empty legend still takes its width: every plot's time axis lines up
+            f.line([], [], legend_label="(nothing drawn)")
+        if f.legend:
+            f.legend.click_policy = "hide"
+            f.legend.label_width = 190  # one legend width on every plot: the linked time axes line up
+            f.legend.label_text_font_size = "12px"
+            f.add_layout(f.legend[0], "right")
+        else:
+            f.min_border_right = 0
     items = list(figs)
     track = a.get("track") or {}
     if track.get("t_s"):
-        from bokeh.models import ColumnDataSource, HoverTool
-
-        tr = figure(title="GPS track (latitude / longitude, no map: the report needs no network)",
-                    height=420, sizing_mode="stretch_width", match_aspect=True, tools="pan,wheel_zoom,box_zoom,reset,save",
-                    x_axis_label="longitude [deg]", y_axis_label="latitude [deg]")
-        tt, lat, lon, alt = _thin(np.asarray(track["t_s"], float) - t0, np.asarray(track["lat_deg"], float),
-                                  np.asarray(track["lon_deg"], float), np.asarray(track["alt_m"], float))
-        src = ColumnDataSource({"lon": lon, "lat": lat, "t": tt, "alt": alt})
-        tr.line("lon", "lat", source=src, color="#1f77b4")
-        r = tr.scatter("lon", "lat", source=src, size=3, color="#1f77b4")
-        tr.add_tools(HoverTool(renderers=[r], tooltips=[("t [s]", "@t{0.0}"), ("altitude [m]", "@alt{0.0}")]))
-        tr.scatter([lon[0]], [lat[0]], size=10, color="#2ca02c", legend_label="start")
-        tr.scatter([lon[-1]], [lat[-1]], size=10, color="#d62728", legend_label="end")
-        items.append(tr)
-    body = file_html(column(*items, sizing_mode="stretch_width"), resources=INLINE,
-                     title=f"Replay: {os.path.basename(str(s.get('log')))}")
-    head = _report_header(s, a, modes)
-    body = body.replace("<head>", "<head>\n" + _PROBE, 1)
-    return body.replace("<body>", "<body>\n" + head, 1)
+        items.append(_track_plot(track, t0))
+    return file_html(column(*items, sizing_mode="stretch_width"), resources=INLINE,
+                     title=f"Replay: {os.path.basename(str(s.get('log')))}", template=_page_template(),
+                     template_variables={"probe": _PROBE, "header": _report_header(s, a, modes, t0),
+                                         "footer": _report_footer(s, track)})
 
 
-def _report_header(s: Mapping[str, Any], a: Mapping[str, Any], modes) -> str:
+def _page_template():
+    """Bokeh's own page with the error probe first in <head> and the header above the plots (a string
+    replace on the page would hit the inlined BokehJS, which itself contains '<body>')."""
+    from bokeh.core.templates import get_env
+
+    return get_env().from_string(
+        '{% extends "file.html.jinja" %}'
+        '{% block preamble %}{{ probe }}{% endblock %}'
+        '{% block contents %}<div class="report-header">{{ header }}</div>{{ super() }}'
+        '<div class="report-footer">{{ footer }}</div>{% endblock %}')
+
+
+def _report_footer(s: Mapping[str, Any], track: Mapping[str, Any]) -> str:
+    pngs = [f for f in s.get("files") or [] if f.endswith(".png")]
+    no_track = "" if track.get("t_s") else "<p><b>GPS track:</b> not drawn: the log has no position with a 3D fix.</p>"
+    imgs = "".join(f'<figure><img src="{_esc(p)}" alt="{_esc(p)}" style="max-width:100%"><figcaption>{_esc(p)}'
+                   f'</figcaption></figure>' for p in pngs)
+    return (no_track + (f"<h2>Static figures (PNG, for papers)</h2>{imgs}" if pngs else "")
+            + "<h2>Notes</h2><ul>" + "".join(f"<li>{_esc(n)}</li>" for n in s.get("notes") or []) + "</ul>")
+
+
+def _report_header(s: Mapping[str, Any], a: Mapping[str, Any], modes, t0: float) -> str:
     from flightsw.replay_analysis import headline
 
     m = s.get("measured") or {}
@@ -232,9 +354,20 @@ def _report_header(s: Mapping[str, Any], a: Mapping[str, Any], modes) -> str:
         f"<td>{_fmt(b['mean_power_w'], '.0f')}</td><td>{_fmt(b['peak_power_w'], '.0f')}</td>"
         f"<td>{_fmt(b['min_cell_v'], '.3f')} ({_esc(b['min_cell_v_source'])})</td></tr>"
         for b in m.get("batteries") or [])
+    rows_h = "".join(
+        f"<tr><td>battery {h['instance']}</td><td>{_fmt((h['r_cell_final_ohm'] or 0) * 1e3, '.1f')}</td>"
+        f"<td>{_fmt(100 * h['soc_start'] if h['soc_start'] is not None else None, '.0f')} &rarr; "
+        f"{_fmt(100 * h['soc_end'] if h['soc_end'] is not None else None, '.0f')}</td>"
+        f"<td>{_fmt(h['remaining_end_s'] / 60 if h['remaining_end_s'] is not None else None, '.1f')}</td>"
+        f"<td>{_fmt(h['capacity_mah'], '.0f')} ({_esc(h['capacity_source'] or 'unknown')})</td></tr>"
+        for h in s.get("battery_health") or [])
     lines = "".join(f"<li>{_esc(x.strip())}</li>" for x in headline(s))
-    ev = "".join(f"<tr><td>{e['t_s']:.1f}</td>"
-                 f"<td>{_esc(e['kind'])}</td><td>{_esc(e['text'])}</td></tr>" for e in (a.get("events") or [])[:200])
+    evs = a.get("events") or []
+    ev = "".join(f"<tr><td>{e['t_s'] - t0:.1f}</td><td>{e['t_s']:.1f}</td>"
+                 f"<td>{_esc(e['kind'])}</td><td>{_esc(e['text'])}</td></tr>" for e in evs[:200])
+    kinds = {k: EVENT_COLORS.get(k, "#333") for k in sorted({e["kind"] for e in evs})}
+    ev_key = " ".join(f'<span class="chip" style="border-color:{col};color:{col}">- - {_esc(k)}</span>'
+                      for k, col in kinds.items())
     veh = s.get("vehicle") or {}
     return f"""<style>body{{font-family:sans-serif;margin:1em 2em}} table{{border-collapse:collapse;margin:.5em 0}}
 td,th{{border:1px solid #ccc;padding:2px 6px;text-align:left}} .chip{{padding:1px 6px;margin:0 2px;border:1px solid #bbb}}
@@ -246,10 +379,14 @@ td,th{{border:1px solid #ccc;padding:2px 6px;text-align:left}} .chip{{padding:1p
 <table><tr><th>battery</th><th>energy [Wh]</th><th>charge [mAh]</th><th>autopilot's own count [mAh]</th>
 <th>mean power [W]</th><th>peak power [W]</th><th>lowest cell voltage [V]</th></tr>{rows_m}</table>
 <p class="m">Flight time {_fmt(m.get('flight_time_s'), '.0f')} s ({_esc(m.get('flight_time_source', ''))}); {_esc(m.get('source', ''))}.</p>
-<p>Flight modes (bands on every time plot): {_mode_legend(modes) or 'none in the log'}.
-Events: dashed lines on every time plot, hover the triangles on the first plot.</p>
-<details><summary>Events ({len(a.get('events') or [])})</summary><table><tr><th>t [s] (log clock)</th><th>kind</th><th>what</th></tr>{ev}</table></details>
-<h2 class="e">Over the flight (drag to zoom, the time axes are linked)</h2>
+<h2 class="e">Estimated by flightsw: battery health</h2>
+<table><tr><th>battery</th><th>internal resistance at the end [mOhm per cell]</th><th>state of charge [%]</th>
+<th>remaining flight time when the flight load ended [min]</th><th>capacity [mAh]</th></tr>{rows_h or '<tr><td colspan="5">not estimated (no cell count or no current in the log)</td></tr>'}</table>
+<p>Flight modes (bands on every time plot): {_chips(_mode_colors(modes)) or 'none in the log'}.
+Events (dashed lines on every time plot; hover the triangles on the timeline): {ev_key or 'none in the log'}.</p>
+<details><summary>Events ({len(evs)})</summary><table><tr><th>time since the start of the log [s]</th>
+<th>log clock [s]</th><th>kind</th><th>what</th></tr>{ev}</table></details>
+<h2 class="e">Over the flight (drag to zoom, wheel to zoom in time; the time axes are linked)</h2>
 """
 
 
@@ -258,8 +395,33 @@ def write_report(res, path: Path) -> Path:
     return path
 
 
+#: the fleet index's column headings, in words and units (the CSV/Parquet keep the key names)
+INDEX_LABELS = {
+    "log": "log (opens its report)", "format": "format", "firmware": "firmware", "vehicle_type": "vehicle type",
+    "rotor_count": "rotors", "cells": "cells",
+    "measured_energy_wh": "energy [Wh]", "measured_charge_mah": "charge [mAh]",
+    "measured_mean_power_w": "mean power [W]", "measured_peak_power_w": "peak power [W]",
+    "measured_flight_time_s": "flight time [s]", "measured_min_cell_v": "lowest cell [V]",
+    "measured_batteries": "batteries",
+    "estimated_energy_consumed_wh": "consumed P_c [Wh]", "estimated_energy_generated_wh": "generated P_g [Wh]",
+    "estimated_r_cell_mohm": "internal R [mOhm/cell]", "estimated_soc_end": "SoC at the end [%]",
+    "estimated_time_pnon_above_1_s": "P_non > 1 [s]", "estimated_ouq_bound_p95": "OUQ U p95 [-]",
+    "acting_decisions": "acting decisions", "vehicle_used": "vehicle", "vehicle_generic": "generic vehicle",
+    "duration_s": "log length [s]", "samples": "samples", "readable": "readable", "complete": "complete",
+    "stop_reason": "stop reason",
+}
+_INDEX_FMT = {"estimated_soc_end": ".0f", "measured_charge_mah": ".0f", "measured_mean_power_w": ".0f", "measured_peak_power_w": ".0f",
+              "measured_flight_time_s": ".0f", "measured_min_cell_v": ".3f", "estimated_r_cell_mohm": ".1f",
+              "estimated_time_pnon_above_1_s": ".0f", "estimated_ouq_bound_p95": ".3f", "duration_s": ".0f"}
+
+
+def _group(k: str) -> str:
+    return "measured" if k.startswith("measured_") else "estimated" if k.startswith("estimated_") else "log"
+
+
 def write_index(fleet: Mapping[str, Any], path: Path) -> Path:
-    """The fleet index: every log with its headline numbers, linking its report; columns sort on click."""
+    """The fleet index: every log with its headline numbers, linking its report; a click on a heading sorts
+    (again: the other way), and ``index.html#sort=<column key>`` or ``#sort=-<key>`` opens it sorted."""
     from flightsw.replay_fleet import FLEET_COLUMNS
 
     cols = [k for k in FLEET_COLUMNS if k not in ("out_dir", "report", "wall_s")]
@@ -267,44 +429,78 @@ def write_index(fleet: Mapping[str, Any], path: Path) -> Path:
 
     def cell(r, k):
         v = r.get(k)
+        if k == "estimated_soc_end" and isinstance(v, (int, float)):
+            v = 100.0 * v
         if k == "log":
             name = _esc(os.path.basename(str(v)))
             rep = r.get("report")
             if rep:
                 return f'<td data-v="{name}"><a href="{_esc(os.path.relpath(rep, base))}">{name}</a></td>'
-            return f'<td data-v="{name}">{name}</td>'
+            return f'<td data-v="{name}">{name} (no report)</td>'
+        if isinstance(v, bool):
+            return f'<td data-v="{int(v)}">{"yes" if v else "no"}</td>'
         if isinstance(v, float):
-            return f'<td data-v="{v if math.isfinite(v) else ""}">{_fmt(v, ".3g") if abs(v) < 1e-3 else _fmt(v)}</td>'
+            fin = math.isfinite(v)
+            return (f'<td class="num" data-v="{v if fin else ""}">'
+                    f'{_fmt(v, _INDEX_FMT.get(k, ".3g" if abs(v) < 1e-2 and v else ".2f"))}</td>')
+        if isinstance(v, int):
+            return f'<td class="num" data-v="{v}">{v}</td>'
         return f'<td data-v="{_esc("" if v is None else v)}">{_esc("" if v is None else v)}</td>'
 
-    head = "".join(f'<th onclick="sortBy({k})" title="click to sort">{_esc(c.replace("_", " "))}</th>'
+    groups: list[tuple[str, int]] = []
+    for k in cols:
+        g = _group(k)
+        if groups and groups[-1][0] == g:
+            groups[-1] = (g, groups[-1][1] + 1)
+        else:
+            groups.append((g, 1))
+    gtitle = {"log": "the log", "measured": "MEASURED by the log", "estimated": "ESTIMATED by flightsw"}
+    ghead = "".join(f'<th colspan="{n}" class="g {g}">{gtitle[g]}</th>' for g, n in groups)
+    head = "".join(f'<th class="{_group(c)}" data-key="{_esc(c)}" onclick="sortBy({k})" title="{_esc(c)}: click to sort">'
+                   f'{_esc(INDEX_LABELS.get(c, c.replace("_", " ")))}<span class="arrow"></span></th>'
                    for k, c in enumerate(cols))
     body = "".join("<tr>" + "".join(cell(r, k) for k in cols) + "</tr>" for r in fleet.get("per_log") or [])
     skipped = "".join(f"<li>{_esc(x['file'])}: {_esc(x['why'])}</li>" for x in fleet.get("skipped_files") or [])
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>Fleet replay</title>{_PROBE}
-<style>body{{font-family:sans-serif;margin:1em 2em}} table{{border-collapse:collapse}}
-td,th{{border:1px solid #ccc;padding:2px 6px}} th{{cursor:pointer;background:#f4f4f4}}</style></head><body>
+<style>body{{font-family:sans-serif;margin:1em 2em}} table{{border-collapse:collapse;font-size:13px}}
+td,th{{border:1px solid #ccc;padding:2px 6px}} th{{cursor:pointer;background:#f4f4f4}} td.num{{text-align:right}}
+th.measured{{background:#e3edf7}} th.estimated{{background:#f7eddf}} th.g{{cursor:default}} .wrap{{overflow-x:auto}}
+.arrow{{color:#555;padding-left:3px}} td:first-child{{white-space:nowrap}}</style></head><body>
 <h1>Fleet replay: {fleet.get('readable_logs')} of {fleet.get('logs')} logs read</h1>
-<p>Measured battery energy over the fleet: {_fmt(fleet.get('measured_energy_wh'))} Wh (from the logs' own V and I);
-estimated consumed: {_fmt(fleet.get('energy_consumed_wh'))} Wh (flightsw's P_c). Columns named measured_ come
-from the log, estimated_ from flightsw.</p>
-<table id="fleet"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>
+<p>Measured battery energy over the fleet: <b>{_fmt(fleet.get('measured_energy_wh'))} Wh</b> (from the logs' own V and I);
+estimated consumed: {_fmt(fleet.get('energy_consumed_wh'))} Wh (flightsw's P_c). Click a log to open its report;
+click a column heading to sort (again for the other way).</p>
+<div class="wrap"><table id="fleet"><thead><tr>{ghead}</tr><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>
 <h2>Files not replayed</h2><ul>{skipped or '<li>none</li>'}</ul>
 <script>
 var dir = {{}};
-function sortBy(k) {{
+function sortBy(k, descending) {{
   var tb = document.querySelector('#fleet tbody');
   var rows = Array.prototype.slice.call(tb.rows);
-  dir[k] = !dir[k];
+  dir[k] = (descending === undefined) ? !dir[k] : !descending;
   rows.sort(function(a, b) {{
     var x = a.cells[k].getAttribute('data-v'), y = b.cells[k].getAttribute('data-v');
+    if (x === '' && y !== '') {{ return 1; }}
+    if (y === '' && x !== '') {{ return -1; }}
     var fx = parseFloat(x), fy = parseFloat(y);
     var c = (!isNaN(fx) && !isNaN(fy)) ? fx - fy : String(x).localeCompare(String(y));
     return dir[k] ? c : -c;
   }});
   rows.forEach(function(r) {{ tb.appendChild(r); }});
+  var hs = document.querySelectorAll('#fleet thead tr:last-child th');
+  for (var i = 0; i < hs.length; i++) {{
+    hs[i].querySelector('.arrow').textContent = (i === k) ? (dir[k] ? '\\u25b2' : '\\u25bc') : '';
+  }}
+  document.documentElement.setAttribute('data-sorted-by', hs[k].getAttribute('data-key') + (dir[k] ? '' : ' descending'));
 }}
-document.documentElement.setAttribute('data-bokeh-docs', 'none');
+(function() {{
+  var m = /sort=(-?)([A-Za-z0-9_]+)/.exec(location.hash);
+  if (!m) {{ return; }}
+  var hs = document.querySelectorAll('#fleet thead tr:last-child th');
+  for (var i = 0; i < hs.length; i++) {{
+    if (hs[i].getAttribute('data-key') === m[2]) {{ sortBy(i, m[1] === '-'); }}
+  }}
+}})();
 </script></body></html>
 """
     path.write_text(page, encoding="utf-8")

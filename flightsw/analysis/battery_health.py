@@ -25,7 +25,11 @@ estimate and pulled slowly toward the voltage estimate, so it follows every mAh 
 
 **Remaining flight time**: SoC x capacity / current, the current low-pass filtered over ``tau_s``
 and the result predicted forward (the last value minus the time passed) and pulled toward the new
-figure over ``tau_s``, so a gust does not make it jump.
+figure over ``tau_s``, so a gust does not make it jump.  It is given only while the pack carries a
+flight load: the filtered current above ``flight_load_frac`` of the flight's median discharge current
+(post-flight analysis: the median is the whole log's).  On the ground at idle current the figure
+would be hours and would then take a minute to fall after take-off; instead the estimate starts
+when the load does, from the current at that moment.
 """
 from __future__ import annotations
 
@@ -54,6 +58,7 @@ class HealthParams:
     learn_capacity_min_drop: float = 0.3  # learn the capacity only once the voltage SoC fell this much
     coulomb_pull_per_s: float = 0.002   # how fast the coulomb-counted SoC leans on the voltage SoC [1/s]
     covariance_gate: bool = True        # PX4's "only update if the estimate improves"
+    flight_load_frac: float = 0.5       # remaining time only while the current is above this x the median
 
 
 class InternalResistanceRLS:
@@ -128,6 +133,9 @@ def battery_health(t_s: Sequence[float], voltage_v: Sequence[float], current_a: 
     learned_cap = None
     span = p.v_full_cell_v - p.v_empty_cell_v
     last_t = math.nan
+    dis = i[np.isfinite(i) & (i > p.min_current_a)]
+    load_a = max(p.min_current_a, p.flight_load_frac * float(np.median(dis))) if dis.size else math.inf
+    loaded = False
     for k in range(n):
         tk, vk, ik = t[k], v[k], i[k]
         if not (math.isfinite(tk) and math.isfinite(vk) and vk > 0):
@@ -172,7 +180,12 @@ def battery_health(t_s: Sequence[float], voltage_v: Sequence[float], current_a: 
                 soc_c += min(1.0, p.coulomb_pull_per_s * dt) * (soc_v_f - soc_c)
             soc_c = min(1.0, max(0.0, soc_c))
             out_soc[k] = soc_c
-            if math.isfinite(i_f) and i_f > p.min_current_a:
+            now_loaded = math.isfinite(i_f) and i_f > load_a
+            if now_loaded and not loaded:  # the flight load starts: from the current now, not the idle average
+                i_f = ik if i_ok and ik > load_a else i_f
+                rem_prev = math.nan
+            loaded = now_loaded
+            if loaded:
                 target = soc_c * c / 1000.0 * 3600.0 / i_f
                 # the last value minus the time passed, pulled toward the new target: no jumps
                 rem = _lowpass(rem_prev - dt, target, dt, p.tau_s) if math.isfinite(rem_prev) else target
@@ -184,6 +197,10 @@ def battery_health(t_s: Sequence[float], voltage_v: Sequence[float], current_a: 
         notes.append("no capacity in the log and the voltage SoC did not fall far enough to learn one: "
                      "the SoC is the voltage estimate and no remaining time is given")
     steps = np.abs(np.diff(out_soc[np.isfinite(out_soc)]))
+    # how far the remaining time moves beyond the time passed, between consecutive estimates
+    kr = np.flatnonzero(np.isfinite(out_rem))
+    cont = np.diff(kr) == 1
+    rem_jump = np.abs(np.diff(out_rem[kr]) + np.diff(t[kr]))[cont] if kr.size > 1 else np.array([])
     fin_r = out_r[np.isfinite(out_r)]
     return {
         "t_s": t.tolist(), "r_ohm": out_r.tolist(), "r_cell_ohm": (out_r / cells).tolist(),
@@ -194,5 +211,7 @@ def battery_health(t_s: Sequence[float], voltage_v: Sequence[float], current_a: 
         "capacity_mah": cap or learned_cap, "capacity_source": cap_src or ("learned" if learned_cap else ""),
         "rls_accepted": rls.accepted if rls else 0, "rls_rejected": rls.rejected if rls else 0,
         "max_soc_step": float(steps.max()) if steps.size else None,
+        "max_remaining_jump_s": float(rem_jump.max()) if rem_jump.size else None,
+        "flight_load_a": load_a if math.isfinite(load_a) else None,
         "cells": cells, "notes": notes,
     }
