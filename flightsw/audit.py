@@ -18,10 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+import can
+
+from flightsw.adapters.can_bus import DroneCanDecoder, power_fields
 from flightsw.adapters.config import Settings
 from flightsw.adapters.journal import JournalReader, _jsonable
-from flightsw.pipeline_factory import pipeline_from_settings
-from flightsw.telemetry.assembler import TelemetryPolicy
+from flightsw.pipeline_factory import pipeline_from_settings, telemetry_policy
 from flightsw.telemetry.link_stream import LinkTelemetry
 
 __all__ = ["AuditError", "AuditReport", "Difference", "audit_flight", "read_tlog"]
@@ -145,16 +147,16 @@ def audit_flight(tlog: str | Path, journal: str | Path, settings: Settings, vehi
         errors = int(meta.get("record_errors", "0") or 0)
     rep.steps_live = len(live_ids)
     if meta.get("can_channel"):
-        rep.notes.append(f"the live run merged CAN power frames ({meta['can_channel']}) into its samples; they "
-                         "are not in the MAVLink recording, so PV values can differ")
+        rep.notes.append(f"CAN power frames from {meta['can_channel']} replayed from the recording's CAN_FRAME records")
     if dropped:
         rep.notes.append(f"the live sample queue dropped {dropped} sample(s) the recording holds: "
                          "the steps cannot all match")
     if errors:
         rep.notes.append(f"{errors} message(s) could not be recorded")
-    c = settings.connection
-    n_motors = c.n_motors or int(getattr(getattr(vehicle, "rotors", None), "count", 4) or 4)
-    stream = LinkTelemetry(TelemetryPolicy.from_connection(c, n_motors=max(int(n_motors), 1)), source="mavsdk")
+    stream = LinkTelemetry(telemetry_policy(settings, vehicle), source="mavsdk")
+    # the CAN frames the live run received, decoded as its CanPowerReader decoded them
+    local = [0.0]
+    can_decoder = DroneCanDecoder(node_id=settings.can.node_id, clock=lambda: local[0])
     stream.set_autopilot(autopilot)
     pipe = pipeline_from_settings(settings, vehicle, autopilot if autopilot in ("px4", "ardupilot") else "px4")
     pending = list(inputs)
@@ -168,7 +170,18 @@ def audit_flight(tlog: str | Path, journal: str | Path, settings: Settings, vehi
 
     k = 0
     for ts_us, msg in read_tlog(tlog):
-        fed = stream.feed((ts_us - t0_us) * 1e-6, msg.get_type(), msg)
+        local_s = (ts_us - t0_us) * 1e-6
+        name = msg.get_type()
+        if name == "CAN_FRAME":
+            local[0] = local_s
+            reading = can_decoder.feed(can.Message(arbitration_id=msg.id, data=bytes(msg.data[:msg.len]),
+                                                   is_extended_id=True))
+            if reading is None:
+                continue
+            name, fields = power_fields(reading)
+            fed = stream.feed(local_s, name, fields)
+        else:
+            fed = stream.feed(local_s, name, msg)
         for sample in fed.samples:
             rep.samples_replayed += 1
             if k >= len(live_ids):

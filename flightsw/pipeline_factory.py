@@ -14,9 +14,18 @@ from typing import Mapping
 
 from flightsw.adapters.config import Settings, core_params
 from flightsw.pipeline import AUTOPILOTS, Pipeline, PipelineConfig
+from flightsw.telemetry.assembler import TelemetryPolicy
 from flightsw.vehicle import Vehicle
 
-__all__ = ["pipeline_config", "pipeline_from_settings"]
+__all__ = ["pipeline_config", "pipeline_from_settings", "telemetry_policy"]
+
+
+def telemetry_policy(settings: Settings, vehicle: Vehicle) -> TelemetryPolicy:
+    """The live link's MAVLink/CAN -> Sample policy from ``[connection]`` and ``[can]`` (the audit replays it)."""
+    c = settings.connection
+    n_motors = c.n_motors or int(getattr(getattr(vehicle, "rotors", None), "count", 4) or 4)
+    return TelemetryPolicy.from_connection(c, n_motors=max(int(n_motors), 1), can_stale_s=settings.can.stale_s,
+                                           can_battery=settings.can.use_battery_info)
 
 
 def pipeline_config(settings: Settings, autopilot: str = "px4", *,

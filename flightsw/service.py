@@ -38,6 +38,7 @@ from flightsw.adapters.aiotools import cancel_and_wait, with_timeout
 from flightsw.adapters.config import Settings
 from flightsw.adapters.journal import Journal
 from flightsw.adapters.param_writer import ParamWriter, TxnResult
+from flightsw.pipeline_factory import telemetry_policy
 from flightsw.quantiles import StreamingQuantiles
 from flightsw.records import Action, Sample, Step, is_finite
 
@@ -136,24 +137,6 @@ def relevant_params(settings: Settings, autopilot: str) -> list[str]:
         px4 = autopilot != "ardupilot"
         names = [n for n in settings.bounds if n.startswith("MPC_") == px4]
     return names
-
-
-def merge_can(sample: Sample, reader: Any, use_battery_info: bool = False) -> Sample:
-    """The sample with the CAN MPPT values (preferred over MAVLink's for PV) when fresh."""
-    if reader is None:
-        return sample
-    pv = reader.fresh_pv()
-    upd: dict[str, Any] = {}
-    if pv is not None and math.isfinite(pv.pv_current_a):
-        upd["pv_current_a"] = pv.pv_current_a
-        if math.isfinite(pv.array_voltage_v):
-            upd["pv_voltage_v"] = pv.array_voltage_v
-    if use_battery_info and sample.battery_voltage_v is None:
-        b = reader.fresh_battery()
-        if b is not None:
-            upd.update(battery_voltage_v=b.voltage_v, battery_current_a=b.current_a,
-                       battery_remaining_frac=b.remaining_frac)
-    return dataclasses.replace(sample, **upd) if upd else sample
 
 
 # ---------------------------------------------------------------------------
@@ -273,6 +256,14 @@ class Service:
 
     async def _pipe_input(self, call: str, arg: Any) -> None:
         await asyncio.get_running_loop().run_in_executor(self._pipe_exec, self._pipe_input_now, call, arg)
+
+    def _on_can_frame(self, msg: Any) -> None:
+        self._can_local_us = self.link.local_us()
+        self.link.record_can_frame(self._can_local_us, msg)
+
+    def _on_can_reading(self, reading: Any) -> None:
+        from flightsw.adapters.can_bus import power_fields
+        self.link.feed_power(self._can_local_us, *power_fields(reading))
 
     def _start_recording(self) -> None:
         """``--record DIR``: every message the link feeds its assembler goes to DIR/<session>.tlog on the
@@ -615,7 +606,6 @@ class Service:
                 continue
             sample, arrival_ns = item
             try:
-                sample = merge_can(sample, self.can, self.settings.can.use_battery_info)
                 step = await loop.run_in_executor(self._pipe_exec, self._pipe_step, sample)
             except Exception as exc:  # bad data must never kill the loop
                 log.exception("pipeline step failed")
@@ -656,7 +646,8 @@ class Service:
                                executor_workers=c.executor_workers, heartbeat_timeout_s=c.heartbeat_timeout_s,
                                main_battery_id=c.main_battery_id, pv_battery_id=c.pv_battery_id,
                                pv_current_sign=c.pv_current_sign, n_motors=n_motors,
-                               mission_timeout_s=c.mission_timeout_s)
+                               mission_timeout_s=c.mission_timeout_s,
+                               telemetry_policy=telemetry_policy(s, self.vehicle))
         self.link.on_event(self._on_link_event)
         if self.record_dir is not None:
             self._start_recording()
@@ -673,7 +664,10 @@ class Service:
                         f"{' (streams not acknowledged: ' + '; '.join(self.link.stream_errors) + ')' if self.link.stream_errors else ''}")
             if s.can.channel:
                 from flightsw.adapters.can_bus import CanPowerReader
-                self.can = CanPowerReader(s.can.channel, node_id=s.can.node_id, stale_s=s.can.stale_s)
+                # CAN readings go into the link's assembler at their arrival (the MPPT's PV values win
+                # while fresh), and the raw frames into the recording, so the audit replays them too
+                self.can = CanPowerReader(s.can.channel, node_id=s.can.node_id, stale_s=s.can.stale_s,
+                                          on_frame=self._on_can_frame, on_reading=self._on_can_reading)
                 await self.can.start()
                 self.journal.set_meta("can_channel", s.can.channel)
                 self._print(f"[can] reading DroneCAN power frames on {s.can.channel}")

@@ -31,6 +31,7 @@ UNTIL_S = 110.0
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     """A recorded live run through clouds: (settings, config path, journal, tlog, vehicle, summary)."""
+    from sim_hil.can_feed import CanFeed
     from sim_hil.mavlink_vehicle import MavlinkVehicle
     from sim_hil.simulation import Simulation
     from flightsw.service import Service
@@ -38,8 +39,11 @@ def flight(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("audit")
     sim = Simulation(None, cloud_scenario(tmp))
     port = free_udp_port()
+    chan = f"virtual:audit-{port}"
+    feed = CanFeed(chan, rate_hz=5.0)   # the PV/MPPT on CAN too, as on the vehicle: its frames are recorded
     over = dict(connection={"url": f"udpin://127.0.0.1:{port}", "system_wait_s": 15.0, "pv_battery_id": 1,
                             "pv_current_sign": -1.0},
+                can={"channel": chan},
                 service={"mode": "active", "restore_on_exit": False, "min_write_interval_s": 0.3,
                          "status_line": False},
                 journal={"path": str(tmp / "svc.sqlite"), "synchronous": "NORMAL", "flush_interval_s": 0.5})
@@ -47,7 +51,7 @@ def flight(tmp_path_factory):
     cfg = tmp / "flight.toml"
     cfg.write_text("\n".join(f"[{t}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in kv.items())
                              for t, kv in over.items()) + "\n")
-    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=10.0)
+    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=10.0, can_feed=feed)
     mv.start()
     try:
         svc = Service(settings, sim.vehicle, out=io.StringIO(), install_signal_handlers=False,
@@ -55,6 +59,7 @@ def flight(tmp_path_factory):
         summary = asyncio.run(asyncio.wait_for(svc.run(duration_s=UNTIL_S / 10.0 * 2 + 20, until_t_s=UNTIL_S), 150))
     finally:
         mv.close()
+        feed.close()
     tlogs = sorted((tmp / "rec").glob("*.tlog"))
     assert len(tlogs) == 1 and summary.steps > 100, (tlogs, summary.error)
     return settings, cfg, tmp / "svc.sqlite", tlogs[0], sim.vehicle, summary
@@ -69,6 +74,8 @@ def test_replay_of_the_recording_reproduces_the_journal_exactly(flight):
     r = JournalReader(journal)
     acting = [s for s in r.steps() if s["writes"]]
     assert acting and rep.inputs_applied >= 2
+    # the PV current came from the CAN MPPT (replayed from the recording's CAN_FRAME records)
+    assert any("CAN" in n for n in rep.notes), rep.notes
 
 
 def test_audit_finds_a_changed_config(flight):

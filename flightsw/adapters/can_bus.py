@@ -292,6 +292,13 @@ class DroneCanDecoder:
 # asyncio reader
 
 
+def power_fields(r: "PvReading | BatteryReading") -> tuple[str, dict[str, Any]]:
+    """A decoded reading as the assembler's CAN input: ("CAN_MPPT" | "CAN_BATTERY", fields)."""
+    if isinstance(r, PvReading):
+        return "CAN_MPPT", {"pv_current_a": r.pv_current_a, "array_voltage_v": r.array_voltage_v}
+    return "CAN_BATTERY", {"voltage_v": r.voltage_v, "current_a": r.current_a, "remaining_frac": r.remaining_frac}
+
+
 class CanPowerReader:
     """Reads the power sensors from a CAN bus into the event loop.
 
@@ -304,12 +311,14 @@ class CanPowerReader:
 
     def __init__(self, channel: str | can.BusABC, *, node_id: int = 0, current_sign: float = 1.0,
                  stale_s: float = 3.0, poll_s: float = 0.1,
-                 on_reading: Callable[[PvReading | BatteryReading], None] | None = None):
+                 on_reading: Callable[[PvReading | BatteryReading], None] | None = None,
+                 on_frame: Callable[[can.Message], None] | None = None):
         self.channel = channel
         self.decoder = DroneCanDecoder(node_id=node_id, current_sign=current_sign)
         self.stale_s = stale_s
         self.poll_s = poll_s
         self.on_reading = on_reading
+        self.on_frame = on_frame    # every frame, before decoding (the service records them)
         self.latest_pv: PvReading | None = None
         self.latest_battery: BatteryReading | None = None
         self.errors: list[str] = []
@@ -332,6 +341,11 @@ class CanPowerReader:
         self._notifier = can.Notifier(self._bus, [self._on_message], timeout=self.poll_s, loop=loop)
 
     def _on_message(self, msg: can.Message) -> None:
+        if self.on_frame is not None:
+            try:
+                self.on_frame(msg)
+            except Exception as exc:  # a consumer bug must not stop the reader
+                self.errors.append(repr(exc))
         r = self.decoder.feed(msg)
         if r is None:
             return

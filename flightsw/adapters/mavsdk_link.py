@@ -214,7 +214,7 @@ class MavsdkLink:
                  max_concurrent_calls: int = 2, executor_workers: int = 16, heartbeat_timeout_s: float = 3.0,
                  main_battery_id: int = 0, pv_battery_id: int = -1, pv_current_sign: float = 1.0,
                  n_motors: int = 4, system_id: int = 1, component_id: int = 195, sample_queue: int = 20,
-                 mission_timeout_s: float = 20.0):
+                 mission_timeout_s: float = 20.0, telemetry_policy: TelemetryPolicy | None = None):
         self.url = url
         self.autopilot_hint = autopilot
         self.system_wait_s = system_wait_s
@@ -243,9 +243,10 @@ class MavsdkLink:
         self.stream_errors: list[str] = []
         self._event_handlers: list[Callable[[str, str], None]] = []
         # the one MAVLink -> Sample assembly (replay's tlog reader runs the same), at vehicle time
-        self.telemetry_policy = TelemetryPolicy(sample_rate_hz=telemetry_rate_hz, main_battery_id=main_battery_id,
-                                                pv_battery_id=pv_battery_id, pv_current_sign=pv_current_sign,
-                                                n_motors=self.n_motors)
+        # the service passes the policy of its settings (pipeline_factory.telemetry_policy: the audit's too)
+        self.telemetry_policy = telemetry_policy or TelemetryPolicy(
+            sample_rate_hz=telemetry_rate_hz, main_battery_id=main_battery_id, pv_battery_id=pv_battery_id,
+            pv_current_sign=pv_current_sign, n_motors=self.n_motors)
         self._pending_arrival = 0
         # The sample clock (vehicle boot time + local time since), shared with the tlog replay.
         # Sequence mode, not paced by the companion's clock: a simulator (or SITL --speedup)
@@ -455,6 +456,26 @@ class MavsdkLink:
         if m.system_id != self.target_system_id:
             return
         self._assemble(m.message_name, json.loads(m.fields_json), arrival, m.system_id, m.component_id)
+
+    def local_us(self) -> int:
+        """Local time of the link [whole us since it started] (the time base of the recording)."""
+        return self._local_us()
+
+    def record_can_frame(self, local_us: int, msg: Any) -> None:
+        """One raw CAN frame as it arrived (python-can ``Message``), recorded as MAVLink CAN_FRAME."""
+        # DroneCAN frames are extended data frames; the decoder ignores every other kind
+        if self.recorder is not None and msg.is_extended_id and not (msg.is_error_frame or msg.is_remote_frame):
+            data = bytes(msg.data or b"")[:8]
+            self.recorder.record(local_us, "CAN_FRAME", {"target_system": 0, "target_component": 0, "bus": 0,
+                                                         "len": len(data), "id": int(msg.arbitration_id),
+                                                         "data": list(data)}, 0, 0)
+
+    def feed_power(self, local_us: int, name: str, fields: Any) -> None:
+        """A CAN power reading ("CAN_MPPT" / "CAN_BATTERY", decoded by the CAN adapter on this loop at
+        ``local_us``) into the same assembler as the MAVLink telemetry."""
+        fed = self._lt.feed(local_us * 1e-6, name, fields)
+        for sample in fed.samples:
+            self._emit(sample, self._pending_arrival)
 
     def _local_us(self) -> int:
         """Local time of the link [whole us since it started]: the time the audit replay sees too."""

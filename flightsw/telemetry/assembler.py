@@ -104,6 +104,9 @@ class TelemetryPolicy:
     n_motors: motors to read from actuator outputs and ESC telemetry (None: inferred from them).
     clock_back_s: the sample clock going back more than this is a new time base (reboot).
     named_values: NAMED_VALUE_FLOAT name -> (Sample field, scale).
+    can_stale_s / can_battery: the CAN power readings (``CAN_MPPT``, ``CAN_BATTERY`` below): the
+        MPPT's current and array voltage replace MAVLink's PV values while fresh; BatteryInfo is
+        used only with ``can_battery`` and only when no MAVLink battery voltage is fresh.
     """
 
     sample_rate_hz: float = 10.0
@@ -114,6 +117,8 @@ class TelemetryPolicy:
     n_motors: int | None = None
     clock_back_s: float = 1.0
     settle_s: float = 0.02
+    can_stale_s: float = 3.0          # a CAN power reading older than this is not used [s of sample time]
+    can_battery: bool = False         # take battery V/I/SoC from CAN BatteryInfo when MAVLink has none
     named_values: Mapping[str, tuple[str, float]] = field(default_factory=lambda: dict(DEFAULT_NAMED_VALUES))
 
     def __post_init__(self) -> None:
@@ -201,6 +206,7 @@ class TelemetryAssembler:
         self.masked: dict[str, int] = {}
         self.stale_drops: dict[str, int] = {}
         self.no_current_ids: set[int] = set()  # battery ids seen without a current sensor
+        self._can: dict[str, tuple[Any, float]] = {}   # "pv" / "battery" -> (fields, t)
 
     # ------------------------------------------------------------ state
     def _set(self, t_s: float, name: str, value: Any, msg_type: str) -> None:
@@ -231,6 +237,7 @@ class TelemetryAssembler:
         self._times.clear()
         self._esc_w.clear()
         self._esc_i.clear()
+        self._can.clear()
         self.pending_t_s = None
         self.last_emit_t_s = None
 
@@ -407,9 +414,45 @@ class TelemetryAssembler:
             i = self._esc_tuple(self._esc_i, t_s)
             if i is not None:
                 kw["esc_current_a"], _ = mask_absurd("esc_current_a", i)
+        self._merge_can(t_s, kw)
         self.last_emit_t_s = t_s
         self.samples += 1
         return Sample(t_s=t_s, source=self.source, armed=self.armed, landed=self.landed, **kw)
+
+    def _can_mppt(self, t: float, f: Any) -> None:
+        """A DroneCAN ``mppt.Stream`` reading (decoded by the CAN adapter): ``pv_current_a`` [A into the
+        bus] and ``array_voltage_v`` [V]."""
+        i = _f(_get(f, "pv_current_a"))
+        if math.isfinite(i):
+            self._can["pv"] = ((i, _f(_get(f, "array_voltage_v"))), t)
+            for name in ("pv_current_a", "pv_voltage_v"):
+                if name not in self.present:
+                    self.present.add(name)
+                    self.sources[name] = []
+                if "CAN mppt.Stream" not in self.sources[name]:
+                    self.sources[name].append("CAN mppt.Stream")
+
+    def _can_battery(self, t: float, f: Any) -> None:
+        """A DroneCAN ``BatteryInfo`` reading: ``voltage_v``, ``current_a`` (discharge > 0), ``remaining_frac``."""
+        v = _f(_get(f, "voltage_v"))
+        if math.isfinite(v):
+            rem = _get(f, "remaining_frac")
+            self._can["battery"] = ((v, _f(_get(f, "current_a")), None if rem is None else _f(rem)), t)
+
+    def _merge_can(self, t_s: float, kw: dict[str, Any]) -> None:
+        """CAN readings into the Sample's fields, by the policy (the MPPT is the better PV sensor)."""
+        stale = self.policy.can_stale_s
+        pv = self._can.get("pv")
+        if pv is not None and t_s - pv[1] <= stale:
+            (i, v), _ = pv
+            kw["pv_current_a"] = i
+            if math.isfinite(v):
+                kw["pv_voltage_v"] = v
+        b = self._can.get("battery")
+        if self.policy.can_battery and "battery_voltage_v" not in kw and b is not None and t_s - b[1] <= stale:
+            (v, i, rem), _ = b
+            kw["battery_voltage_v"], kw["battery_current_a"] = v, i
+            kw["battery_remaining_frac"] = rem
 
     def feed(self, t_s: float, name: str, fields: Any) -> Sample | None:
         """Apply one message at ``t_s``; the Sample that became ready before it, if any."""
@@ -429,6 +472,9 @@ _HANDLERS = {
     "ACTUATOR_OUTPUT_STATUS": TelemetryAssembler._actuator_output_status,
     "ESC_STATUS": TelemetryAssembler._esc_status,
     "NAMED_VALUE_FLOAT": TelemetryAssembler._named_value_float,
+    # not MAVLink: the CAN power readings, fed by the live link and the audit replay at their arrival
+    "CAN_MPPT": TelemetryAssembler._can_mppt,
+    "CAN_BATTERY": TelemetryAssembler._can_battery,
 }
 #: the MAVLink messages the assembler reads
-MESSAGES = frozenset(_HANDLERS)
+MESSAGES = frozenset(n for n in _HANDLERS if not n.startswith("CAN_"))
