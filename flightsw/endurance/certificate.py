@@ -110,9 +110,14 @@ class Certificate:
 
 def certify(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilon: float = 0.0,
             thorough: bool = True) -> Certificate:
-    """U, L, the extremal scenario and the rigorous bracket (flightsw.ouq.bounds.solve)."""
+    """U, L, the extremal scenario and the rigorous bracket: flightsw.ouq.bounds.solve (the onboard
+    search first; its thorough multi-start only when that is not certified), then the branch and
+    bound of :func:`bracketed` on a bound that is still not certified (several mean constraints)."""
     p = build_problem(spec, uncertain, epsilon=epsilon)
-    return Certificate(bracketed(p, solve(p, thorough=thorough)), epsilon)
+    r = solve(p, thorough=False)          # exact per-input steps: certified with one mean constraint
+    if thorough and not r.certified and sum(i.mean is not None for i in p.inputs) <= 1:
+        r = solve(p, warm_start=r, thorough=True)
+    return Certificate(bracketed(p, r), epsilon)
 
 
 def bracketed(problem: OUQProblem, result: OUQResult, *, width: float = BRACKET_WIDTH,

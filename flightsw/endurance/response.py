@@ -15,6 +15,7 @@ deficit decreases with eta, clearness and battery energy and increases with the 
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import math
 from typing import Any, Mapping
 
@@ -57,24 +58,41 @@ def spec_from_arguments(a: Mapping[str, Any]):
                          **{k: float(a[k]) for k in _SPEC_NUMERIC})
 
 
+_CONSTANT_KEYS = ("year", "month", "day", "pv_geometry_code") + _SPEC_NUMERIC
+
+
+def _scalar(v) -> float:
+    return float(v) if isinstance(v, (float, int)) else float(np.asarray(v, dtype=float).reshape(-1)[0])
+
+
+@functools.lru_cache(maxsize=64)
+def _prepared(key: tuple):
+    """The validated-free spec and its memoized sky for the constants ``key`` (a solver calls the
+    response hundreds of times on the same constants: build them once)."""
+    from flightsw.endurance.model import irradiance_profile
+    spec = spec_from_arguments(dict(zip(_CONSTANT_KEYS, key)))
+    return spec, irradiance_profile(spec)
+
+
 def endurance_soc_deficit(**kw):
     """reserve_soc - min SoC over the horizon (failure: > 0), vectorized over the uncertain inputs."""
     from flightsw.endurance.model import min_soc
-    const = {k: float(np.asarray(kw[k]).reshape(-1)[0]) for k in ("year", "month", "day", "pv_geometry_code")
-             + _SPEC_NUMERIC}
-    spec = spec_from_arguments(const)
+    spec, prof = _prepared(tuple(_scalar(kw[k]) for k in _CONSTANT_KEYS))
+    args = {k: np.asarray(kw[k], dtype=float) for k in ("eta", "clearness", "consumption_factor", "battery_wh")}
     daily = {}
     for d in range(1, 8):
-        v = np.asarray(kw[f"clearness_day_{d}"], dtype=float)
+        v = kw[f"clearness_day_{d}"]
+        if isinstance(v, (float, int)) and v < 0:
+            continue
+        v = np.asarray(v, dtype=float)
         if np.any(v >= 0):
-            daily[d - 1] = np.where(v >= 0, v, np.asarray(kw["clearness"], dtype=float))
-    shape = np.broadcast_shapes(*[np.shape(kw[k]) for k in UNCERTAIN])
-    args = {k: np.broadcast_to(np.asarray(kw[k], dtype=float), shape) for k in ("eta", "clearness",
-                                                                                  "consumption_factor", "battery_wh")}
+            daily[d - 1] = np.where(v >= 0, v, args["clearness"])
+    shape = np.broadcast_shapes(*[a.shape for a in args.values()], *[v.shape for v in daily.values()])
+    args = {k: np.broadcast_to(a, shape) for k, a in args.items()}
     daily = {d: np.broadcast_to(v, shape) for d, v in daily.items()}
     with np.errstate(divide="ignore", invalid="ignore"):
         m = min_soc(spec, eta=args["eta"], clearness=args["clearness"], consumption_factor=args["consumption_factor"],
-                    battery_wh=args["battery_wh"], daily_clearness=daily or None)
+                    battery_wh=args["battery_wh"], daily_clearness=daily or None, profile=prof)
     out = spec.reserve_soc - m
     return np.where(np.isfinite(out), out, np.inf)
 
