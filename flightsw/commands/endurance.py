@@ -24,6 +24,53 @@ def _triple(text: str):
     return tuple(vals)
 
 
+def _steps(text: str):
+    try:
+        lat_step, day_step = (float(p) for p in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT_STEP_DEG,DAY_STEP, got {text!r}") from None
+    if not (0 < lat_step <= 140 and 1 <= day_step <= 366 and day_step == int(day_step)):
+        raise argparse.ArgumentTypeError(f"expected 0 < LAT_STEP_DEG <= 140 and a whole DAY_STEP in 1..366, got {text!r}")
+    return lat_step, int(day_step)
+
+
+def map_grid(lat_step: float, day_step: int, n_days: int = 365) -> tuple[list[float], list[int]]:
+    """Latitudes -70..70 deg (0 included) and days of the year 1, 1 + step, ... of the map."""
+    k = int(70.0 // lat_step)
+    return [i * lat_step for i in range(-k, k + 1)], list(range(1, n_days + 1, day_step))
+
+
+def write_map(out_dir, grid, *, vehicle: str, profile: str) -> str:
+    """The latitude x day-of-year map as a PNG: colour the rigorous upper end of U, hatched where
+    perpetual flight is certified (U <= epsilon)."""
+    from pathlib import Path
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    lat, doy = np.array(grid["lat_deg"]), np.array(grid["day_of_year"])
+    u = np.array(grid["upper_bound_max"], dtype=float)
+    ok = np.array(grid["certified_perpetual"], dtype=float)
+    fig, ax = plt.subplots(figsize=(9, 5))
+    m = ax.pcolormesh(doy, lat, u, shading="nearest", cmap="RdYlGn_r", vmin=0.0, vmax=1.0)
+    if ok.any() and not ok.all() and len(lat) > 1 and len(doy) > 1:
+        ax.contour(doy, lat, ok, levels=[0.5], colors="k", linewidths=1.5)
+    dd, ll = np.meshgrid(doy, lat)
+    ax.scatter(dd[ok > 0], ll[ok > 0], c="k", s=8, marker="o")
+    fig.colorbar(m, ax=ax, label="rigorous upper end of U = sup P[min SoC < reserve]")
+    ax.set_xlabel("day of the year (start of the horizon)")
+    ax.set_ylabel("latitude [deg]")
+    ax.set_title(f"{vehicle}, {profile}: perpetual flight certified (U <= {grid['epsilon']:g}) at the dots")
+    p = d / "map.png"
+    fig.savefig(p, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return str(p)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default="section7-sphere", help="shipped vehicle name or TOML file")
     parser.add_argument("--lat", type=float, default=51.5, help="latitude [deg], north + (default Brunel 51.5)")
@@ -48,7 +95,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--inverse", choices=("speed", "dates", "both", "none"), default="speed",
                         help="inverse question: largest airspeed, date window, both or none (default speed)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--plot", metavar="DIR", default=None, help="write SoC-with-OUQ-band and power plots to DIR")
+    parser.add_argument("--plot", metavar="DIR", default=None,
+                        help="write SoC-with-OUQ-band, power and latitude x day-of-year map plots to DIR")
+    parser.add_argument("--map-step", type=_steps, default=(10.0, 14),
+                        help="map grid with --plot: LAT_STEP_DEG,DAY_STEP (default 10,14; latitudes -70..70)")
 
 
 def _fail(msg: str) -> int:
@@ -98,8 +148,16 @@ def run(args: argparse.Namespace) -> int:
            "uncertain": {k: {"bounds": [u.lower, u.upper], "mean": u.mean} for k, u in unc.items()},
            "largest_airspeed": inv_speed.to_dict() if inv_speed else None, "date_window": window}
     if args.plot:
+        from flightsw.endurance.certificate import perpetual_map
         from flightsw.endurance_plots import write_plots
         out["plots"] = write_plots(args.plot, spec, result, cert)
+        lats, doys = map_grid(*args.map_step)
+        try:
+            grid = perpetual_map(spec, unc, lats_deg=lats, days_of_year=doys, epsilon=args.epsilon)
+        except EnduranceError as exc:
+            return _fail(str(exc))
+        out["map"] = grid
+        out["plots"].append(write_map(args.plot, grid, vehicle=vehicle.name, profile=args.profile))
     if args.json:
         print(json.dumps(_clean(out), indent=2))
         return 0

@@ -15,8 +15,10 @@ L is no wider than ``BRACKET_WIDTH``; the result's ``upper_bound`` is attained b
 box budget ran out first).
 
 Inverse questions: the largest airspeed (station-keeping wind or cruise speed) with U <= epsilon,
-by flightsw.ouq.bounds.inverse_solve on the constant ``airspeed_m_s``; and the window of days of
-the year at a latitude with U <= epsilon, by a scan over the year.
+by flightsw.ouq.bounds.inverse_solve on the constant ``airspeed_m_s`` (its answer re-certified by
+the bracket when several inputs carry a mean); the window of days of the year at a latitude with
+U <= epsilon (earliest and latest start date), by a scan over the year refined to the day; and the
+latitude x day-of-year map (:func:`perpetual_map`).
 """
 from __future__ import annotations
 
@@ -151,8 +153,15 @@ def largest_airspeed(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], 
     a smaller effect, so U is assumed nondecreasing in it); ``certified`` in the answer means the
     rigorous bracket at that speed is within epsilon.
     """
-    p = build_problem(spec.replace(night_airspeed_m_s=-1.0), uncertain, epsilon=epsilon)
-    return inverse_solve(p, epsilon=epsilon, spec=InverseSpec("airspeed_m_s", "max", bracket, tol))
+    s = spec.replace(night_airspeed_m_s=-1.0)
+    p = build_problem(s, uncertain, epsilon=epsilon)
+    r = inverse_solve(p, epsilon=epsilon, spec=InverseSpec("airspeed_m_s", "max", bracket, tol))
+    if r.value is not None and not r.certified:
+        # several mean constraints: the solver's own bracket is trivial; the certificate's is not
+        c = certify(s.replace(airspeed_m_s=r.value), uncertain, epsilon=epsilon, thorough=False)
+        r = dataclasses.replace(r, certified=c.holds, note=f"{r.note}; at the answer the branch-and-bound "
+                                f"bracket gives U <= {c.result.upper_bound_max:.4g}")
+    return r
 
 
 def date_window(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilon: float = 0.0,
@@ -197,3 +206,26 @@ def date_window(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, ep
         return (_dt.date(year, 1, 1) + _dt.timedelta(days=(k - 1) % n_days)).isoformat()
     return {"solstice_ok": True, "earliest": as_date(early), "latest": as_date(late), "all_year": False,
             "days": late - early + 1}
+
+
+def perpetual_map(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, lats_deg, days_of_year,
+                  epsilon: float = 0.0) -> dict[str, Any]:
+    """The latitude x day-of-year map of the certificate: at every (latitude, day of spec.date's
+    year) the spec's horizon and profile from that day, U's attained value and rigorous upper end,
+    and whether perpetual flight is certified (rigorous U <= epsilon).  Pure: lists, no files."""
+    year = spec.date.year
+    lats, doys = [float(x) for x in lats_deg], [int(d) for d in days_of_year]
+    u, u_max, holds = [], [], []
+    for lat in lats:
+        row_u, row_max, row_ok = [], [], []
+        for doy in doys:
+            d = _dt.date(year, 1, 1) + _dt.timedelta(days=doy - 1)
+            c = certify(spec.replace(lat_deg=lat, date=d), uncertain, epsilon=epsilon, thorough=False)
+            row_u.append(c.result.upper_bound)
+            row_max.append(c.result.upper_bound_max)
+            row_ok.append(c.holds)
+        u.append(row_u)
+        u_max.append(row_max)
+        holds.append(row_ok)
+    return {"lat_deg": lats, "day_of_year": doys, "year": year, "epsilon": epsilon, "upper_bound": u,
+            "upper_bound_max": u_max, "certified_perpetual": holds}
