@@ -47,6 +47,9 @@ def _pvlib_daily_energy_wh(facets, *, lat, lon, date, eta, mppt, gamma, temp_air
 @pytest.mark.parametrize("name,date,lat,lon", [
     ("brunel-quadrotor", dt.date(2025, 6, 21), 51.5, -0.47),       # flat top
     ("brunel-octorotor", dt.date(2025, 3, 20), 40.0, -3.7),        # curved top
+    ("brunel-trirotor", dt.date(2025, 1, 15), -33.9, 151.2),        # curved top, southern summer
+    ("section7-sphere", dt.date(2025, 12, 21), 51.5, -0.47),        # sphere, Brunel in winter
+    ("section7-sphere", dt.date(2025, 6, 21), 51.5, -0.47),         # sphere, Brunel in summer
 ])
 def test_daily_pv_energy_matches_pvlib_within_1_percent(name, date, lat, lon):
     v = load_vehicle(name)
