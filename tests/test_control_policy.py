@@ -171,3 +171,22 @@ def test_configured_bounds_are_respected():
     assert all(abs(w.value - w.previous) <= 0.05 + 1e-12 for w in writes)
     assert cur["MPC_XY_P"] == pytest.approx(0.6)
     assert "nothing left to reduce" in hist[-1][3].reason or not hist[-1][3].acts
+
+
+def test_limit_speed_never_raises_a_speed_below_the_minimum(autopilot="px4", names=("MPC_XY_CRUISE", "MPC_XY_VEL_MAX")):
+    """Issue 13: a speed the vehicle holds below the effective minimum (set by hand, or a wider old
+    config) is pulled up by the write plan's clamp; 'limit the speed' must never write that raise.
+    Removing the lower_only filter of RetunePolicy._writes fails this test."""
+    pm = ParamMap(autopilot)
+    lows = {n: pm.spec(n).lo + 0.5 * (pm.spec(n).hi - pm.spec(n).lo) for n in names}
+    eff = pm.with_limits({n: (lows[n], pm.spec(n).hi) for n in names})
+    pol = RetunePolicy(PolicyParams(), eff, MASS)
+    start = dict(PX4_START if autopilot == "px4" else AP_START)
+    below = {n: 0.5 * lows[n] for n in names}          # held below the effective minimum
+    cur = dict(start, **below)
+    hist = run(pol, [(t, 0.9, 0.9, 0.5 * min(below.values())) for t in range(0, 600)], cur)
+    speed_writes = [w for h in hist for w in h[3].writes if w.name in names]
+    assert all(w.value <= w.previous for w in speed_writes), speed_writes
+    assert all(cur[n] <= below[n] for n in names), cur
+    # it did act on the failing margin (gains), so the test is not vacuous
+    assert any(h[3].acts for h in hist), [h[3].reason for h in hist[:5]]

@@ -311,3 +311,31 @@ def test_cli_json(tmp_path):
     out = subprocess.run([sys.executable, "-m", "flightsw", "ouq", str(bad)], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "inputs.eta.mean" in out.stderr
+
+
+def _sup_two_point_grid(a1, m1, b1, a2, m2, b2, c, n=81):
+    """sup of P[X - Y >= c] over two-point measures on an n x n x n x n grid (a lower bound of U)."""
+    x1, x2 = np.meshgrid(np.linspace(a1, m1, n), np.linspace(m1, b1, n), indexing="ij")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        px2 = np.where(x2 > x1, (m1 - x1) / (x2 - x1), 1.0)      # mass at x2 (mean m1)
+    best = 0.0
+    for y1 in np.linspace(a2, m2, n):
+        for y2 in np.linspace(m2, b2, n):
+            qy1 = (y2 - m2) / (y2 - y1) if y2 > y1 else 1.0     # mass at y1 (mean m2)
+            p = ((1 - px2) * qy1 * (x1 - y1 >= c) + (1 - px2) * (1 - qy1) * (x1 - y2 >= c)
+                 + px2 * qy1 * (x2 - y1 >= c) + px2 * (1 - qy1) * (x2 - y2 >= c))
+            best = max(best, float(p.max()))
+    return best
+
+
+def test_fast_path_pattern_where_two_cells_bind_decides_u():
+    """Issue 13: the closed form's pattern 5 (all cells but (x1, y2) fail, both x - y = c binding)
+    is the one that decides U here: patterns 1-4 reach 0.273 at most, the grid search over
+    two-point measures (independent of the closed form) finds 0.381; deleting pattern 5 from
+    flightsw.ouq.fast fails this test."""
+    from flightsw.ouq.fast import sup_p_diff_ge
+    args = (0.0, 0.6, 6.0, 0.0, 4.7, 5.3, -2.5)
+    u = sup_p_diff_ge(*args)
+    grid = _sup_two_point_grid(*args)
+    assert grid - 1e-12 <= u <= grid + 0.01, (u, grid)
+    assert u > 0.35   # above what the single-cell patterns give (0.2727)
