@@ -173,6 +173,7 @@ def _track_plot(track: Mapping[str, Sequence[float]], t0: float):
 
 def report_html(res) -> str:
     """The interactive report of one ReplayResult (with its summary and analysis)."""
+    from bokeh.core.templates import FILE
     from bokeh.embed import file_html
     from bokeh.layouts import column
     from bokeh.models import DataRange1d, HoverTool, Range1d, Span
@@ -319,7 +320,7 @@ def report_html(res) -> str:
         items.append(_track_plot(track, t0))
     return file_html(column(*items, sizing_mode="stretch_width"), resources=INLINE,
                      title=f"Replay: {os.path.basename(str(s.get('log')))}", template=_page_template(),
-                     template_variables={"probe": _PROBE, "header": _report_header(s, a, modes, t0),
+                     template_variables={"base": FILE, "probe": _PROBE, "header": _report_header(s, a, modes, t0),
                                          "footer": _report_footer(s, track)})
 
 
@@ -329,7 +330,7 @@ def _page_template():
     from bokeh.core.templates import get_env
 
     return get_env().from_string(
-        '{% extends "file.html.jinja" %}'
+        '{% extends base %}'
         '{% block preamble %}{{ probe }}{% endblock %}'
         '{% block contents %}<div class="report-header">{{ header }}</div>{{ super() }}'
         '<div class="report-footer">{{ footer }}</div>{% endblock %}')

@@ -132,3 +132,49 @@ def test_folder_replay_lists_every_file_it_did_not_replay(tmp_path, capfd):
     table = pq.read_table(tmp_path / "o" / "fleet.parquet")
     assert table.num_rows == 4 and table.column_names[6] == "measured_energy_wh"
     assert (tmp_path / "o" / "fleet.csv").read_text().splitlines()[0].split(",")[6] == "measured_energy_wh"
+
+
+@needs_data
+@pytest.mark.parametrize("name", [n for n, _ in REAL])
+def test_soc_and_remaining_time_do_not_jump_over_the_flight(replays, name):
+    """Battery health as users expect (issue 18): the SoC moves at most 1.5 % between two battery readings,
+    the remaining time never moves more than 5 % beyond the time that passed, and it is given under the
+    flight load only (not hours at idle before take-off)."""
+    for h in replays[name].analysis["health_series"]:
+        t = np.asarray(h["t_s"], float)
+        soc = np.asarray(h["soc"], float)
+        ok = np.isfinite(soc)
+        assert ok.sum() > 10
+        assert np.max(np.abs(np.diff(soc[ok]))) <= 0.015, name
+        rem = np.asarray(h["remaining_s"], float)
+        k = np.flatnonzero(np.isfinite(rem))
+        cont = np.diff(k) == 1
+        if k.size > 1:
+            moved = np.abs(np.diff(rem[k]) + np.diff(t[k]))[cont] / rem[k][:-1][cont]
+            assert moved.max() <= 0.05, (name, h["instance"], moved.max())
+
+@needs_data
+def test_remaining_time_starts_with_the_flight_load_not_at_idle(replays):
+    r = replays["arducopter-3.1.3-2014-10-18.bin"]
+    rem = np.asarray(r.analysis["health_series"][0]["remaining_s"], float)
+    cur = np.asarray(r.info.batteries[0].current_a, float)  # the same rows the health series was made from
+    first = np.flatnonzero(np.isfinite(rem))[0]
+    assert cur[:first].min() < 5 and cur[first] > 10  # idle before, flying (27 A) when it starts
+    assert rem[first] / 60 < 20  # 6 Ah at 27 A: about a quarter hour, not the 120 min an idle current gives
+
+
+def test_internal_resistance_rls_recovers_a_known_pack_resistance():
+    """Synthetic 4S pack: V = OCV - R I with R = 40 mOhm, OCV sagging 0.5 V over the flight, load steps
+    between 8 and 30 A, 5 mV noise: the RLS ends within 10 % of R; the sag-compensated voltage is the OCV."""
+    from flightsw.analysis.battery_health import battery_health
+
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 300.0, 0.1)
+    i = np.where((t // 7) % 2 == 0, 8.0, 30.0) + rng.normal(0, 0.3, t.size)
+    ocv = 16.4 - 0.5 * t / t[-1]
+    v = ocv - 0.040 * i + rng.normal(0, 0.005, t.size)
+    h = battery_health(t, v, i, cells=4, capacity_mah=5000)
+    assert h["r_final_ohm"] == pytest.approx(0.040, rel=0.10)
+    assert h["r_cell_final_ohm"] == pytest.approx(0.010, rel=0.10)
+    vc = np.asarray(h["v_comp_v"])[t > 60]
+    assert np.median(np.abs(vc - ocv[t > 60])) < 0.02
