@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "retime": "retime",       # re-time the vehicle's mission under the solar power budget
     "endurance": "endurance", # day/night margins and the perpetual-flight OUQ certificate (issue 17)
     "calibrate": "calibrate", # learn motor-model scale / avionics load from real logs (issue 12)
+    "hil": "hil",             # sim_hil's plant flown by real PX4 / ArduPilot firmware (issue 15)
 }
 
 

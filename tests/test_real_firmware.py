@@ -43,6 +43,8 @@ from typing import Any, Callable
 
 import pytest
 
+from sim_hil.hil.ground import Ground
+
 LONG = os.environ.get("FLIGHTSW_FIRMWARE_LONG", "") == "1"
 SHORT_FLIGHT_S = 90.0
 LONG_FLIGHT_S = 600.0
@@ -96,7 +98,7 @@ def _f32(v: float) -> bytes:
     return struct.pack("<f", v)
 
 
-class GroundLink:
+class GroundLink(Ground):
     """A minimal ground station on a loopback UDP port (pymavlink codec, its own socket).
 
     Receives everything the autopilot's ground link sends, counts NAMED_VALUE_FLOAT and
@@ -105,19 +107,10 @@ class GroundLink:
     """
 
     def __init__(self, port: int, *, sysid: int = 255, compid: int = 190):
-        from pymavlink.dialects.v20 import ardupilotmega as mavlink
-        self.mavlink = mavlink
         self.port = port
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.2)
-        self.peer: tuple[str, int] | None = None
-        self._send_lock = threading.Lock()
-        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=compid)
-        self.mav.robust_parsing = True
-        self.cond = threading.Condition()
-        self.last: dict[str, Any] = {}
-        self.acks: list[tuple[float, int, int]] = []            # (time, command, result)
+        super().__init__(port, sysid=sysid, compid=compid)
+
+    def _init_state(self) -> None:
         self.params: dict[str, tuple[float, int]] = {}           # name -> (value, type)
         self.param_index: dict[int, str] = {}
         self.param_count: int | None = None
@@ -127,49 +120,6 @@ class GroundLink:
         self.statustext: list[tuple[float, int, int, int, str]] = []
         self.heartbeats: Counter = Counter()                     # (sysid, compid)
         self.rx = 0
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._rx_loop, daemon=True, name="gcs-rx"),
-                         threading.Thread(target=self._hb_loop, daemon=True, name="gcs-hb")]
-        for t in self._threads:
-            t.start()
-
-    # pymavlink calls write() to send
-    def write(self, buf: bytes) -> None:
-        if self.peer is not None:
-            try:
-                self.sock.sendto(buf, self.peer)
-            except OSError:
-                pass
-
-    def send(self, fn: str, *args: Any) -> None:
-        with self._send_lock:
-            getattr(self.mav, fn + "_send")(*args)
-
-    def close(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            t.join(2.0)
-        self.sock.close()
-
-    def _hb_loop(self) -> None:
-        m = self.mavlink
-        while not self._stop.wait(1.0):
-            self.send("heartbeat", m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE)
-
-    def _rx_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (socket.timeout, OSError):
-                continue
-            if self.peer is None:
-                self.peer = addr
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception:
-                continue
-            for msg in msgs:
-                self._handle(msg)
 
     def _handle(self, msg: Any) -> None:
         t = msg.get_type()
@@ -204,39 +154,7 @@ class GroundLink:
                         self.param_unsolicited.append((now, name, float(msg.param_value)))
             self.cond.notify_all()
 
-    # ---- waiting ------------------------------------------------------------
-    def wait_for(self, pred: Callable[[], Any], timeout_s: float) -> Any:
-        deadline = time.monotonic() + timeout_s
-        with self.cond:
-            while True:
-                v = pred()
-                if v:
-                    return v
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return v
-                self.cond.wait(min(left, 0.5))
-
-    def msg(self, t: str) -> Any:
-        return self.last.get(t)
-
-    def armed(self) -> bool | None:
-        hb = self.last.get("HEARTBEAT")
-        return None if hb is None else bool(hb.base_mode & 128)
-
-    # ---- commands -----------------------------------------------------------
-    def command(self, cmd: int, *p: float, timeout_s: float = 3.0, tries: int = 3) -> int | None:
-        """COMMAND_LONG to (1, 1); the COMMAND_ACK result (None: no ack)."""
-        p = tuple(float(x) for x in p) + (0.0,) * (7 - len(p))
-        for k in range(tries):
-            t0 = time.monotonic()
-            self.send("command_long", 1, 1, cmd, k, *p)
-            # result 5 is IN_PROGRESS: wait for the final one
-            self.wait_for(lambda: any(a[0] >= t0 and a[1] == cmd and a[2] != 5 for a in self.acks), timeout_s)
-            res = next((a[2] for a in reversed(self.acks) if a[0] >= t0 and a[1] == cmd and a[2] != 5), None)
-            if res is not None:
-                return res
-        return None
+    # wait_for, msg, armed and command (COMMAND_LONG to (1, 1)) are Ground's
 
     def command_int(self, cmd: int, frame: int, p1: float, p2: float, p3: float, p4: float, x: int, y: int,
                     z: float, timeout_s: float = 3.0) -> int | None:

@@ -1,0 +1,1 @@
+"""Per-vehicle HIL profiles and firmware parameter files (package data)."""
