@@ -127,16 +127,13 @@ def test_pv_sensor_fusion_lowers_variance():
     assert rmse([o[1].ipv_a for o in late], [o[2] for o in late]) < 0.1  # ~ the sensor's 0.05 A noise
 
 
-def test_bias_is_held_without_pv_sensor_and_learned_with_it():
-    """Observability: the battery-current bias is a consider state unless I_PV is measured."""
+def test_bias_is_held_in_every_configuration():
+    """Observability: the battery-current bias is never separable from the load (I_L + b, b + a)."""
     p0 = EstimatorParams().prior_bias_std_a ** 2
     i_b = STATE_NAMES.index("ibat_bias_a")
-    e = run(PowerEstimator(VEH), stream(400, seed=5, cloud=False))[-1][1]
-    assert e.covariance[i_b][i_b] == pytest.approx(p0, rel=1e-6)
-    e = run(PowerEstimator(VEH), stream(400, seed=5, cloud=False, pv_sensor=True, esc=True))[-1][1]
-    # estimated (not held); b and the load offset a are both additive on the load, so with
-    # PV + battery + ESC only part of b's prior is learned
-    assert e.covariance[i_b][i_b] < 0.98 * p0
+    for kw in ({}, {"pv_sensor": True}, {"pv_sensor": True, "esc": True}):
+        e = run(PowerEstimator(VEH), stream(400, seed=5, cloud=False, **kw))[-1][1]
+        assert e.covariance[i_b][i_b] == pytest.approx(p0, rel=1e-6), kw
 
 
 def test_nan_inf_inputs_are_dropped_and_counted():

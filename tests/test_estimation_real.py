@@ -145,3 +145,51 @@ def test_no_current_sensor_is_prior_only_and_never_acted_on():
     e = steps[-1].estimate
     assert not e.converged and "prior only" in e.convergence_reason
     assert all(st.decision.action is Action.NONE for st in steps)
+
+
+def _bench():
+    pytest.importorskip("sim_hil.simulation")
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import estimation as bench
+
+    return bench
+
+
+def test_mismatched_plant_does_not_move_the_measured_load_through_the_bias():
+    """PV sensor + battery current, no ESC current, on a sim_hil plant drawn within the tolerances.
+
+    The battery-current bias b is inseparable from the load (battery - PV = I_L + b); while it
+    was learned against the motor model it drifted to 0.5 A (10 sigma of its prior) in 50 s here,
+    and P_c followed it.  Now it is a consider state and P_c stays on V (I_b + I_PV)."""
+    import dataclasses
+
+    from flightsw.estimation import EstimatorParams
+    from sim_hil.scenario import load_scenario
+
+    bench = _bench()
+    plant, _ = bench.mismatched_vehicle(load_vehicle(load_scenario("gusty").vehicle), 2)
+    gen = bench._sim_stream("gusty", 60.0, 0.05, None, plant=plant)
+    veh, _, _ = next(gen)
+    est = PowerEstimator(veh, EstimatorParams(prior_ipv_a=0.0))
+    err, pcs = [], []
+    for m, tr in gen:
+        e = est.update(dataclasses.replace(m, esc_current_a=None))
+        if m.t_s > 10.0:
+            pc_t = tr.battery_voltage_v * (tr.battery_current_a + tr.pv_current_a)
+            err.append(e.pc_w - pc_t)
+            pcs.append(pc_t)
+    b = est._x[2]
+    assert abs(b) <= 3.0 * EstimatorParams().prior_bias_std_a, b
+    assert float(np.sqrt(np.mean(np.square(err)))) <= 0.03 * float(np.mean(pcs))
+
+
+def test_mismatched_plant_transients_battery_current_not_rejected():
+    """The sphere's rotor transients on a plant off the model (mismatch seed 1, no ESC current):
+    the model's transient is wrong by 5-40 A, the battery current is smooth; it was rejected
+    534 times in 240 s (P_c RMSE 37 %).  Its own trend now vouches for it."""
+    bench = _bench()
+    r = bench.score("clear-sky", duration_s=60.0, mismatch_seed=1, drop=("esc_current_a",))
+    assert r["stats"].get("battery_current_a.rejected", 0) <= 0.01 * r["samples"], r["stats"]
+    assert r["pc_rmse_pct"] <= 6.0, r["pc_rmse_pct"]  # 4.7 % measured (was 37 % over 240 s)

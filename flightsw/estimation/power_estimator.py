@@ -23,9 +23,10 @@ and ignores PV readings (counted as ``pv_ignored_no_pv``).
 Process model: every state is a random walk, x_k = x_{k-1} + w,
 ``Q = diag(q) dt`` with the sample's own dt, plus the input-driven load
 step B u = s (I_m,k - I_m,k-1) (irregular sampling is exact
-for a random walk).  The bias and scale random walks are switched on only
+for a random walk).  The scale and offset random walks are switched on only
 while they are observable (below); otherwise they are held, so their prior
-uncertainty stays in the covariance instead of drifting.
+uncertainty stays in the covariance instead of drifting.  The bias is always
+held (below).
 
 The predict (F = I, so P + Q dt on the diagonal) is done in plain floats;
 the update is one ``KalmanFilter.update`` with all accepted rows, whose
@@ -68,9 +69,11 @@ corrected (the bus balance then puts the error into I_PV).
 
 Observability.  I_L is observable from the motor model (and ESC current).
 Without a PV sensor I_PV is observable only through the bus balance, where
-it appears as ``b - I_PV``: the sensor bias b is then NOT observable and is
-held at its prior (its one-sigma stays in I_PV's variance: an honest
-floor).  The scale s is observable when an independent reference of I_L
+it appears as ``b - I_PV``.  The sensor bias b is never observable apart
+from the load (battery - PV = I_L + b; battery - PV - ESC = b + a): it is
+always held at its prior, a consider state (its one-sigma stays in I_L's or
+I_PV's variance: an honest floor); learned, it let a wrong motor model move a
+measured load.  The scale s is observable when an independent reference of I_L
 exists (ESC current, or PV sensor + battery current); then its random walk
 runs.  Without one it is weakly observable from load variation alone and is
 held, although the filter still learns it where the data really inform it.
@@ -182,6 +185,9 @@ class PowerEstimator:
         # within the declared tolerances has, per parameter over |duty|.
         self._err_tab = model_error_table(vehicle, self._motor)
         self._du_rel2 = self.model_scale_std ** 2 + self.model_spread_rel ** 2  # [-]
+        # the part of a load step's error no learned constant scale absorbs (the spread
+        # of the tolerance-driven error over operating points): kept after learning
+        self._du_rel2_learned = self.model_spread_rel ** 2  # [-]
         self._av_tol_w2 = (u.avionics_power_w * vehicle.avionics_power_w) ** 2 / 3.0
         # physical range of the scale: the prior's, or the declared tolerances' where wider
         s_span = 4.0 * max(self._scale_std0, self.model_scale_std)
@@ -250,6 +256,7 @@ class PowerEstimator:
         self._omega_prev_t = -math.inf
         self._rotor.reset()
         self._last_acc: dict[str, tuple] = {}  # channel -> (t, z, I_m) of its last accepted row
+        self._last_seen: dict[str, tuple] = {}  # channel -> (t, z, I_m) of its last gated row, accepted or not
         self._model_y2 = 0.0  # mean squared model-row innovation while the load is measured [A^2]
         # vehicle time the load was measured (scale and offset learned) [s]; a calibrated
         # vehicle file starts learned, with its residual as the model's error
@@ -407,7 +414,12 @@ class PowerEstimator:
         # I_L has a measured reference (module docstring, "Observability"): the
         # ESC currents, or the battery current with I_PV known (PV sensor, or no PV).
         load_measured = bat_fresh and (pv_fresh or not self._has_pv)
-        est_bias = pv_fresh
+        # The battery-current bias b is never separable from the load: every measured
+        # combination (battery - PV: I_L + b; battery - PV - ESC: b + a) carries it with
+        # the load or the model's offset a.  Learned, it let a wrong motor model move a
+        # measured load (mismatched plant: b drifted 0.9 A, 17 sigma of its prior), so it
+        # is always a consider state: its prior one-sigma stays in I_L's (or I_PV's) variance.
+        est_bias = False
         est_scale = load_measured or esc_fresh
         est_offset = load_measured
         if load_measured or esc_fresh:
@@ -510,7 +522,7 @@ class PowerEstimator:
                 # a load step the model predicts is off by the model's relative error:
                 # its white part, and, while the load has never been measured, the
                 # vehicle's declared tolerances (a step is as wrong as the model)
-                Pl[6] += (rel * du) ** 2 + var_m + (self._du_rel2 * du * du if not learned else 0.0)
+                Pl[6] += (rel * du) ** 2 + var_m + (self._du_rel2 if not learned else self._du_rel2_learned) * du * du
             self._i_m_prev = i_m
             rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m, -1.0), s_ * s_ * var_m + var_av, _NZ_MOTOR,
                          self._c_duty, 2))
@@ -720,12 +732,16 @@ class PowerEstimator:
                              i_m: float | None) -> str:
         """Why a gated-out measured row is a model bias and not a sensor glitch ("" = no reason).
 
-        Two tests, each against the measurement's own kind of evidence rather
+        Three tests, each against the measurement's own kind of evidence rather
         than the (model-driven) state: (1) it agrees with another measured
         channel (battery current vs the ESC currents: z_b - z_esc = a - I_PV + b),
-        or (2) it is continuous with the same channel's last accepted value, up
-        to the modelled load change s dI_m and the random-walk growth: a sensor
-        glitch jumps, a biased model drifts away from a smooth measurement.
+        (2) for a load channel, it continues the trend of the channel's last two
+        readings (accepted or not), up to the sensor noise and the curvature the
+        model predicts, or (3) it is continuous with the same channel's previous
+        reading (the last accepted one, or the rejected one just before: a glitch
+        does not repeat itself), up to the modelled load change s dI_m and the
+        random-walk growth: a sensor glitch jumps, a biased model drifts away
+        from a smooth measurement.
         """
         p = self.params
         gate = p.gate_chi2
@@ -747,7 +763,26 @@ class PowerEstimator:
                     var = (Pl[0] + Pl[12] + Pl[24] + 2.0 * (Pl[14] - Pl[2] - Pl[4])) + rb + re_
                     if d * d <= gate * var:
                         return f"{name} agrees with {other} against the motor model"
-        last = self._last_acc.get(name) if row[5].reject_run == 0 else None  # the previous sample was accepted
+        seen = self._last_seen.get(name)
+        if seen is not None and seen[3] is not None and name in ("battery_current_a", "esc_current_a"):
+            # (3) it continues the channel's own trend (its last two readings, accepted or
+            # not): a load the model follows badly through a transient is smooth, a glitch
+            # is a kink.  Allowance: the sensor noise of the three readings, the random walk,
+            # and the curvature the model itself predicts.
+            t1, z1, im1, t2, z2, im2 = seen
+            dt1, dt2 = self._t - t1, t1 - t2  # type: ignore[operator]
+            if 0.0 < dt1 <= p.stale_timeout_s and 0.0 < dt2 <= p.stale_timeout_s:
+                r_ = dt1 / dt2
+                d = row[1] - z1 - r_ * (z1 - z2)
+                curv = xl[3] * (i_m - im1 - r_ * (im1 - im2)) if (
+                    i_m is not None and im1 is not None and im2 is not None) else 0.0
+                var = row[3] * (1.0 + (1.0 + r_) ** 2 + r_ * r_) + p.q_load_a2_s * dt1 + curv * curv
+                if d * d <= gate * var:
+                    return f"{name} continues its own trend: the model is off through the transient"
+        # the channel's previous reading: accepted, or rejected (then two readings in a row that
+        # agree with each other against the model are the model's error, not a glitch: a glitch
+        # does not repeat itself)
+        last = self._last_acc.get(name) if row[5].reject_run == 0 else self._last_seen.get(name)
         if last is not None:
             t_last, z_last, im_last, t_now = last[0], last[1], last[2], self._t
             dt = t_now - t_last  # type: ignore[operator]
@@ -756,7 +791,8 @@ class PowerEstimator:
                 sign = -1.0 if name == "pv_current_a" or name == "irradiance_w_m2" else 1.0
                 expect = 0.0 if sign < 0 else xl[3] * dim
                 d = row[1] - z_last - expect
-                rel2 = self._model_rel ** 2 + (self._du_rel2 if self._learned_s < p.converge_min_time_s else 0.0)
+                rel2 = self._model_rel ** 2 + (self._du_rel2 if self._learned_s < p.converge_min_time_s
+                                               else self._du_rel2_learned)
                 var = 2.0 * row[3] + (p.q_load_a2_s + p.q_ipv_a2_s) * dt + rel2 * dim * dim
                 if d * d <= gate * var:
                     return f"{name} continuous with its last accepted value: the model drifted"
@@ -851,6 +887,10 @@ class PowerEstimator:
         yacc = []
         t = self._t
         for k in range(n):
+            if rows[k][6] != 2:
+                nm = rows[k][0]
+                prev = self._last_seen.get(nm)
+                self._last_seen[nm] = (t, rows[k][1], i_m) + (prev[:3] if prev is not None else (None, None, None))
             if ok[k]:
                 row = rows[k]
                 acc.append(row)
