@@ -22,8 +22,9 @@ import can
 
 from flightsw.adapters.can_bus import DroneCanDecoder, power_fields
 from flightsw.adapters.config import Settings
-from flightsw.adapters.journal import JournalReader, _jsonable
+from flightsw.adapters.journal import JournalReader
 from flightsw.pipeline_factory import pipeline_from_settings, telemetry_policy
+from flightsw.telemetry.conventions import json_safe
 from flightsw.telemetry.link_stream import LinkTelemetry
 
 __all__ = ["AuditError", "AuditReport", "Difference", "audit_flight", "read_tlog"]
@@ -191,8 +192,8 @@ def audit_flight(tlog: str | Path, journal: str | Path, settings: Settings, vehi
             steps_done += 1
             sid = live_ids[k]
             k += 1
-            mine = {"sample": _jsonable(step.sample), "estimate": _jsonable(step.estimate),
-                    "margin": _jsonable(step.margin), "decision": _jsonable(step.decision)}
+            mine = {"sample": json_safe(step.sample), "estimate": json_safe(step.estimate),
+                    "margin": json_safe(step.margin), "decision": json_safe(step.decision)}
             for rec in ("sample", "estimate", "margin", "decision"):
                 d = _diff(live[sid][rec], mine[rec], "", tol)
                 if d is not None:

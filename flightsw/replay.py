@@ -29,6 +29,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from flightsw.adapters.logs import LogFormatError, LogReport, find_logs, open_log
 from flightsw.records import Action, Step
+from flightsw.telemetry.conventions import json_safe
 
 # ---------------------------------------------------------------------------
 # options and results
@@ -575,17 +576,6 @@ def _json_default(x):
     return str(x)
 
 
-def _clean(o):
-    """NaN/inf -> None so summary.json is strict JSON."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    return o
-
-
 def write_outputs(res: ReplayResult, out_dir: str | os.PathLike, *, plots: bool = True) -> dict[str, Path]:
     """Write the replay's files into ``out_dir``; returns name -> path."""
     out = Path(out_dir)
@@ -610,7 +600,7 @@ def write_outputs(res: ReplayResult, out_dir: str | os.PathLike, *, plots: bool 
         res.summary.setdefault("notes", []).append("no plots: no step was replayed")
     res.summary["files"] = sorted(files)
     files["summary.json"] = out / "summary.json"
-    files["summary.json"].write_text(json.dumps(_clean(res.summary), indent=2, default=_json_default) + "\n")
+    files["summary.json"].write_text(json.dumps(json_safe(res.summary), indent=2, default=_json_default) + "\n")
     files["summary.md"] = out / "summary.md"
     files["summary.md"].write_text(summary_markdown(res.summary))
     if plots and res.columns["t_s"]:
@@ -841,7 +831,7 @@ def fleet_summary(results: Sequence[Mapping[str, Any]], *, wall_s: float, jobs: 
 def write_fleet(fleet: Mapping[str, Any], out: Path) -> None:
     from flightsw.replay_fleet import write_fleet_table
 
-    (out / "fleet_summary.json").write_text(json.dumps(_clean(dict(fleet)), indent=2, default=_json_default) + "\n")
+    (out / "fleet_summary.json").write_text(json.dumps(json_safe(dict(fleet)), indent=2, default=_json_default) + "\n")
     write_fleet_table(fleet["per_log"], out)
     from flightsw.replay_report import write_index
 

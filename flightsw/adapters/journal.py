@@ -24,8 +24,6 @@ returns, the record is on disk (acknowledged).  One lock orders both.
 """
 from __future__ import annotations
 
-import dataclasses
-import enum
 import functools
 import json
 import math
@@ -36,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
+from flightsw.telemetry.conventions import json_safe
 from flightsw.records import Step
 
 SCHEMA_VERSION = 1
@@ -80,24 +79,8 @@ class JournalError(RuntimeError):
     """The journal file cannot be opened or is not a flightsw journal."""
 
 
-def _jsonable(obj: Any) -> Any:
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, enum.Enum):
-        return obj.value
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return str(obj)  # keep NaN / inf visible without relying on non-standard JSON
-    if hasattr(obj, "item") and callable(obj.item):  # numpy scalar
-        return _jsonable(obj.item())
-    return obj
-
-
 def _dumps(obj: Any) -> str:
-    return json.dumps(_jsonable(obj), separators=(",", ":"))
+    return json.dumps(json_safe(obj), separators=(",", ":"))
 
 
 def _num(x: Any) -> float | None:

@@ -8,7 +8,7 @@ import json
 import math
 import sys
 
-from flightsw.commands.ouq import _clean  # the same JSON cleaning (inf, NaN) as flightsw ouq
+from flightsw.telemetry.conventions import json_safe  # the one way non-finite numbers go to JSON
 
 HELP = "day/night energy margins (excess time, charge margin, min SoC) and the OUQ perpetual-flight certificate"
 
@@ -159,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         out["map"] = grid
         out["plots"].append(write_map(args.plot, grid, vehicle=vehicle.name, profile=args.profile))
     if args.json:
-        print(json.dumps(_clean(out), indent=2))
+        print(json.dumps(json_safe(out), indent=2))
         return 0
     n = out["nominal"]
     what = "station keeping against" if kind == "station" else "cruise at"

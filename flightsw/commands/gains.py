@@ -3,30 +3,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
+
+from flightsw.telemetry.conventions import json_safe
 from pathlib import Path
 
 HELP = "gain maps (Figs. 23-26), admissible gain selection, Table 1 check"
-
-
-def _finite_or_none(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    return x
-
-
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
-        try:
-            obj = obj.item()
-        except (AttributeError, ValueError):
-            pass
-    return _finite_or_none(obj)
 
 
 def _add_common(p: argparse.ArgumentParser, n_default: int) -> None:
@@ -173,7 +155,7 @@ def _run_map(args) -> int:
                "admissible_points": int(mask.sum()), "max_pnon_range": [float(pnon.min()), float(pnon.max())],
                "recommended": sel.recommended, "reason": sel.reason}
     if args.json:
-        print(json.dumps(_clean(summary), indent=2))
+        print(json.dumps(json_safe(summary), indent=2))
     else:
         for p in paths:
             print(f"wrote {p}")
@@ -192,7 +174,7 @@ def _run_select(args) -> int:
                        pg_interval=tuple(args.pg_interval) if args.pg_interval else None,
                        prefer=args.prefer, pnon_budget=args.pnon_budget)
     if args.json:
-        print(json.dumps(_clean(sel.as_dict(max_points=args.list)), indent=2))
+        print(json.dumps(json_safe(sel.as_dict(max_points=args.list)), indent=2))
     else:
         print(f"admissible: {sel.count} of {sel.total} grid points "
               f"(P_g worst {sel.pg_worst_w:.1f} W, best {sel.pg_best_w:.1f} W)")
@@ -215,7 +197,7 @@ def _run_table1(args) -> int:
     key = [c for c in checks if c.label.startswith(("Table 1 step", "Table 1 ramp", "Sec. VIII"))]
     ok = all(c.admissible for c in key)
     if args.json:
-        print(json.dumps(_clean({"ok": ok, "pg_w": pg or plant.pg_w, "checks": [c.as_dict() for c in checks]}),
+        print(json.dumps(json_safe({"ok": ok, "pg_w": pg or plant.pg_w, "checks": [c.as_dict() for c in checks]}),
                          indent=2))
     else:
         print(f"P_g = {pg or plant.pg_w:.1f} W; admissible = P_non <= {bounds.max_pnon:g} and overshoot <= "

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
+
+from flightsw.telemetry.conventions import json_safe
 
 HELP = "OUQ bounds U, L on P[P_non > 1], extremal scenario and certified speed for a problem file (Section V)"
 
@@ -15,16 +16,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epsilon", type=float, default=None,
                         help="admissible failure probability for the certified speed (default: the file's, else 0)")
     parser.add_argument("--no-inverse", action="store_true", help="skip the certified-speed search")
-
-
-def _clean(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     out["certified_speed_m_s"] = inv.value if (inv and problem.inverse.variable == "v_m_s") else None
     out["inverse"] = inv.to_dict() if inv else None
     if args.json:
-        print(json.dumps(_clean(out), indent=2))
+        print(json.dumps(json_safe(out), indent=2))
         return 0
     print(f"problem: {out['problem']['name']}  (response {problem.response.name}, threshold {problem.threshold:g})")
     print(f"U(A) = sup P[P_non > {problem.threshold:g}] = {result.upper_bound:.6f}"

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Iterable
 
 from flightsw.control.retiming import RetimedMission, RetimeLimits, Waypoint, retime_mission
-from flightsw.telemetry.conventions import geodetic_to_ned
+from flightsw.telemetry.conventions import geodetic_to_ned, json_safe
 
 # MAVLink MAV_CMD / MAV_FRAME numbers (common.xml)
 MAV_CMD_NAV_WAYPOINT = 16
@@ -88,8 +88,7 @@ class MissionRawItem:
                 f(self.param4), self.x, self.y, f(self.z), self.mission_type)
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+        return json_safe(dataclasses.asdict(self))
 
 
 def change_speed_item(speed_m_s: float, seq: int = 0) -> MissionRawItem:
