@@ -87,16 +87,27 @@ def _mode_spans(modes: Sequence[Mapping], t0: float, t_end: float) -> list[tuple
             for k, m in enumerate(modes)]
 
 
-def _decorate(fig, modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float) -> None:
-    """Flight-mode bands and event lines on one time plot."""
-    from bokeh.models import BoxAnnotation, Span
+def _decoration_sources(modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float):
+    """One data source for the mode bands and one for the event lines, shared by every time plot (a few
+    models in the page instead of one annotation per band per plot: the page builds several times faster)."""
+    from bokeh.models import ColumnDataSource
 
     color = _mode_colors(modes)
-    for a, b, name in _mode_spans(modes, t0, t_end):
-        fig.add_layout(BoxAnnotation(left=a, right=b, fill_color=color[name], fill_alpha=0.6, level="underlay"))
-    for e in events:
-        fig.add_layout(Span(location=e["t_s"] - t0, dimension="height", line_color=EVENT_COLORS.get(e["kind"], "#333"),
-                            line_dash="dashed", line_width=1))
+    spans = _mode_spans(modes, t0, t_end)
+    bands = ColumnDataSource({"x0": [a for a, _, _ in spans], "x1": [b for _, b, _ in spans],
+                              "color": [color[n] for _, _, n in spans]})
+    lines = ColumnDataSource({"x": [e["t_s"] - t0 for e in events],
+                              "color": [EVENT_COLORS.get(e["kind"], "#333") for e in events]})
+    return bands, lines
+
+
+def _decorate(fig, sources) -> None:
+    """Flight-mode bands and event lines on one time plot."""
+    bands, lines = sources
+    if bands.data["x0"]:
+        fig.vstrip(x0="x0", x1="x1", source=bands, fill_color="color", fill_alpha=0.6, line_alpha=0, level="underlay")
+    if lines.data["x"]:
+        fig.vspan(x="x", source=lines, line_color="color", line_dash="dashed", line_width=1)
 
 
 def _timeline_strip(fig, modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float) -> None:
@@ -176,7 +187,7 @@ def report_html(res) -> str:
     from bokeh.core.templates import FILE
     from bokeh.embed import file_html
     from bokeh.layouts import column
-    from bokeh.models import DataRange1d, HoverTool, Range1d, Span
+    from bokeh.models import DataRange1d, HoverTool, Range1d
     from bokeh.plotting import figure
     from bokeh.resources import INLINE
 
@@ -196,6 +207,7 @@ def report_html(res) -> str:
     events = a.get("events") or []
     t = t_abs - t0
     x_range = Range1d(0.0, max(t_end, 1e-3))
+    decoration = _decoration_sources(modes, events, t0, t_end)
     figs = []
 
     def fig(title: str, ylabel: str, height: int = 260, **kw):
@@ -203,7 +215,7 @@ def report_html(res) -> str:
                    tools="xpan,xwheel_zoom,box_zoom,reset,save", x_axis_label="time since the start of the log [s]",
                    y_axis_label=ylabel, **kw)
         f.add_tools(HoverTool(tooltips=[("time [s]", "$x{0.0}"), (ylabel, "$y{0.000}")]))
-        _decorate(f, modes, events, t0, t_end)
+        _decorate(f, decoration)
         figs.append(f)
         return f
 
