@@ -293,6 +293,15 @@ class MavsdkLink:
                 log.exception("event handler failed")
 
     # ------------------------------------------------------------------ calls
+    def _blocking(self, name: str) -> Any:
+        """The blocking plugin under MAVSDK's asyncio wrapper ``name``.
+
+        The only private attribute of MAVSDK used for calls here, on purpose: the asyncio wrappers run
+        every call on the loop's default executor, unbounded and with no way to abandon a call that
+        never returns (a link gone mid-transaction), which would starve the service; the link runs
+        the same blocking calls on its own bounded pool of daemon threads instead (``_call``)."""
+        return self._plugins[name]._plugin
+
     async def _call(self, fn: Callable, *args: Any, timeout_s: float, bounded: bool = True) -> Any:
         """Run a blocking MAVSDK call on the tracked pool, at most ``max_concurrent_calls`` at once."""
         if self._closed or self._pool is None:
@@ -408,7 +417,7 @@ class MavsdkLink:
 
     async def request_streams(self, rate_hz: float) -> list[str]:
         """Ask for every stream; failures are noted (``stream_errors``), not fatal."""
-        tel = self._plugins["telemetry"]._plugin
+        tel = self._blocking("telemetry")
         calls: list[tuple[str, Callable, tuple]] = [
             ("battery", tel.set_rate_battery, (rate_hz,)),
             ("position_velocity_ned", tel.set_rate_position_velocity_ned, (rate_hz,)),
@@ -439,7 +448,7 @@ class MavsdkLink:
 
     def _set_message_interval_blocking(self, msg_id: int, rate_hz: float) -> None:
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
-        direct = self._plugins["direct"]._plugin
+        direct = self._blocking("direct")
         fields = {"target_system": self.target_system_id, "target_component": 1,
                   "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0, "param1": float(msg_id),
                   "param2": float(1e6 / rate_hz), "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0,
@@ -630,7 +639,7 @@ class MavsdkLink:
     # ------------------------------------------------------------------ params
     def _param_blocking(self, op: str, name: str, value: float | None = None) -> float:
         from mavsdk.plugins.param import ParamError, ParamResult
-        p = self._plugins["param"]._plugin
+        p = self._blocking("param")
         kind = self._param_types.get(name)
         order = [kind] if kind else ["float", "int"]
         last: Exception | None = None
@@ -694,7 +703,7 @@ class MavsdkLink:
 
         def blocking() -> None:
             try:
-                self._plugins["action"]._plugin.set_current_speed(v)
+                self._blocking("action").set_current_speed(v)
             except ActionError as exc:
                 raise CommandError("DO_CHANGE_SPEED", exc.result.name, f"{v:g} m/s") from None
 
@@ -723,7 +732,7 @@ class MavsdkLink:
         An empty vehicle gives ``[]``; a failed or timed-out transfer raises
         :class:`MissionError` (after asking MAVSDK to cancel the transfer).
         """
-        plugin = self._plugins["mission"]._plugin
+        plugin = self._blocking("mission")
         try:
             return list(await self._mission_call("download_mission", plugin.download_mission, timeout_s=timeout_s))
         except MissionError as exc:
@@ -747,7 +756,7 @@ class MavsdkLink:
             int(it.seq), int(it.frame), int(it.command), int(it.current), int(it.autocontinue),
             float(it.param1), float(it.param2), float(it.param3), float(it.param4), int(it.x), int(it.y),
             float(it.z), int(getattr(it, "mission_type", 0))) for it in items]
-        plugin = self._plugins["mission"]._plugin
+        plugin = self._blocking("mission")
         try:
             await self._mission_call("upload_mission", plugin.upload_mission, raw, timeout_s=timeout_s)
         except MissionError as exc:
@@ -763,7 +772,7 @@ class MavsdkLink:
 
     async def set_current_mission_item(self, index: int, *, timeout_s: float | None = None) -> None:
         """MISSION_SET_CURRENT to ``index`` (waits for the vehicle's MISSION_CURRENT)."""
-        plugin = self._plugins["mission"]._plugin
+        plugin = self._blocking("mission")
         await self._mission_call("set_current_mission_item", plugin.set_current_mission_item, int(index),
                                  timeout_s=timeout_s or self.command_timeout_s)
 
@@ -779,7 +788,7 @@ class MavsdkLink:
     # ------------------------------------------------------------------ ground reports
     def _send_blocking(self, name: str, fields: dict) -> None:
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
-        self._plugins["direct"]._plugin.send_message(
+        self._blocking("direct").send_message(
             MavlinkMessage(name, self.system_id, self.component_id, 0, 0, json.dumps(fields)))
 
     async def send_named_value_float(self, name: str, value: float) -> None:
