@@ -1115,53 +1115,24 @@ def model_scale_tolerance(vehicle: Vehicle, model: MotorLoadModel) -> tuple[floa
     The vehicle's ``[uncertainty]`` half-widths (uniform: one-sigma = width / sqrt 3)
     propagated through the load model of Eq. (8)-(15): for each parameter, a
     plant with that parameter at the edge of its tolerance is run at steady state
-    (Eq. 8 + 12 at equilibrium) at several duties; the estimator's model, fed the
-    plant's duty and rotor speed, is off by a relative error e_k(d).  The scale's
-    one-sigma is the root sum of the mean e_k over duties, the spread the RMS
-    departure of e_k(d) from its mean (a part no constant scale can absorb; it
-    is added to the model's white relative error).  Pure arithmetic.
+    at several duties (:func:`_tolerance_errors`, the estimator's route); the
+    estimator's model, fed the plant's duty and rotor speed, is off by a relative
+    error e_k(d).  The scale's one-sigma is the root sum of the mean e_k over
+    duties, the spread the RMS departure of e_k(d) from its mean (a part no
+    constant scale can absorb; it is added to the model's white relative error).
+    Pure arithmetic.
     """
-    from dataclasses import replace
-
-    m = vehicle.motor
-    u = vehicle.uncertainty
-    n = max(model.n, 1)
     if model.n == 0:
         return 0.0, 0.0
-    v_bus = vehicle.battery_nominal_v
-    duties = (0.3, 0.5, 0.7, 0.9)
-    lam0 = (model.kt * model.ke / model.r + model.b) / model.j if model.j > 0 else math.inf
-    slow_rotor = 0.1 * lam0 <= 2.0
     var_s = 0.0
     var_spread = 0.0
-    for key in ("kt_nm_a", "ke_v_s_rad", "resistance_ohm", "esc_efficiency", "prop_damping_nm_s_rad",
-                "prop_drag_nm_s2_rad2"):
-        tol = getattr(u, key)
-        if tol <= 0.0 or getattr(m, key) <= 0.0:
+    for _, errs, trues in _tolerance_errors(vehicle, model, (0.3, 0.5, 0.7, 0.9)):
+        rel = [e / t for e, t in zip(errs, trues) if abs(t) >= 1e-9]
+        if not rel:
             continue
-        val = getattr(m, key) * (1.0 + tol)
-        if key == "esc_efficiency":
-            val = min(val, 1.0)
-        plant = MotorLoadModel(replace(m, **{key: val}), n)
-        errs = []
-        for d in duties:
-            duty = (d,) * n
-            w = plant.steady_speed_rad_s(d * v_bus)
-            true = plant.current_a(duty, None, v_bus, 0.0, duty_std=0.0, omega_std=1.0, rel_std=0.0)
-            est = model.current_a(duty, (w,) * n, v_bus, 0.0, duty_std=0.0005, omega_std=5.0, rel_std=0.0,
-                                  omega_rate=(0.0,) * n, omega_rate_std=1.0)
-            # the filtered-speed route of the estimator (Eq. 12 at the measured speed)
-            est_e = model.electrical_current_a([d * v_bus] * n, [w] * n, [25.0] * n, v_bus, 0.0, 0.0005, 0.0)
-            if true is None or est is None or abs(true[0]) < 1e-9:
-                continue
-            # the route the estimator takes: the filtered-speed one while the rotor remembers
-            # its speed between samples (RotorSpeedFilter, at a 10 Hz telemetry period)
-            errs.append((est_e if slow_rotor else est)[0] / true[0] - 1.0)
-        if not errs:
-            continue
-        mean = sum(errs) / len(errs)
+        mean = sum(rel) / len(rel)
         var_s += mean * mean / 3.0
-        var_spread += sum((e - mean) ** 2 for e in errs) / len(errs) / 3.0
+        var_spread += sum((e - mean) ** 2 for e in rel) / len(rel) / 3.0
     return math.sqrt(var_s), math.sqrt(var_spread)
 
 
