@@ -233,11 +233,14 @@ def test_hover_thrust_parameter_is_the_plants_net_weight(vehicle):
     pl = b.world.sim.plant
     hover = pl.m * pl.g_net / (pl.n * pl.fmax)
     parm = load_profile(vehicle).firmware_params("ardupilot")
-    assert parm["MOT_THST_HOVER"] == pytest.approx(hover, abs=0.01)
-    assert parm["MOT_SPIN_MIN"] < hover  # the low thrust limit lets a buoyant vehicle descend
+    # ArduCopter's hover throttle maps to the output MOT_SPIN_MIN + (MOT_SPIN_MAX - MOT_SPIN_MIN) x throttle
+    lo, hi = parm["MOT_SPIN_MIN"], parm["MOT_SPIN_MAX"]
+    out = lo + (hi - lo) * parm["MOT_THST_HOVER"]
+    assert out == pytest.approx(hover, abs=0.005)
+    assert lo < hover  # the low thrust limit lets a buoyant vehicle descend
     # and at that output the plant, airborne, neither climbs nor sinks
     pl.x[2], pl.on_ground = -20.0, False
-    h_pwm = int(round(1000 + 1000 * parm["MOT_THST_HOVER"]))
+    h_pwm = int(round(1000 + 1000 * out))
     for k in range(800):   # rotors spin up from rest
         s = _state(b.handle(_pkt(k, (h_pwm,) * 4)))
     v0 = s["velocity"][2]

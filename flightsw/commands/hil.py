@@ -76,6 +76,12 @@ def _fly_loop(firmware: str, gcs, watch, vehicle: str, stop: threading.Event, ou
 
 
 def run(args) -> int:
+    fw = args.firmware
+    if not args.external:
+        why = missing_firmware(fw, args.binary)
+        if why:
+            print(f"hil: {why}", file=sys.stderr)
+            return 2
     from flightsw.adapters.config import ConfigError
     from flightsw.commands.demo import demo_settings
     from flightsw.service import Service
@@ -83,12 +89,6 @@ def run(args) -> int:
     from sim_hil.hil.flight import start_bridge, start_firmware
     from sim_hil.hil.ground import Ground, TruthWatch
 
-    fw = args.firmware
-    if not args.external:
-        why = missing_firmware(fw, args.binary)
-        if why:
-            print(f"hil: {why}", file=sys.stderr)
-            return 2
     try:
         from sim_hil.can_feed import CanFeed
         from sim_hil.hil.profile import load_profile
@@ -163,11 +163,11 @@ def run(args) -> int:
             gcs.close()
         bridge.stop()
         feed.close()
-    _report(summary, bridge, flight, journal)
+    _report(summary, bridge, flight, journal, watch)
     return summary.exit_code
 
 
-def _report(summary, bridge, flight: list, journal: str) -> None:
+def _report(summary, bridge, flight: list, journal: str, watch) -> None:
     from flightsw.commands.demo import _timeline
     steps = summary.steps_log
     print()
@@ -189,4 +189,8 @@ def _report(summary, bridge, flight: list, journal: str) -> None:
     print(f"  bridge: {bridge.world.t_s:.1f} s simulated, {bridge.world.steps} plant steps, stats {vars(st)}")
     for f in flight:
         print(f"  flight: {f.summary() if hasattr(f, 'summary') else f}")
+    if not flight:
+        t, pos, vel, on_ground = watch.snapshot()
+        print(f"  flight (plant truth at the end, t={t:.0f} s): {pos[0]:.1f} m north, {pos[1]:.1f} m east, "
+              f"{-pos[2]:.1f} m up, {'on the ground' if on_ground else 'airborne'}; max tilt {watch.max_tilt_deg:.1f} deg")
     print(f"  journal: {journal}  (flightsw journal {journal})")
