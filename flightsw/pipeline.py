@@ -165,7 +165,7 @@ class Pipeline:
         assert m is not None
         return Margin(t_s=t, upper_bound=m.upper_bound, lower_bound=m.lower_bound, epsilon=m.epsilon,
                       pnon_sup=m.pnon_sup, ok=m.ok, certified_speed_m_s=m.certified_speed_m_s,
-                      certified=m.certified, solve_ms=0.0, note="carried forward")
+                      certified=m.certified, note="carried forward")
 
     def _hold(self, sample: Sample, why: str) -> Step | None:
         """A step that uses nothing of ``sample``: the last estimate (stale), margin not ok, no action."""
@@ -178,7 +178,7 @@ class Pipeline:
         m = last.margin
         margin = Margin(t_s=m.t_s, upper_bound=m.upper_bound, lower_bound=m.lower_bound, epsilon=m.epsilon,
                         pnon_sup=m.pnon_sup, ok=False, certified_speed_m_s=m.certified_speed_m_s,
-                        certified=False, solve_ms=0.0, note=f"not ok: {why}")
+                        certified=False, note=f"not ok: {why}")
         t = sample.t_s if is_finite(sample.t_s) else m.t_s
         return Step(sample=sample, estimate=est, margin=margin,
                     decision=Decision(t, Action.NONE, f"holding: {why}"))

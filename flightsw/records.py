@@ -152,7 +152,6 @@ class Margin:
     ok: bool
     certified_speed_m_s: float | None = None
     certified: bool = False
-    solve_ms: float = 0.0
     note: str = ""
 
 

@@ -77,7 +77,7 @@ COLUMNS: tuple[str, ...] = (
     "degraded", "degraded_reason", "inputs_used",
     # the OUQ margin
     "upper_bound", "lower_bound", "epsilon", "pnon_sup", "margin_ok", "certified_speed_m_s", "certified",
-    "solve_ms", "margin_note",
+    "margin_note",
     # the policy
     "action", "reason", "writes",
 )
@@ -121,7 +121,7 @@ def step_row(step: Step) -> tuple:
         _f(e.pnon), _f(e.pnon_std), _f(e.bus_voltage_v),
         bool(e.degraded), e.degraded_reason or "", ",".join(e.inputs_used),
         _f(m.upper_bound), _f(m.lower_bound), _f(m.epsilon), _f(m.pnon_sup), bool(m.ok),
-        _f(m.certified_speed_m_s), bool(m.certified), _f(m.solve_ms), m.note or "",
+        _f(m.certified_speed_m_s), bool(m.certified), m.note or "",
         d.action.value if isinstance(d.action, Action) else str(d.action), d.reason or "", writes,
     )
 
@@ -380,7 +380,6 @@ def summarize(res: ReplayResult, opts: ReplayOptions) -> dict[str, Any]:
                 degraded_reasons[key] = degraded_reasons.get(key, 0) + 1
     wall = res.wall_s
     duration = (t[-1] - t[0]) if n >= 2 else 0.0
-    solve = [x for x in c["solve_ms"] if math.isfinite(x)]
     return {
         "log": rep.path,
         "format": rep.format,
@@ -413,7 +412,6 @@ def summarize(res: ReplayResult, opts: ReplayOptions) -> dict[str, Any]:
         "ouq_lower_bound": _percentiles(c["lower_bound"]),
         "epsilon": next((x for x in c["epsilon"] if math.isfinite(x)), None),
         "pnon": _percentiles(c["pnon"]),
-        "solve_ms": _percentiles(solve, ps=(50, 95)),
         "degraded_steps": sum(1 for d in c["degraded"] if d),
         "degraded_reasons": degraded_reasons,
         "decisions": {

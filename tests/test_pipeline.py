@@ -102,7 +102,10 @@ def test_margin_period_carries_the_last_margin_forward():
     s = _samples(50)
     _, every = _run(s)
     _, decimated = _run(s, PipelineConfig(margin_period_s=1.0))
-    assert all(st.margin.solve_ms == 0.0 for st in decimated[1:5])
+    # samples every 0.5 s, a margin every 1.0 s: every other step carries the last one forward
+    # (it used to check a solve_ms that was always 0: a test that could not fail)
+    assert [st.margin.note == "carried forward" for st in decimated[:8]] == [False, True] * 4
+    assert not any(st.margin.note == "carried forward" for st in every)
     assert len({st.margin.t_s for st in decimated}) == len(decimated)  # one margin per sample
     assert decimated[-1].margin.upper_bound == pytest.approx(every[-1].margin.upper_bound, abs=0.05)
 

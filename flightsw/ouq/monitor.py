@@ -26,7 +26,7 @@ outward from the previous answer with that U to FAST_SPEED_TOL_M_S (1e-3 m/s; or
 the previous call's extremal scenarios, and the speed search to ``speed_tol_m_s``.
 pnon_sup is ``math.inf`` (never float max) when the P_g interval reaches 0.  The monitor never raises: a degenerate
 or unusable estimate (NaN, P_g ~ 0, inverted bounds) gives U = 1 with a note.
-The core never reads a clock, so ``Margin.solve_ms`` is left 0 for the caller to fill.
+The core never reads a clock: the service measures each step's latency around it.
 """
 from __future__ import annotations
 
