@@ -7,24 +7,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from test_estimation_real import DATA, QUAD, _need  # the real logs' folder, and the skip when absent
 
 from flightsw.cli import main
 from flightsw.commands.calibrate import MIN_LEARNING_ROWS, calibrate_flights, log_samples_and_vehicle
 from flightsw.estimation import PowerEstimator
 from flightsw.vehicle import load_vehicle
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-QUAD = DATA / "px4-quadrotor-fmuv6c-8s-lowbatt.ulg"
 OLD_BIN = DATA / "arducopter-3.1.3-2014-10-18.bin"
-
-
-def _need(path: Path) -> None:
-    if not path.exists():
-        pytest.skip(f"{path} absent (real logs live in ../shared/data/)")
 
 
 def test_px4_log_teaches_the_motor_model(tmp_path, capsys):
