@@ -13,9 +13,9 @@ mystic is set up as in bench/ouq_vs_mystic.py (its examples5/ OUQ setup, one fun
 the problem with the bounds-only inputs pinned at their corner (the same U and L for this monotone
 response; on the full problem its random starts see a flat zero, so U = 0 is also reported); the
 value check is |U_ours - U_mystic| and |L_ours - L_mystic| <= 1e-3, and mystic's U (an admissible
-measure) never above our rigorous upper end.
+measure, up to its 1e-5 mass tolerance) never above our rigorous upper end.
 
-    .venv/bin/python bench/endurance.py [--json] [--repeats N] [--no-mystic]
+    .venv/bin/python bench/endurance.py [--json] [--repeats N] [--no-mystic] [--step 3600|600]
 """
 from __future__ import annotations
 
@@ -38,6 +38,9 @@ from flightsw.vehicle import load_vehicle  # noqa: E402
 
 TARGET_MS = 100.0
 VALUE_TOL = 1e-3
+#: mystic's measures are admissible up to its mass check (np.isclose(mass, 1): rtol 1e-5, weights
+#: summing to 1 + 1e-5 are not renormalized), so its U may exceed a rigorous upper end by that much
+MYSTIC_MASS_TOL = 1e-5
 
 
 def _mystic_bound():
@@ -47,11 +50,11 @@ def _mystic_bound():
     return mod.mystic_bound
 
 
-def problems():
+def problems(step_s: float = 3600.0):
     v = load_vehicle("section7-sphere")
     out = []
     for label, wind, cons_mean in (("one mean (CLI defaults)", 1.97, None), ("two means", 2.0, 1.0)):
-        s = spec_from_vehicle(v, lat_deg=51.5, lon_deg=-0.47, date=dt.date(2025, 6, 21), days=3, step_s=3600,
+        s = spec_from_vehicle(v, lat_deg=51.5, lon_deg=-0.47, date=dt.date(2025, 6, 21), days=3, step_s=step_s,
                               airspeed_m_s=wind, reserve_soc=0.2)
         unc = {"clearness": Uncertainty(0.3, 1.0, 0.75), "consumption_factor": Uncertainty(0.9, 1.2, cons_mean),
                "eta": Uncertainty(0.9 * s.eta, 1.1 * s.eta), "battery_wh": Uncertainty(0.95 * s.battery_wh, s.battery_wh)}
@@ -87,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-mystic", action="store_true", help="time flightsw only")
     ap.add_argument("--npop", type=int, default=40)
     ap.add_argument("--maxiter", type=int, default=600)
+    ap.add_argument("--step", type=float, default=3600.0,
+                    help="time step [s] (default 3600, the issue's hourly; 600 is what certifies, see certificate.py)")
     args = ap.parse_args(argv)
     mystic_bound = None
     if not args.no_mystic:
@@ -96,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError:
             pass
     rows = []
-    for label, spec, unc in problems():
+    for label, spec, unc in problems(args.step):
         certify(spec.replace(date=dt.date(2024, 1, 1)), unc)      # imports and first-call costs, not timed
         fresh, cached = [], []
         for i in range(args.repeats):
@@ -121,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             ms_f, (mf, ef) = _cpu_ms(lambda: mystic_bound(p, +1, **kw))
             row.update(mystic_upper=mu, mystic_lower=ml, mystic_ms_certificate=ms_u + ms_l,
                        mystic_evaluations=eu + el, diff_upper=r.upper_bound - mu, diff_lower=r.lower_bound - ml,
-                       mystic_within_rigorous=bool(mu <= r.upper_bound_max + 1e-9),
+                       mystic_within_rigorous=bool(mu <= r.upper_bound_max + MYSTIC_MASS_TOL),
                        speedup_vs_mystic=(ms_u + ms_l) / row["ms_certificate"],
                        mystic_upper_full_problem=mf, mystic_ms_upper_full_problem=ms_f)
         rows.append(row)

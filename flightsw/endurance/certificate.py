@@ -14,6 +14,12 @@ L is no wider than ``BRACKET_WIDTH``; the result's ``upper_bound`` is attained b
 ``upper_bound_max`` is the rigorous upper end (``tolerance`` says how wide; ``notes`` say when the
 box budget ran out first).
 
+The certificate is the model's at its time step.  The full-battery cap is applied at step ends, so
+a long step is optimistic where a step holds both a surplus and a deficit (sunset: the fine loop
+curtails the surplus and then discharges): against sim_hil/days.py's 60 s loop the minimum SoC over
+three days at Brunel came out up to 0.05 (June) and 0.08 (December) high at 3600 s, within 1e-3 at
+the command's default 600 s.  Certify at 600 s or finer.
+
 Inverse questions: the largest airspeed (station-keeping wind or cruise speed) with U <= epsilon,
 by flightsw.ouq.bounds.inverse_solve on the constant ``airspeed_m_s`` (its answer re-certified by
 the bracket when several inputs carry a mean); the window of days of the year at a latitude with
