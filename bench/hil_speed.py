@@ -118,7 +118,8 @@ def firmware_rtf(firmware: str, seconds: float) -> dict | None:
     binary = sitl.binary_from_env(firmware)
     if binary is None:
         return None
-    b = start_bridge(firmware, VEHICLE, SCENARIO, seed=0)
+    b = start_bridge(firmware, VEHICLE, SCENARIO, seed=0,
+                     address=f"tcp:127.0.0.1:{sitl.PX4_SIM_PORT}" if firmware == "px4" else None)
     tmp = Path(tempfile.mkdtemp(prefix=f"hil-speed-{firmware}-"))
     fw = start_firmware(firmware, binary, b, tmp, speedup=1000.0)
     try:

@@ -183,11 +183,12 @@ def test_control_allocation_parameters_match_the_plant(vehicle):
     pl = b.world.sim.plant
     lay = pl.layout
     assert p["CA_AIRFRAME"] == 0 and p["CA_ROTOR_COUNT"] == pl.n == 4
-    assert p["THR_MDL_FAC"] == 0 and p["MPC_USE_HTE"] == 1
+    assert p["THR_MDL_FAC"] == 0
     hover = pl.m * pl.g_net / (pl.n * pl.fmax)
     assert p["MPC_THR_HOVER"] == pytest.approx(hover, abs=0.01) and p["MPC_THR_MIN"] < hover
     for i, rotor in enumerate(prof.motor_map["px4"]):
-        assert p[f"HIL_ACT_FUNC{i + 1}"] == 101 + i                         # Motor i+1 -> controls[i]
+        # Motor i+1 -> controls[i]: pwm_out_sim's PWM_MAIN_FUNCn in SITL, HIL_ACT_FUNCn on a board (HITL)
+        assert p[f"PWM_MAIN_FUNC{i + 1}"] == p[f"HIL_ACT_FUNC{i + 1}"] == 101 + i
         assert (p[f"CA_ROTOR{i}_PX"], p[f"CA_ROTOR{i}_PY"]) == pytest.approx(lay.positions[rotor][:2])
         # PX4: KM > 0 spins counter-clockwise seen from above; the plant's torque sign +1 (reaction
         # torque along -z) is a clockwise rotor

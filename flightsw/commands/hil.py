@@ -111,7 +111,8 @@ def run(args) -> int:
     watch = TruthWatch()
     tmp = tempfile.mkdtemp(prefix="flightsw-hil-")
     journal = args.journal or os.path.join(tmp, "journal.sqlite")
-    address = (args.bridge or DEFAULT_BRIDGE[fw]) if args.external else None
+    # PX4 SITL always connects to 4560 (+ instance); ArduPilot is told the port: any free one
+    address = (args.bridge or DEFAULT_BRIDGE[fw]) if args.external or fw == "px4" else None
     try:
         bridge = start_bridge(fw, args.vehicle, scenario, address=address, seed=args.seed, on_step=publish)
     except (ValueError, OSError) as exc:

@@ -77,23 +77,28 @@ def pwm_to_unit(pwm_us: int) -> float:
     return min(1.0, max(0.0, (pwm_us - PWM_MIN_US) / (PWM_MAX_US - PWM_MIN_US)))
 
 
-def _r(v: float) -> float:
-    return round(float(v), 6) if math.isfinite(v) else 0.0
+def _v(vals) -> list[float]:
+    """Floats for the JSON line (a non-finite value would make it invalid JSON: 0 instead)."""
+    out = [float(c) for c in vals]
+    return out if math.isfinite(sum(out)) else [c if math.isfinite(c) else 0.0 for c in out]
 
 
 def state_json(world: HilWorld, noisy: bool = True) -> dict:
     gyro, acc = world.imu(noisy)
     v, i, _ = world.battery()
+    vel = world.velocity_ned()
+    w = world.sim.plant.wind_ned
+    air = math.sqrt((vel[0] - w[0]) ** 2 + (vel[1] - w[1]) ** 2 + (vel[2] - w[2]) ** 2)
     return {
         # full double precision: ArduPilot derives its rate from timestamp differences and truncates
         # it to an integer frame_rate; a rounded timestamp makes 400 Hz read 399.99 -> 399 -> ...
         "timestamp": world.t_s,
-        "imu": {"gyro": [_r(c) for c in gyro], "accel_body": [_r(c) for c in acc]},
-        "position": [_r(c) for c in world.position_ned()],
-        "velocity": [_r(c) for c in world.velocity_ned()],
-        "quaternion": [_r(c) for c in world.quaternion_wxyz()],
-        "airspeed": _r(world.airspeed_m_s()),
-        "battery": {"voltage": _r(v), "current": _r(i)},
+        "imu": {"gyro": _v(gyro), "accel_body": _v(acc)},
+        "position": _v(world.position_ned()),
+        "velocity": _v(vel),
+        "quaternion": _v(world.quaternion_wxyz()),
+        "airspeed": _v((air,))[0],
+        "battery": {"voltage": _v((v,))[0], "current": _v((i,))[0]},
     }
 
 

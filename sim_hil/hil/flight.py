@@ -81,7 +81,7 @@ def start_firmware(firmware: str, binary: Path, bridge: Bridge, workdir: Path, *
     if firmware == "ardupilot":
         return sitl.start_ardupilot(binary, workdir, bridge.address[1], profile.param_path("ardupilot"),
                                     service_port=service_port, gcs_port=gcs_port, speedup=speedup)
-    return sitl.start_px4(binary, workdir, bridge.address[1])
+    return sitl.start_px4(binary, workdir, bridge.address[1], params=profile.firmware_params("px4"))
 
 
 def fly(firmware: str, binary: Path, vehicle: str, workdir: Path, *, scenario: str | None = None,
@@ -92,7 +92,8 @@ def fly(firmware: str, binary: Path, vehicle: str, workdir: Path, *, scenario: s
     Returns the report (truth-measured) and the run's figures (sim s, wall s, bridge stats).
     """
     watch = TruthWatch()
-    bridge = start_bridge(firmware, vehicle, scenario, seed=seed, on_step=watch)
+    bridge = start_bridge(firmware, vehicle, scenario, seed=seed, on_step=watch,
+                          address=f"tcp:127.0.0.1:{sitl.PX4_SIM_PORT}" if firmware == "px4" else None)
     gcs_port = sitl.free_udp_port() if firmware == "ardupilot" else 14550
     gcs = Ground(gcs_port)
     fw = None

@@ -100,11 +100,18 @@ def px4_build_dir(binary: Path) -> Path:
 PX4_AIRFRAME = ("10016", "none_iris")
 
 
-def start_px4(binary: Path, workdir: Path, sim_port: int) -> Sitl:
-    """PX4 SITL instance 0 with an external simulator on TCP 127.0.0.1:sim_port (PX4 connects to it).
+#: PX4 SITL connects to its simulator on TCP 4560 + instance (px4-rc.mavlinksim): not settable
+PX4_SIM_PORT = 4560
+
+
+def start_px4(binary: Path, workdir: Path, sim_port: int = PX4_SIM_PORT, params: dict[str, float] | None = None) -> Sitl:
+    """PX4 SITL instance 0 with an external simulator on TCP 127.0.0.1:4560 (PX4 connects to it).
 
     PX4's fixed ports: MAVLink 14540 (offboard/service, udp remote) and 14550 (ground station).
+    ``params`` (a vehicle's px4.params) are set at boot after the airframe's (PX4_PARAM_<name>).
     """
+    if sim_port != PX4_SIM_PORT:
+        raise ValueError(f"PX4 SITL instance 0 connects to its simulator on port {PX4_SIM_PORT}, not {sim_port}")
     workdir.mkdir(parents=True, exist_ok=True)
     build = px4_build_dir(binary)
     log = workdir / "px4.log"
@@ -112,6 +119,10 @@ def start_px4(binary: Path, workdir: Path, sim_port: int) -> Sitl:
                PX4_SIM_HOSTNAME="127.0.0.1", PX4_SIM_HOST_ADDR="127.0.0.1", PX4_SIM_PORT=str(sim_port),
                PX4_HOME_LAT=str(HOME[0]), PX4_HOME_LON=str(HOME[1]), PX4_HOME_ALT=str(HOME[2]))
     env.pop("PX4_SIMULATOR", None)
+    for k, v in (params or {}).items():
+        if k.startswith("HIL_ACT_"):
+            continue  # HITL's output functions (a board's pwm_out_sim in HIL mode); SITL has PWM_MAIN_*
+        env[f"PX4_PARAM_{k}"] = str(int(v)) if float(v).is_integer() else repr(float(v))
     rootfs = workdir / "rootfs"
     rootfs.mkdir(exist_ok=True)
     cmd = [str(binary), "-i", "0", "-d", "-w", str(rootfs), str(build / "etc")]
