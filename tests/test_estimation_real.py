@@ -193,3 +193,47 @@ def test_mismatched_plant_transients_battery_current_not_rejected():
     r = bench.score("clear-sky", duration_s=60.0, mismatch_seed=1, drop=("esc_current_a",))
     assert r["stats"].get("battery_current_a.rejected", 0) <= 0.01 * r["samples"], r["stats"]
     assert r["pc_rmse_pct"] <= 6.0, r["pc_rmse_pct"]  # 4.7 % measured (was 37 % over 240 s)
+
+
+#: Plausible present PX4 values, so the policy has something it could write.
+_PX4_PARAMS = {"MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 8.0, "MPC_XY_VEL_I_ACC": 0.8, "MPC_XY_VEL_D_ACC": 0.0,
+               "MPC_XY_VEL_MAX": 6.0, "MPC_XY_CRUISE": 5.0, "MPC_ACC_HOR": 1.0, "MPC_ACC_HOR_MAX": 2.0}
+
+
+def _hard_flight(n: int, *, battery: bool, pv: bool):
+    """Brunel quadrotor at duty ~0.85 (P_c ~ 535 W from physics.motor) in 2 A of PV: U = 1."""
+    from flightsw.physics import motor as pm
+
+    veh = load_vehicle("brunel-quadrotor")
+    m = veh.motor
+    rng = np.random.default_rng(3)
+    for k in range(n):
+        t, vb = 0.1 * (k + 1), 15.2
+        d = np.clip(0.85 + 0.05 * np.sin(t / 3.0 + np.arange(4)), 0.0, 1.0)
+        w = pm.steady_rotor_speed_rad_s(m, d * vb)
+        load = float(np.sum(pm.duty_power_w(d, vb, pm.armature_current_a(m, d * vb, w)) / m.esc_efficiency)
+                     ) / vb + veh.avionics_power_w / vb
+        yield Sample(t_s=t, battery_voltage_v=vb + rng.normal(0, 0.02),
+                     battery_current_a=(load - 2.0 + rng.normal(0, 0.1)) if battery else None,
+                     pv_current_a=(2.0 + rng.normal(0, 0.05)) if pv else None,
+                     motor_duty=tuple(d + rng.normal(0, 0.0005, 4)), rotor_speed_rad_s=tuple(w + rng.normal(0, 5.0, 4)),
+                     armed=True, landed=False, velocity_ned_m_s=(4.0, 0.0, 0.0), battery_remaining_frac=0.8)
+
+
+def test_prior_only_estimate_never_leads_to_a_write():
+    """The same hard flight (the load far above P_g) with and without the current information.
+
+    With a PV sensor the policy writes (LIMIT_SPEED within 10 s); with neither battery nor PV
+    current the estimate is the prior on I_PV and the motor model: flagged 'prior only', never
+    converged, and no decision writes anything for 120 s although its U is 1 as well."""
+    veh = load_vehicle("brunel-quadrotor")
+    for battery, pv, acts in ((True, True, True), (False, True, True), (False, False, False)):
+        pipe = Pipeline(veh)
+        pipe.note_params(_PX4_PARAMS)
+        steps = [pipe.step(s) for s in _hard_flight(1200, battery=battery, pv=pv)]
+        wrote = [st.decision for st in steps if st.decision.acts or st.decision.writes]
+        assert bool(wrote) is acts, (battery, pv, wrote[:2])
+        if not acts:
+            assert all("prior only" in st.estimate.convergence_reason and not st.estimate.converged for st in steps)
+            assert all("not converged (prior only" in st.decision.reason for st in steps[100:])
+            assert steps[-1].margin.upper_bound == 1.0  # the margin it computed would have acted
