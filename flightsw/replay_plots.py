@@ -51,6 +51,13 @@ def _mark_decisions(ax, decisions: Sequence[Mapping[str, Any]], t0: float, legen
         ax.axvline(d["t_s"] - t0, color=_ACTION_COLORS.get(a, "tab:purple"), lw=0.8, alpha=0.6, ls="--", label=label)
 
 
+def _arr_inf(c: Mapping[str, list], key: str):
+    """Column ``key`` as floats keeping +-inf (P_non of a vehicle generating nothing), None as NaN."""
+    import numpy as np
+
+    return np.array([np.nan if x is None else x for x in c[key]], dtype=float)
+
+
 def _band(ax, t, y, s, color, label):
     import numpy as np
 
@@ -78,13 +85,16 @@ def write_plots(res, out: Path) -> dict[str, Path]:
         return files
     t0 = float(fin_t[0])
     t = t_abs - t0
-    xlabel = f"log time - {t0:.1f} s [s]"
+    xlabel = f"time since the start of the log [s] (log clock - {t0:.1f} s)"
     dec = res.decisions
     title = Path(res.path).name
+    has_pv = bool((res.summary.get("vehicle") or {}).get("has_pv", True))
 
     def save(fig, name):
         p = out / name
-        fig.tight_layout()
+        # fixed margins in inches: tight_layout measured every text element (40 % of the plotting time)
+        h = fig.get_figheight()
+        fig.subplots_adjust(left=0.08, right=0.98, top=1.0 - 0.32 / h, bottom=0.55 / h, hspace=0.35)
         fig.savefig(p, dpi=90)
         plt.close(fig)
         files[name] = p
@@ -92,7 +102,7 @@ def write_plots(res, out: Path) -> dict[str, Path]:
     for name, draw in (("pc.png", _fig_pc), ("pg_ipv.png", _fig_pg), ("pnon_ouq.png", _fig_pnon),
                        ("battery.png", _fig_battery), ("decisions.png", _fig_decisions)):
         try:
-            fig = draw(plt, c, t, t0, dec, xlabel, title)
+            fig = draw(plt, c, t, t0, dec, xlabel, title, **({"has_pv": has_pv} if draw is _fig_pnon else {}))
             save(fig, name)
         except Exception as exc:  # a figure must never cost the summary or the other figures
             plt.close("all")
@@ -142,32 +152,44 @@ def _fig_pg(plt, c, t, t0, dec, xlabel, title):
     return fig
 
 
-def _fig_pnon(plt, c, t, t0, dec, xlabel, title):
+def _fig_pnon(plt, c, t, t0, dec, xlabel, title, has_pv=True):
+    """P_non on a log axis (0.01 to 1000: 0.1 and 50 both read; infinite at the top), and below it the
+    OUQ bounds as a band from L to U with epsilon."""
     import numpy as np
 
-    fig, a1 = plt.subplots(figsize=(10, 3.6))
-    _band(a1, t, _arr(c, "pnon"), _arr(c, "pnon_std"), "tab:blue", "P_non = P_c / P_g")
-    a1.axhline(1.0, color="k", lw=0.8)
-    a1.set_ylabel("P_non")
-    pn = _arr(c, "pnon")
-    fin = pn[np.isfinite(pn)]
-    if fin.size:
-        top = float(np.nanpercentile(fin, 99)) * 1.3
-        a1.set_ylim(0, max(2.0, min(top, 50.0)))
-    a2 = a1.twinx()
-    a2.plot(t, _arr(c, "upper_bound"), color="tab:red", lw=1.0, label="OUQ upper bound U(A)")
-    a2.plot(t, _arr(c, "lower_bound"), color="tab:green", lw=0.7, label="OUQ lower bound L(A)")
+    lo_p, hi_p = 0.01, 1000.0
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5.2), sharex=True)
+    pn = _arr_inf(c, "pnon")
+    shown = np.where(~np.isnan(pn) & (pn > 0), np.clip(pn, lo_p, hi_p), np.nan)
+    a1.set_yscale("log")
+    a1.set_ylim(lo_p, hi_p)
+    a1.axhline(1.0, color="tab:red", lw=0.8, label="P_non = 1 (break-even)")
+    if has_pv and np.isfinite(shown).any():
+        a1.plot(t, shown, color="tab:blue", lw=1.0, label="P_non = P_c / P_g (estimated, clipped to the axis)")
+    else:
+        a1.text(0.01, 0.08, "no PV on this vehicle: P_g = 0, P_non is infinite throughout" if not has_pv
+                else "P_non not estimated on this log", transform=a1.transAxes, fontsize=9, color="darkred")
+    a1.set_ylabel("P_non [-] (log)")
+    a1.legend(loc="upper right", fontsize=7)
+    ub, lb = _arr(c, "upper_bound"), _arr(c, "lower_bound")
+    if has_pv and np.isfinite(ub).any():
+        a2.fill_between(t, np.where(np.isfinite(lb), lb, 0.0), ub, where=np.isfinite(ub), color="tab:purple",
+                        alpha=0.3, lw=0, label="[L, U] band")
+        a2.plot(t, ub, color="tab:purple", lw=1.0, label="OUQ upper bound U")
+        a2.plot(t, lb, color="tab:purple", lw=0.7, ls="--", label="OUQ lower bound L")
+    elif not has_pv:
+        a2.text(0.01, 0.5, "no PV on this vehicle: never self-powered, U = L = 1 by definition",
+                transform=a2.transAxes, fontsize=9, color="darkred")
     eps = _arr(c, "epsilon")
     if np.isfinite(eps).any():
-        a2.plot(t, eps, color="tab:red", lw=0.6, ls=":", label="epsilon")
+        a2.plot(t, eps, color="tab:red", lw=0.8, ls=":", label="epsilon")
     a2.set_ylim(-0.02, 1.02)
-    a2.set_ylabel("P[P_non > 1] bounds")
-    _mark_decisions(a1, dec, t0)
-    h1, l1 = a1.get_legend_handles_labels()
-    h2, l2 = a2.get_legend_handles_labels()
-    a1.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=7)
-    a1.set_xlabel(xlabel)
-    a1.set_title(f"{title}: nondimensional power and its OUQ bound")
+    a2.set_ylabel("P[P_non > 1] [-]")
+    a2.set_xlabel(xlabel)
+    a2.legend(loc="upper right", fontsize=7)
+    for a in (a1, a2):
+        _mark_decisions(a, dec, t0)
+    a1.set_title(f"{title}: self-power ratio P_non and its OUQ bounds (estimated)")
     return fig
 
 

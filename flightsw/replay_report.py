@@ -50,10 +50,10 @@ window.addEventListener('load', function(){setTimeout(probe,0);});})();
 </script>"""
 
 
-def _thin(t: np.ndarray, *ys: np.ndarray):
-    """At most MAX_POINTS samples, dropping those where the first series is missing (a column carried only on
-    some rows would otherwise draw as dashes)."""
-    if ys:
+def _thin(t: np.ndarray, *ys: np.ndarray, sparse: bool = False):
+    """At most MAX_POINTS samples.  A missing value breaks the line (a gap in the log stays a gap), except
+    with ``sparse``: a column carried only on some rows, drawn through the rows that have it."""
+    if ys and sparse:
         ok = np.isfinite(t) & np.isfinite(ys[0])
         if not ok.all():
             t, ys = t[ok], tuple(y[ok] for y in ys)
@@ -258,8 +258,8 @@ def report_html(res) -> str:
             "P_non [-] (log scale)", y_axis_type="log", y_range=Range1d(*PNON_RANGE))
     pn = _col(c, "pnon")
     f.line([0.0, t_end], [1.0, 1.0], color="#d62728", line_width=1.5, legend_label="P_non = 1 (break-even)")
-    if has_pv and t.size and (np.isfinite(pn) & (pn > 0)).any():
-        shown = np.where(np.isfinite(pn) & (pn > 0), np.clip(pn, PNON_RANGE[0], PNON_RANGE[1]), np.nan)
+    if has_pv and t.size and (~np.isnan(pn) & (pn > 0)).any():
+        shown = np.where(~np.isnan(pn) & (pn > 0), np.clip(pn, PNON_RANGE[0], PNON_RANGE[1]), np.nan)  # inf: top
         tt, y = _thin(t, shown)
         f.line(tt, y, color="#1f77b4", legend_label="P_non (est., clipped to the axis)")
     elif not has_pv:
@@ -301,7 +301,7 @@ def report_html(res) -> str:
                    legend_label=f"battery {h['instance']} from voltage (est.)")
         rep = _col(c, "battery_remaining_frac")
         if t.size and np.isfinite(rep).any():
-            tt, y = _thin(t, rep * 100)
+            tt, y = _thin(t, rep * 100, sparse=True)
             f.line(tt, y, color="#555", line_dash="dashdot", legend_label="autopilot's own (logged)")
         f = fig("Remaining flight time at the present load (estimated; given only while the pack carries a flight "
                 "load and its capacity is known)", "remaining time [min]", y_range=DataRange1d(start=0))

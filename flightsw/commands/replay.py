@@ -195,7 +195,9 @@ def _print_one(s: dict) -> None:
         print(f"  missing: {', '.join(s['fields_missing'])}")
     for x in s["could_not_estimate"]:
         print(f"  could not estimate: {x}")
-    print(f"  outputs in {s['out_dir']}")
+    report = Path(s["out_dir"]) / "report.html"
+    print(f"  outputs in {s['out_dir']}" + (f"; interactive report (no network needed): {report}"
+                                            if report.is_file() else ""))
 
 
 def _audit(args: argparse.Namespace) -> int:
