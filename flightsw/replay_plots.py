@@ -58,6 +58,17 @@ def _arr_inf(c: Mapping[str, list], key: str):
     return np.array([np.nan if x is None else x for x in c[key]], dtype=float)
 
 
+def _finish_pair(fig, a1, a2, ylabel2: str, xlabel: str, dec, t0: float, title: str):
+    """The lower axis labelled with its legend, decisions marked on both, the title on top."""
+    a2.set_ylabel(ylabel2)
+    a2.set_xlabel(xlabel)
+    a2.legend(loc="upper right", fontsize=7)
+    for a in (a1, a2):
+        _mark_decisions(a, dec, t0)
+    a1.set_title(title)
+    return fig
+
+
 def _band(ax, t, y, s, color, label):
     import numpy as np
 
@@ -143,13 +154,7 @@ def _fig_pg(plt, c, t, t0, dec, xlabel, title):
         a2.plot(t, meas, ".", ms=1.5, color="k", label="PV current (measured)")
     else:
         a2.text(0.01, 0.9, "no PV channel in this log: I_PV is the model's", transform=a2.transAxes, fontsize=8)
-    a2.set_ylabel("I_PV [A]")
-    a2.set_xlabel(xlabel)
-    a2.legend(loc="upper right", fontsize=7)
-    for a in (a1, a2):
-        _mark_decisions(a, dec, t0)
-    a1.set_title(f"{title}: generated power and PV current")
-    return fig
+    return _finish_pair(fig, a1, a2, "I_PV [A]", xlabel, dec, t0, f"{title}: generated power and PV current")
 
 
 def _fig_pnon(plt, c, t, t0, dec, xlabel, title, has_pv=True):
@@ -184,13 +189,8 @@ def _fig_pnon(plt, c, t, t0, dec, xlabel, title, has_pv=True):
     if np.isfinite(eps).any():
         a2.plot(t, eps, color="tab:red", lw=0.8, ls=":", label="epsilon")
     a2.set_ylim(-0.02, 1.02)
-    a2.set_ylabel("P[P_non > 1] [-]")
-    a2.set_xlabel(xlabel)
-    a2.legend(loc="upper right", fontsize=7)
-    for a in (a1, a2):
-        _mark_decisions(a, dec, t0)
-    a1.set_title(f"{title}: self-power ratio P_non and its OUQ bounds (estimated)")
-    return fig
+    return _finish_pair(fig, a1, a2, "P[P_non > 1] [-]", xlabel, dec, t0,
+                        f"{title}: self-power ratio P_non and its OUQ bounds (estimated)")
 
 
 def _fig_battery(plt, c, t, t0, dec, xlabel, title):
