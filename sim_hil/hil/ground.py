@@ -307,6 +307,7 @@ def fly_plan(firmware: str, gcs: Ground, watch: TruthWatch, vehicle: str, *, alt
     watch.wait_sim(hold_s, w(hold_s))
     with watch.lock:
         samples, watch.hold = watch.hold, None
+        t_hold1 = watch.t_s
     if samples:
         n0 = sum(s[1] for s in samples) / len(samples)
         e0 = sum(s[2] for s in samples) / len(samples)
@@ -314,7 +315,7 @@ def fly_plan(firmware: str, gcs: Ground, watch: TruthWatch, vehicle: str, *, alt
         # error from the commanded hold point (home, alt_m above it)
         rep.hold_max_error_m = max(math.sqrt(s[1] ** 2 + s[2] ** 2 + (s[3] + alt_m) ** 2) for s in samples)
         rep.hold_alt_rms_error_m = math.sqrt(sum((s[3] + alt_m) ** 2 for s in samples) / len(samples))
-        rep.hold_s = samples[-1][0] - t_hold0
+        rep.hold_s = t_hold1 - t_hold0   # every step's truth was watched; samples are every 8th
         del n0, e0
     # the leg
     t_leg0 = watch.snapshot()[0]
