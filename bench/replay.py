@@ -1,19 +1,22 @@
-"""Replay throughput vs pymavlink's raw parse of the same file, in the same run.
+"""Replay with its report vs pymavlink's / pyulog's raw parse of the same file, in the same run (issue 18).
 
-For each log (the public ArduPilot .bin in ../shared/data when present, and a
-.tlog generated here by flying sim_hil behind its MAVLink endpoint):
+For each real log in ../shared/data (ArduPilot DataFlash .bin and text .log, PX4 ULog, a .tlog when one
+is there) and a .tlog this bench records itself by flying sim_hil behind its MAVLink endpoint:
 
-* raw parse: ``mavutil.mavlink_connection(path)`` + ``recv_match()`` until None;
-* reader only: iterate the Samples (no pipeline);
-* replay: :func:`flightsw.replay.replay_log` (reader + the live Pipeline on
-  every Sample, no output files), with the service's default PipelineConfig
-  and again with ``margin_period_s = 1`` (OUQ solved at most once a second).
+* raw parse (the baseline): the reference parser of the format decoding the message types the reader
+  and flightinfo decode (and no others), one pass: pymavlink ``DFReader_binary`` / ``DFReader_text``
+  ``recv_match(type=...)``, ``pyulog.ULog(path, message_name_filter_list=...)``, pymavlink
+  ``mavlink_connection(tlog).recv_match(type=...)``;
+* replay: :func:`flightsw.replay.replay_log` (reader, flight info, the live Pipeline on every Sample,
+  the analysis) as ``flightsw replay`` runs it (no vehicle file for the real logs: the generic vehicle
+  from the log; the sim's own vehicle for its tlog);
+* with report: replay plus :func:`flightsw.replay.write_outputs` (timeline CSV/Parquet, PNGs, summary,
+  the interactive report.html), split into the report alone and the rest.
 
-All timed in process CPU time, best of ``--repeat`` after a warm-up (imports
-excluded; wall time on a shared 2-core machine is noise), wall time reported too.
-Target: replay costs at most 2x the raw parse (``cost_vs_raw_parse <= 2``).
+All in process CPU time, best of ``--repeat`` after a warm-up (imports excluded; wall time on a shared
+2-core machine is noise), wall time reported too.  Target: replay with report <= 2x the raw parse.
 
-    .venv/bin/python bench/replay.py [--json] [--duration 60] [--repeat 3] [--outputs]
+    .venv/bin/python bench/replay.py [--json] [--duration 60] [--repeat 3]
 """
 from __future__ import annotations
 
@@ -27,8 +30,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-SHARED_BIN = REPO.parent / "shared" / "data" / "arducopter-3.1.3-2014-10-18.bin"
+DATA = REPO.parent / "shared" / "data"
 TARGET = 2.0
+SUFFIXES = (".bin", ".log", ".ulg", ".tlog")
 
 
 def make_tlog(folder: Path, duration_s: float, vehicle: str, scenario: str) -> Path:
@@ -52,23 +56,6 @@ def make_tlog(folder: Path, duration_s: float, vehicle: str, scenario: str) -> P
     return path
 
 
-def raw_parse(path: Path) -> tuple[float, float, int]:
-    """(CPU s, wall s, messages) of pymavlink's own parse of the whole file."""
-    from pymavlink import mavutil
-
-    c0, w0 = time.process_time(), time.perf_counter()
-    m = mavutil.mavlink_connection(str(path))
-    n = 0
-    while m.recv_match() is not None:
-        n += 1
-    c, w = time.process_time() - c0, time.perf_counter() - w0
-    try:
-        m.close()
-    except Exception:
-        pass
-    return c, w, n
-
-
 def _timed(fn, repeat: int):
     """(best CPU s, wall s of that run, result) over ``repeat`` runs."""
     best = None
@@ -81,52 +68,114 @@ def _timed(fn, repeat: int):
     return best
 
 
-def bench_log(path: Path, vehicle: str, repeat: int, outputs: bool) -> dict:
-    from flightsw.adapters.config import load_settings
-    from flightsw.adapters.logs import open_log
-    from flightsw.replay import replay_log, write_outputs
-    from flightsw.vehicle import load_vehicle
+def wanted_types(fmt: str) -> list[str]:
+    """The message types (ULog topics) the reader and flightinfo decode from a log of ``fmt``."""
+    from flightsw.adapters.logs import dataflash, flightinfo, ulog
+    from flightsw.telemetry.assembler import MESSAGES
 
-    veh = load_vehicle(vehicle)
-    raw_parse(path)  # warm-up: imports, dialect, page cache
-    replay_log(path, veh)
-    raw_c, raw_w, n_msgs = min((raw_parse(path) for _ in range(repeat)), key=lambda x: x[0])
-    rd_c, _, n_samples = _timed(lambda: sum(1 for _ in open_log(path, motor_count=veh.rotors.count).samples()),
-                                repeat)
-    every = load_settings().with_overrides(service={"margin_period_s": 0.0})  # the OUQ margin at every sample
-    rep_c, rep_w, res = _timed(lambda: replay_log(path, veh, every), repeat)
-    s = res.summary
-    m1_c, _, _ = _timed(lambda: replay_log(path, veh, every.with_overrides(service={"margin_period_s": 1.0})),
-                        repeat)
-    log_s = s["duration_s"]
-    row = {
-        "log": path.name,
-        "format": s["format"],
-        "log_s": log_s,
-        "messages": n_msgs,
-        "samples": n_samples,
-        "raw_parse_cpu_s": raw_c,
-        "raw_parse_wall_s": raw_w,
-        "reader_only_cpu_s": rd_c,
-        "replay_cpu_s": rep_c,
-        "replay_wall_s": rep_w,
-        "pipeline_cpu_s": rep_c - rd_c,
-        "pipeline_ms_per_step": 1e3 * (rep_c - rd_c) / max(n_samples, 1),
-        "log_s_per_wall_s": log_s / rep_w,
-        "log_s_per_cpu_s": log_s / rep_c,
-        "msgs_per_s": n_msgs / rep_c,
-        "raw_msgs_per_s": n_msgs / raw_c,
-        "reader_vs_raw_parse": rd_c / raw_c,
-        "cost_vs_raw_parse": rep_c / raw_c,
-        "cost_vs_raw_parse_wall": rep_w / raw_w,
-        "cost_vs_raw_parse_margin_period_1s": m1_c / raw_c,
-    }
-    if outputs:
+    if fmt in ("dataflash", "dataflash-text"):
+        return sorted(dataflash.WANTED | flightinfo.ArduPilotInfo.TYPES)
+    if fmt == "ulog":
+        return sorted(set(ulog.TOPICS) | set(flightinfo.ULOG_TOPICS))
+    if fmt == "tlog":
+        from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+        info = {mav2.mavlink_map[i].msgname for i in flightinfo._TLOG_INFO_IDS if i in mav2.mavlink_map}
+        return sorted(set(MESSAGES) | info | {"PARAM_VALUE", "HEARTBEAT"})
+    raise ValueError(fmt)
+
+
+def _text_reader(path: Path):
+    """pymavlink's text DataFlash reader; on a log its GPS clock cannot time (ArduCopter 3.0 GPS rows have
+    no week: TypeError in DFReaderClock_gps_interpolated) the same parser with rows left untimed (the
+    flightsw reader times them from the GPS rows itself)."""
+    from pymavlink import DFReader
+
+    try:
+        return DFReader.DFReader_text(str(path)), None
+    except TypeError as exc:
+        class _Untimed(DFReader.DFReaderClock):
+            def set_message_timestamp(self, m):
+                pass
+
+        class _Text(DFReader.DFReader_text):
+            def init_clock(self):
+                self._rewind(keep_messages=True)
+                self.clock = _Untimed()
+
+        return _Text(str(path)), (f"pymavlink's DFReader_text cannot time {path.name} ({type(exc).__name__}: "
+                                  f"{exc}): baseline is its parser with rows untimed")
+
+
+def raw_parse(path: Path, fmt: str, notes: list | None = None) -> int:
+    """The reference parser's own pass over ``path`` decoding ``wanted_types(fmt)``; returns the count."""
+    types = wanted_types(fmt)
+    if fmt == "ulog":
+        from pyulog import ULog
+
+        u = ULog(str(path), message_name_filter_list=types)
+        return sum(len(d.data["timestamp"]) for d in u.data_list)
+    if fmt == "tlog":
+        from pymavlink import mavutil
+
+        from flightsw.telemetry import mavlink_codec
+
+        mavlink_codec.register()  # ESC_STATUS, as the reader
+        m = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    elif fmt == "dataflash":
+        from pymavlink import DFReader
+
+        m = DFReader.DFReader_binary(str(path))
+    else:
+        m, why = _text_reader(path)
+        if why and notes is not None and why not in notes:
+            notes.append(why)
+    n = 0
+    while m.recv_match(type=types) is not None:
+        n += 1
+    try:
+        m.close()
+    except Exception:
+        pass
+    return n
+
+
+def bench_log(path: Path, vehicle, repeat: int, notes: list) -> dict:
+    from flightsw.adapters.logs import detect_format
+    from flightsw.replay import replay_log, write_outputs
+    from flightsw.replay_report import write_report
+
+    fmt = detect_format(path)
+    raw_parse(path, fmt, notes)  # warm-up: imports, dialect, page cache
+    res = replay_log(path, vehicle)
+    with tempfile.TemporaryDirectory() as d:
+        write_outputs(res, d)
+    raw_c, raw_w, n_msgs = _timed(lambda: raw_parse(path, fmt), repeat)
+    rep_c, rep_w, res = _timed(lambda: replay_log(path, vehicle), repeat)
+
+    def outputs():
         with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
             write_outputs(res, d)
-            row["outputs_s"] = time.perf_counter() - t0
-    return row
+
+    def report():
+        with tempfile.TemporaryDirectory() as d:
+            write_report(res, Path(d) / "report.html")
+
+    out_c, out_w, _ = _timed(outputs, repeat)
+    html_c, _, _ = _timed(report, repeat)
+    s = res.summary
+    return {
+        "log": path.name, "format": fmt, "log_s": s["duration_s"], "types_decoded": len(wanted_types(fmt)),
+        "raw_messages": n_msgs, "samples": s["samples"], "steps": s["steps"],
+        "raw_parse_cpu_s": raw_c, "raw_parse_wall_s": raw_w,
+        "replay_cpu_s": rep_c, "replay_wall_s": rep_w,
+        "outputs_cpu_s": out_c, "outputs_wall_s": out_w, "report_html_cpu_s": html_c,
+        "replay_with_report_cpu_s": rep_c + out_c,
+        "replay_vs_raw_parse": rep_c / raw_c,
+        "cost_vs_raw_parse": (rep_c + out_c) / raw_c,
+        "cost_vs_raw_parse_wall": (rep_w + out_w) / raw_w,
+        "log_s_per_cpu_s": s["duration_s"] / (rep_c + out_c),
+    }
 
 
 def main(argv=None) -> int:
@@ -134,31 +183,27 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds in the generated tlog")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--vehicle", default="brunel-quadrotor")
+    ap.add_argument("--vehicle", default="brunel-quadrotor", help="sim_hil's vehicle for the generated tlog")
     ap.add_argument("--scenario", default="demo-clouds")
-    ap.add_argument("--outputs", action="store_true", help="also time writing timeline/summary/plots")
+    ap.add_argument("--data", type=Path, default=DATA, help="folder of real logs (default ../shared/data)")
     args = ap.parse_args(argv)
-    logs = []
     notes = []
+    real = sorted(p for p in args.data.iterdir() if p.suffix.lower() in SUFFIXES) if args.data.is_dir() else []
+    if not real:
+        notes.append(f"no real logs in {args.data}: the generated tlog only")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        logs.append(make_tlog(Path(tmp), args.duration, args.vehicle, args.scenario))
+        tlog = make_tlog(Path(tmp), args.duration, args.vehicle, args.scenario)
         gen_s = time.perf_counter() - t0
-        if SHARED_BIN.exists():
-            logs.append(SHARED_BIN)
-        else:
-            notes.append(f"public .bin not found at {SHARED_BIN}: tlog only")
-        rows = [bench_log(p, args.vehicle, args.repeat, args.outputs) for p in logs]
-    tot_log = sum(r["log_s"] for r in rows)
-    tot_cpu = sum(r["replay_cpu_s"] for r in rows)
-    tot_wall = sum(r["replay_wall_s"] for r in rows)
-    tot_msgs = sum(r["messages"] for r in rows)
+        if not any(p.suffix.lower() == ".tlog" for p in real):
+            notes.append("no .tlog among the real logs: a .tlog recorded here from sim_hil stands in")
+        rows = [bench_log(p, None, args.repeat, notes) for p in real] + [bench_log(tlog, args.vehicle, args.repeat, notes)]
     worst = max(r["cost_vs_raw_parse"] for r in rows)
+    tot_raw = sum(r["raw_parse_cpu_s"] for r in rows)
+    tot = sum(r["replay_with_report_cpu_s"] for r in rows)
     out = {
-        "log_s_per_wall_s": tot_log / tot_wall,
-        "log_s_per_cpu_s": tot_log / tot_cpu,
-        "msgs_per_s": tot_msgs / tot_cpu,
         "cost_vs_raw_parse": worst,
+        "cost_vs_raw_parse_total": tot / tot_raw,
         "cost_measure": "process CPU time, best of --repeat (wall time is noisy on a shared machine)",
         "target_cost_vs_raw_parse": TARGET,
         "target_met": worst <= TARGET,
@@ -171,15 +216,15 @@ def main(argv=None) -> int:
         print(json.dumps(out, indent=2))
     else:
         for r in rows:
-            print(f"{r['log']:36s} {r['format']:9s} {r['log_s']:6.1f} log s, {r['messages']:6d} msgs, "
-                  f"{r['samples']:4d} samples: raw parse {r['raw_parse_cpu_s'] * 1e3:6.1f} ms, reader "
-                  f"{r['reader_only_cpu_s'] * 1e3:6.1f} ms, replay {r['replay_cpu_s'] * 1e3:7.1f} ms CPU "
-                  f"({r['pipeline_ms_per_step']:.2f} ms/step in the pipeline) -> {r['cost_vs_raw_parse']:.2f}x raw "
-                  f"({r['cost_vs_raw_parse_margin_period_1s']:.2f}x with margin_period_s=1), "
-                  f"{r['log_s_per_wall_s']:.0f} log s/wall s, {r['msgs_per_s']:.0f} msgs/s"
-                  + (f", outputs {r['outputs_s']:.2f} s" if "outputs_s" in r else ""))
-        print(f"overall: {out['log_s_per_wall_s']:.0f} log s per wall s, {out['msgs_per_s']:.0f} msgs/s, "
-              f"worst cost {worst:.2f}x raw parse (target <= {TARGET}x): {'met' if out['target_met'] else 'NOT met'}")
+            print(f"{r['log']:38s} {r['format']:14s} {r['log_s']:6.1f} log s, {r['raw_messages']:6d} msgs of "
+                  f"{r['types_decoded']:2d} types: raw parse {r['raw_parse_cpu_s'] * 1e3:7.1f} ms; replay "
+                  f"{r['replay_cpu_s'] * 1e3:7.1f} ms ({r['replay_vs_raw_parse']:.2f}x), + outputs "
+                  f"{r['outputs_cpu_s'] * 1e3:7.1f} ms (report.html {r['report_html_cpu_s'] * 1e3:6.1f} ms) "
+                  f"-> {r['cost_vs_raw_parse']:.2f}x raw parse")
+        print(f"worst {worst:.2f}x, all logs {out['cost_vs_raw_parse_total']:.2f}x raw parse "
+              f"(target <= {TARGET}x): {'met' if out['target_met'] else 'NOT met'}")
+        for n in notes:
+            print("note:", n)
     return 0
 
 
