@@ -172,6 +172,9 @@ def run(args: argparse.Namespace) -> int:
     r = cert.result
     print(f"U = sup P[min SoC < reserve] = {r.upper_bound:.6f} (rigorous <= {r.upper_bound_max:.6f}); "
           f"L = {r.lower_bound:.6f} (rigorous >= {r.lower_bound_min:.6f}); bracket width {r.tolerance:.2g}")
+    for note in r.notes:
+        if "budget" in note:
+            print(f"  note: {note}")
     print(f"certificate (U <= {args.epsilon:g}): {'HOLDS' if cert.holds else 'fails'}")
     for name, pts in r.upper_scenario.points.items():
         w = r.upper_scenario.weights[name]

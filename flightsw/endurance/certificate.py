@@ -42,8 +42,11 @@ from flightsw.ouq.problems import Input, InverseSpec, OUQProblem, ProblemError
 UNCERTAIN_KEYS = ("clearness", "consumption_factor", "eta", "battery_wh")
 #: the width the certificate's bracket on U and on L is refined to (issue 17: no wider than 1e-3)
 BRACKET_WIDTH = 5e-4
-#: box budget of the branch and bound per bound (a hard problem reports the bracket reached)
-BRACKET_MAX_BOXES = 200_000
+#: box budget of the branch and bound per bound (a hard problem reports the bracket reached): two
+#: or three mean-constrained inputs took 35-700 boxes (<= 0.3 s) on the Brunel cases; all four at
+#: a 600 s step can need more than 200k (measured: width 0.016-0.04 after 130-170 s), so the budget
+#: stops at ~15 s of CPU (measured: width 0.04 at 2 m/s) and says so in ``notes``
+BRACKET_MAX_BOXES = 50_000
 
 
 @dataclass(frozen=True)
