@@ -37,7 +37,7 @@ SUFFIXES = (".bin", ".log", ".ulg", ".tlog")
 
 def make_tlog(folder: Path, duration_s: float, vehicle: str, scenario: str) -> Path:
     """A .tlog of ``duration_s`` simulated seconds written by sim_hil's MAVLink endpoint."""
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
 
     path = folder / f"{scenario}.tlog"

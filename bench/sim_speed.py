@@ -5,7 +5,7 @@ and hovering after a takeoff so the autopilot cascade is active):
 
 - ``plant_realtime_factor``: baseline, ``Simulation.step()`` alone in lockstep
   (sim seconds per wall second);
-- ``realtime_factor``: :class:`sim_hil.mavlink_vehicle.MavlinkVehicle` in lockstep
+- ``realtime_factor``: :class:`sim_hil.mavlink.MavlinkVehicle` in lockstep
   with full telemetry encoding at PX4's default rates, sent over real UDP to a
   bound socket, input polled every step;
 - ``endpoint_overhead_frac``: 1 - realtime_factor / plant_realtime_factor
@@ -36,7 +36,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from flightsw.vehicle import load_vehicle  # noqa: E402
-from sim_hil.mavlink_vehicle import MavlinkVehicle  # noqa: E402
+from sim_hil.mavlink import MavlinkVehicle  # noqa: E402
 from sim_hil.scenario import load_scenario  # noqa: E402
 from sim_hil.simulation import Simulation  # noqa: E402
 

@@ -70,7 +70,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def build(args):
     """Construct (vehicle endpoint, closers) from parsed arguments; errors name the bad option."""
     from flightsw.vehicle import load_vehicle
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.scenario import load_scenario
     from sim_hil.simulation import Simulation
 

@@ -34,7 +34,7 @@ def _get(state: Any, name: str, default: float = math.nan) -> float:
 class CanFeed:
     """``CanFeed("virtual:0").send(state)``; ``close()`` shuts the bus it opened.
 
-    ``update(t_s, state)`` is the hook :class:`sim_hil.mavlink_vehicle.MavlinkVehicle`
+    ``update(t_s, state)`` is the hook :class:`sim_hil.mavlink.MavlinkVehicle`
     calls after every sim step: it sends at ``rate_hz`` of sim time (1-10 Hz,
     like a real MPPT's 1 Hz stream or faster).
     """

@@ -17,7 +17,7 @@ SIM_RATES_HZ = {"BATTERY_STATUS": 5.0, "SYS_STATUS": 5.0, "ATTITUDE": 10.0, "LOC
 def sim_flight_logs(folder: Path, *, duration_s: float = 30.0, scenario: str = "demo-clouds",
                     vehicle: str = "section7-sphere", seed: int = 1) -> tuple[Path, Path]:
     """(tlog, truth CSV) of ``duration_s`` of simulated flight."""
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
     from sim_hil.truth_log import TruthLogWriter
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any, AsyncIterator, Awaitable, Callable
 
 from sim_hil.hil.sitl import free_tcp_port, free_udp_port  # noqa: F401  (the tests import them from here)
-from sim_hil.mavlink_vehicle import MavlinkVehicle
+from sim_hil.mavlink import MavlinkVehicle
 
 
 

@@ -32,7 +32,7 @@ UNTIL_S = 110.0
 def flight(tmp_path_factory):
     """A recorded live run through clouds: (settings, config path, journal, tlog, vehicle, summary)."""
     from sim_hil.can_feed import CanFeed
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
     from flightsw.service import Service
 

@@ -136,7 +136,7 @@ def test_service_limit_speed_commands_live_speed_and_retimes(tmp_path):
     from flightsw.adapters.config import load_settings
     from flightsw.adapters.journal import JournalReader
     from flightsw.service import Service
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
 
     sim = Simulation(None, _scenario(tmp_path))
@@ -204,7 +204,7 @@ def test_link_drop_during_upload_keeps_original_mission(tmp_path):
     from flightsw.adapters.mavsdk_link import MavsdkLink
     from flightsw.adapters.mission import retime_vehicle_mission
     from flightsw.control.retiming import limits_for_vehicle
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
 
     sim = Simulation(None, "clear-sky")

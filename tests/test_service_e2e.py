@@ -48,7 +48,7 @@ def baseline_pnon(scenario: str, until_s: float) -> list[tuple[float, float]]:
 
 
 def test_link_drop_mid_write_ends_on_known_good(tmp_path):
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
     from flightsw.adapters.journal import Journal
 
@@ -102,7 +102,7 @@ def test_link_drop_mid_write_ends_on_known_good(tmp_path):
 
 def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
     from sim_hil.can_feed import CanFeed
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
     from flightsw.service import Service
 

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as m2
 from sim_fixtures import free_tcp_port, free_udp_port, make_simulation, sim_endpoint, wait_until
 from flightsw.telemetry import mavlink_codec
 from flightsw.telemetry.assembler import TelemetryAssembler, TelemetryPolicy
-from sim_hil.mavlink_vehicle import (
+from sim_hil.mavlink import (
     DEFAULT_RATES_HZ, PX4_AUTO_LOITER, PX4_AUTO_TAKEOFF, PX4_MAIN_AUTO, AddressError, MavlinkVehicle,
     decode_param_value, encode_param_value, parse_address, px4_custom_mode, px4_mode_from_custom,
 )

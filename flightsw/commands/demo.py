@@ -73,7 +73,7 @@ def _timeline(steps, n: int = 12) -> list[str]:
 def run(args) -> int:
     from flightsw.adapters.config import ConfigError
     from flightsw.service import Service
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
     try:
         sim = Simulation(args.vehicle, args.scenario, seed=args.seed)

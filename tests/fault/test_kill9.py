@@ -80,7 +80,7 @@ def _explained(db: str, sim_params: dict[str, float], originals: dict[str, float
 
 @pytest.mark.parametrize("trial", range(TRIALS))
 def test_kill9_mid_retune_leaves_an_explaining_journal(tmp_path, trial):
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
 
     rng = random.Random(1000 + trial)
@@ -137,7 +137,7 @@ def test_kill9_mid_retune_leaves_an_explaining_journal(tmp_path, trial):
 
 def test_sigterm_with_the_link_gone_exits_non_zero(tmp_path):
     """The field case: with the link gone, SIGTERM exited 0 after "[critical] restored 0/1"."""
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
 
     sim = Simulation(None, cloud_scenario(tmp_path))

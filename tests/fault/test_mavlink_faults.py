@@ -41,7 +41,7 @@ def _settings(tmp_path, port: int):
 
 def _service_run(tmp_path, *, peer_kwargs=None, inject=None):
     from flightsw.service import Service
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
 
     sim = Simulation(None, cloud_scenario(tmp_path))
@@ -136,7 +136,7 @@ def test_autopilot_reboot_resets_the_pipeline_and_does_not_blind_it(tmp_path):
 
 
 def test_simulator_refuses_a_non_loopback_host_unless_asked():
-    from sim_hil.mavlink_vehicle import AddressError, open_link
+    from sim_hil.mavlink import AddressError, open_link
     with pytest.raises(AddressError, match="loopback"):
         open_link("udpin:0.0.0.0:0")
     link = open_link(f"udpout:127.0.0.1:{free_udp_port()}")
@@ -152,7 +152,7 @@ def test_simulator_refuses_a_non_loopback_host_unless_asked():
 def test_simulator_does_not_take_datagrams_from_another_interface():
     """The field case: a PARAM_SET from a non-loopback address reached `flightsw sim`."""
     import time
-    from sim_hil.mavlink_vehicle import open_link
+    from sim_hil.mavlink import open_link
     ext = _external_ipv4()
     if ext is None:
         pytest.skip("this machine has no non-loopback IPv4 address to send from")
@@ -190,7 +190,7 @@ def test_start_on_a_vehicle_already_flying_takes_no_early_action(tmp_path):
     t = 50 s."""
     import threading
     from flightsw.service import Service
-    from sim_hil.mavlink_vehicle import MavlinkVehicle
+    from sim_hil.mavlink import MavlinkVehicle
     from sim_hil.simulation import Simulation
 
     sim = Simulation(None, cloud_scenario(tmp_path))
