@@ -4,17 +4,19 @@ A vehicle is a TOML file (``flightsw/vehicles/*.toml`` ships the paper's
 vehicles).  Every value the paper does not give is marked ``# assumed`` in
 the file.  :func:`load_vehicle` takes a shipped name or a path and refuses a
 malformed or physically impossible file with a :class:`VehicleError` that
-names the offending key.
+lists every problem of the file, each with its key (checked by
+:mod:`flightsw.schema`).
 """
 from __future__ import annotations
 
-import math
-from dataclasses import MISSING, dataclass, field, fields, is_dataclass, make_dataclass
+import dataclasses
+from dataclasses import dataclass, field, fields, is_dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-from flightsw.records import finite_number
+from flightsw import schema
+from flightsw.schema import SchemaError
 
 #: Air density the paper's Section VI numbers imply [kg/m^3] (derived in
 #: ``flightsw.physics.envelope``: 7.9, 5.07, 16.82 and 21.19 m/s all give 1.20).
@@ -23,8 +25,8 @@ PAPER_AIR_DENSITY_KG_M3 = 1.2
 GRAVITY_M_S2 = 9.80665
 
 
-class VehicleError(ValueError):
-    """A vehicle file is malformed or physically impossible; names the key."""
+class VehicleError(SchemaError):
+    """A vehicle file is malformed or physically impossible; one ``file: key.path: problem`` line each."""
 
 
 @dataclass(frozen=True)
@@ -225,6 +227,7 @@ class Vehicle:
 
 
 # --- loading ---------------------------------------------------------------
+# A vehicle file has the shape of Vehicle itself; flightsw.schema checks it (every problem at once).
 
 _POSITIVE = {
     "mass_kg", "length_m", "width_m", "height_m", "frontal_area_m2", "drag_coefficient",
@@ -244,176 +247,118 @@ _FRACTION = {"efficiency", "mppt_efficiency", "esc_efficiency"}
 #: Largest magnitude of any number in a vehicle file (SI units; the shipped files stay below 1e4).
 MAX_MAGNITUDE = 1e6
 #: Upper limits tighter than MAX_MAGNITUDE: rotor and cell counts, irradiance [W/m^2], air density
-#: [kg/m^3], temperature coefficients [1/K, V/K], thrust tilt [deg].
+#: [kg/m^3], temperature coefficients [1/K, V/K], thrust tilt [deg], buoyancy (1.5: no plausible hull).
 _UPPER = {"count": 64, "cells_series": 100_000, "strings_parallel": 100_000, "irradiance_w_m2": 2000.0,
-          "air_density_kg_m3": 10.0, "ideality": 2.0, "cell_voltage_full_v": 10.0, "cell_voltage_empty_v": 10.0}
+          "air_density_kg_m3": 10.0, "ideality": 2.0, "cell_voltage_full_v": 10.0, "cell_voltage_empty_v": 10.0,
+          "buoyancy_fraction": 1.5}
 _MAGNITUDE_LIMIT = {"temp_coeff_isc_per_k": 0.1, "temp_coeff_voc_v_per_k": 0.1, "tilt_deg": 360.0}
 
 
-def _number_problem(name: str, value: Any) -> str | None:
-    """Why a vehicle number is unusable (not finite, or beyond its magnitude limit), else None."""
-    if not finite_number(value):  # also an integer beyond float range
-        return f"must be finite, got {value!r}"
-    limit = _MAGNITUDE_LIMIT.get(name, MAX_MAGNITUDE)
-    if abs(value) > limit:
-        return f"magnitude must be at most {limit:g}, got {value!r}"
-    if name in _UPPER and value > _UPPER[name]:
-        return f"must be <= {_UPPER[name]:g}, got {value!r}"
-    return None
+def _magnitude(limit: float):
+    def check(v: float) -> str | None:
+        return None if abs(v) <= limit else f"magnitude must be at most {limit:g}, got {v!r}"
+    return check
 
 
-def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
-    if not isinstance(data, Mapping):
-        raise VehicleError(f"{where}: expected a table, got {type(data).__name__}")
-    known = {f.name: f for f in fields(cls)}
-    unknown = set(data) - set(known)
-    if unknown:
-        raise VehicleError(f"{where}.{sorted(unknown)[0]}: unknown key")
-    kwargs: dict[str, Any] = {}
-    for name, f in known.items():
-        key = f"{where}.{name}" if where else name
-        if name not in data:
-            if f.default is f.default_factory:  # both MISSING: required
-                raise VehicleError(f"{key}: missing required key")
-            continue
-        value = data[name]
-        ftype = str(f.type)
-        if ftype in ("float", "int"):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise VehicleError(f"{key}: expected a number, got {value!r}")
-            why = _number_problem(name, value)
-            if why:
-                raise VehicleError(f"{key}: {why}")
-            if ftype == "int":
-                if int(value) != value:
-                    raise VehicleError(f"{key}: expected an integer, got {value!r}")
-                value = int(value)
-            else:
-                value = float(value)
-            if name in _POSITIVE and value <= 0:
-                raise VehicleError(f"{key}: must be > 0, got {value!r}")
-            if name in _NONNEGATIVE and value < 0:
-                raise VehicleError(f"{key}: must be >= 0, got {value!r}")
-            if name in _FRACTION and not 0 < value <= 1:
-                raise VehicleError(f"{key}: must be in (0, 1], got {value!r}")
-        elif ftype == "str":
-            if not isinstance(value, str):
-                raise VehicleError(f"{key}: expected a string, got {value!r}")
-        elif ftype.startswith("tuple[str"):
-            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-                raise VehicleError(f"{key}: expected a list of strings, got {value!r}")
-            value = tuple(value)
-        elif ftype.startswith("tuple"):
-            if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
-            ):
-                raise VehicleError(f"{key}: expected a list of finite numbers, got {value!r}")
-            why = next((w for w in (_number_problem(name, v) for v in value) if w), None)
-            if why:
-                raise VehicleError(f"{key}: {why}")
-            value = tuple(float(v) for v in value)
-        kwargs[name] = value
-    return cls(**kwargs)
+def _rules(name: str) -> tuple:
+    """The checks of a vehicle number by its field name (the same name means the same rule)."""
+    out: list = []
+    if name in _MAGNITUDE_LIMIT:
+        out.append(schema.each(_magnitude(_MAGNITUDE_LIMIT[name])) if name == "tilt_deg"
+                   else _magnitude(_MAGNITUDE_LIMIT[name]))
+    if name in _POSITIVE:
+        out.append(schema.in_range(0.0, lo_open=True))
+    if name in _NONNEGATIVE:
+        out.append(schema.in_range(0.0))
+    if name in _FRACTION:
+        out.append(schema.in_range(0.0, 1.0, lo_open=True))
+    if name in _UPPER:
+        out.append(schema.in_range(hi=_UPPER[name]))
+    return tuple(out)
 
 
-def vehicle_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Vehicle:
-    """Build and validate a :class:`Vehicle` from a parsed TOML mapping."""
-    if not isinstance(data, Mapping):
-        raise VehicleError(f"{source}: expected a table, got {type(data).__name__}")
-    data = dict(data)
-    sections = {"hull": Hull, "pv": PVArray, "motor": Motor, "rotors": Rotors, "battery": Battery,
-                "uncertainty": Uncertainty}
-    optional = {"pv", "uncertainty"}  # no [pv]: a vehicle without PV; no [uncertainty]: the defaults
-    top = {k: v for k, v in data.items() if k not in sections}
-    try:
-        for name in sections:
-            if name not in data and name not in optional:
-                raise VehicleError(f"{name}: missing required table")
-        parts = {name: _build(cls, data[name], name) for name, cls in sections.items() if name in data}
-        if "pv" not in parts or parts["pv"].area_m2 == 0.0:
-            parts["pv"] = NO_PV
-        unc = parts.get("uncertainty", Uncertainty())
-        for key in UNCERTAINTY_HALF_WIDTHS:
-            val = getattr(unc, key)
-            if not 0.0 <= val <= _UNCERTAINTY_MAX:
-                raise VehicleError(f"uncertainty.{key}: must be in [0, {_UNCERTAINTY_MAX:g}] "
-                                   f"(a relative half-width), got {val!r}")
-        if not 0.0 < unc.motor_current_scale <= _UNCERTAINTY_MAX:
-            raise VehicleError(f"uncertainty.motor_current_scale: must be in (0, {_UNCERTAINTY_MAX:g}], "
-                               f"got {unc.motor_current_scale!r}")
-        for key in ("motor_current_scale_std", "load_offset_std_w", "model_residual_a"):
-            if getattr(unc, key) < 0.0:
-                raise VehicleError(f"uncertainty.{key}: must be >= 0, got {getattr(unc, key)!r}")
-        vehicle_fields = {f.name for f in fields(Vehicle)} - set(sections)
-        unknown = set(top) - vehicle_fields
-        if unknown:
-            raise VehicleError(f"{sorted(unknown)[0]}: unknown key")
-        base = _build(_VehicleTop, top, "")
-    except VehicleError as exc:
-        raise VehicleError(f"{source}: {exc}") from None
-    v = Vehicle(**{f.name: getattr(base, f.name) for f in fields(_VehicleTop)}, **parts)
-    _check_physics(v, source)
-    return v
+def _positive_each(v: tuple[float, ...]) -> str | None:
+    return None if min(v) > 0 else "needs three positive principal moments [kg m^2]"
 
 
-def _top_level_fields() -> list:
-    """Vehicle's own (non-section) fields, for validating the TOML's top level."""
-    out = []
-    for f in fields(Vehicle):
-        if f.name in ("hull", "pv", "motor", "rotors", "battery", "uncertainty"):
-            continue
-        out.append((f.name, f.type) if f.default is MISSING else (f.name, f.type, field(default=f.default)))
-    return out
+def _uncertainty_rules() -> dict:
+    half = schema.in_range(0.0, _UNCERTAINTY_MAX, note=" (a relative half-width)")
+    rules: dict = {k: half for k in UNCERTAINTY_HALF_WIDTHS}
+    # beyond +-100 % the ESC efficiency's interval reaches below 0
+    rules["esc_efficiency"] = schema.in_range(0.0, 1.0, note=" (a relative half-width)")
+    rules["motor_current_scale"] = schema.in_range(0.0, _UNCERTAINTY_MAX, lo_open=True)
+    for k in ("motor_current_scale_std", "load_offset_std_w", "model_residual_a"):
+        rules[k] = schema.in_range(0.0)
+    return rules
 
 
-# The top level of a vehicle file, checked by the same _build as the sections.
-_VehicleTop = make_dataclass("_VehicleTop", _top_level_fields(), frozen=True)
+def _battery_problems(b: Battery):
+    if b.cell_voltage_empty_v >= b.cell_voltage_full_v:
+        yield "cell_voltage_empty_v", "must be below battery.cell_voltage_full_v"
 
 
-def _check_physics(v: Vehicle, source: str) -> None:
-    def bad(key: str, why: str) -> VehicleError:
-        return VehicleError(f"{source}: {key}: {why}")
+def _rotors_problems(r: Rotors):
+    if r.tilt_deg and len(r.tilt_deg) != r.count:
+        yield "tilt_deg", f"needs {r.count} entries, one per rotor"
 
-    if len(v.inertia_kg_m2) != 3 or min(v.inertia_kg_m2) <= 0:
-        raise bad("inertia_kg_m2", "needs three positive principal moments [kg m^2]")
-    if v.hull.shape not in ("cuboid", "ellipsoid", "sphere"):
-        raise bad("hull.shape", f"must be cuboid, ellipsoid or sphere, got {v.hull.shape!r}")
-    if v.buoyancy_fraction > 1.5:
-        raise bad("buoyancy_fraction", f"{v.buoyancy_fraction} > 1.5 is not a plausible hull")
-    if v.has_pv:
-        _check_pv(v, bad)
-    if v.rotors.tilt_deg and len(v.rotors.tilt_deg) != v.rotors.count:
-        raise bad("rotors.tilt_deg", f"needs {v.rotors.count} entries, one per rotor")
-    if v.battery.cell_voltage_empty_v >= v.battery.cell_voltage_full_v:
-        raise bad("battery.cell_voltage_empty_v", "must be below battery.cell_voltage_full_v")
+
+def _pv_problems(pv: PVArray):
+    """The PV array's datasheet point and wiring are physical (only for a vehicle with PV)."""
+    if pv.area_m2 == 0.0:
+        return
+    if pv.cell_vmp_v >= pv.cell_voc_v:
+        yield "cell_vmp_v", "must be below pv.cell_voc_v"
+    if pv.cell_imp_a >= pv.cell_isc_a:
+        yield "cell_imp_a", "must be below pv.cell_isc_a"
+    cell_eff = pv.cell_vmp_v * pv.cell_imp_a / (1000.0 * pv.cell_area_m2)
+    if cell_eff > 0.5:
+        yield "cell_area_m2", f"cell efficiency {cell_eff:.0%} at 1000 W/m^2 is not physical (check the cell area)"
+    elif pv.efficiency > cell_eff + 1e-9:
+        yield "efficiency", f"overall eta {pv.efficiency:.3f} exceeds the cells' own efficiency {cell_eff:.3f}"
+    cells_area = pv.cells_series * pv.strings_parallel * pv.cell_area_m2
+    if cells_area > 1.01 * pv.area_m2:
+        yield "area_m2", (f"{pv.cells_series} x {pv.strings_parallel} cells cover {cells_area:.3f} m^2, "
+                          f"more than pv.area_m2 = {pv.area_m2}")
+    if pv.cell_vmp_v < pv.cell_voc_v and pv.cell_imp_a < pv.cell_isc_a:
+        from flightsw.physics.pv import fit_single_diode  # lazy: scipy only when a file is loaded
+        try:
+            fit_single_diode(pv.cell_isc_a, pv.cell_voc_v, pv.cell_vmp_v, pv.cell_imp_a, ideality=pv.ideality)
+        except ValueError as exc:
+            yield "ideality", f"the pv.cell_* datasheet point cannot be fitted: {exc}"
+
+
+def _vehicle_problems(v: Vehicle):
     # The rotors must be able to hold the weight the hull does not carry.
     net_weight_n = max(0.0, (1.0 - v.buoyancy_fraction) * v.mass_kg * GRAVITY_M_S2)
     max_thrust_n = v.rotors.count * v.motor.thrust_constant_n_s2_rad2 * v.motor.max_speed_rad_s**2
     if net_weight_n > max_thrust_n:
-        raise bad("buoyancy_fraction", f"rotors give {max_thrust_n:.1f} N but {net_weight_n:.1f} N of weight is not buoyed")
+        yield "buoyancy_fraction", f"rotors give {max_thrust_n:.1f} N but {net_weight_n:.1f} N of weight is not buoyed"
 
 
-def _check_pv(v: Vehicle, bad) -> None:
-    """The PV array's datasheet point and wiring are physical (only for a vehicle with PV)."""
-    if v.pv.cell_vmp_v >= v.pv.cell_voc_v:
-        raise bad("pv.cell_vmp_v", "must be below pv.cell_voc_v")
-    if v.pv.cell_imp_a >= v.pv.cell_isc_a:
-        raise bad("pv.cell_imp_a", "must be below pv.cell_isc_a")
-    cell_eff = v.pv.cell_vmp_v * v.pv.cell_imp_a / (1000.0 * v.pv.cell_area_m2)
-    if cell_eff > 0.5:
-        raise bad("pv.cell_area_m2", f"cell efficiency {cell_eff:.0%} at 1000 W/m^2 is not physical (check the cell area)")
-    if v.pv.efficiency > cell_eff + 1e-9:
-        raise bad("pv.efficiency", f"overall eta {v.pv.efficiency:.3f} exceeds the cells' own efficiency {cell_eff:.3f}")
-    cells_area = v.pv.cells_series * v.pv.strings_parallel * v.pv.cell_area_m2
-    if cells_area > 1.01 * v.pv.area_m2:
-        raise bad("pv.area_m2", f"{v.pv.cells_series} x {v.pv.strings_parallel} cells cover {cells_area:.3f} m^2, "
-                  f"more than pv.area_m2 = {v.pv.area_m2}")
-    from flightsw.physics.pv import fit_single_diode  # lazy: scipy only when a file is loaded
+def _checks(cls: type, **extra: Any) -> dict:
+    """The per-field checks of one vehicle class: the rules by field name, then ``extra``."""
+    return {**{f.name: _rules(f.name) for f in fields(cls) if _rules(f.name)}, **extra}
 
-    try:
-        fit_single_diode(v.pv.cell_isc_a, v.pv.cell_voc_v, v.pv.cell_vmp_v, v.pv.cell_imp_a, ideality=v.pv.ideality)
-    except ValueError as exc:
-        raise bad("pv.ideality", f"the pv.cell_* datasheet point cannot be fitted: {exc}") from None
+
+SCHEMA = schema.Schema(
+    checks={Vehicle: _checks(Vehicle, inertia_kg_m2=_positive_each),
+            Hull: _checks(Hull, shape=schema.one_of("cuboid", "ellipsoid", "sphere")),
+            PVArray: _checks(PVArray), Motor: _checks(Motor), Rotors: _checks(Rotors), Battery: _checks(Battery),
+            Uncertainty: _uncertainty_rules()},
+    invariants={PVArray: (_pv_problems,), Rotors: (_rotors_problems,), Battery: (_battery_problems,),
+                Vehicle: (_vehicle_problems,)},
+    numbers=schema.finite(MAX_MAGNITUDE),
+    defaults={Vehicle: {"pv": NO_PV}},  # no [pv] table: a vehicle without PV
+    error=VehicleError,
+)
+
+
+def vehicle_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Vehicle:
+    """Build and validate a :class:`Vehicle` from a parsed TOML mapping; VehicleError lists every problem."""
+    if not isinstance(data, Mapping):
+        raise VehicleError(f"expected a table, got {type(data).__name__}", source=source)
+    v = SCHEMA.build(Vehicle, data, source=source)
+    return dataclasses.replace(v, pv=NO_PV) if v.pv.area_m2 == 0.0 else v
 
 
 SHIPPED = ("brunel-quadrotor", "brunel-octorotor", "brunel-trirotor", "section7-sphere")
@@ -439,14 +384,12 @@ def load_vehicle(name_or_path: str | Path) -> Vehicle:
     try:
         data = load_document(p, "toml")
     except UserFileError as exc:
-        raise VehicleError(f"{p}: {exc}") from None
+        raise VehicleError(str(exc), source=str(p)) from None
     return vehicle_from_dict(data, source=str(p))
 
 
 def with_overrides(v: Vehicle, **changes: Any) -> Vehicle:
     """A copy of ``v`` with dotted-key overrides, e.g. ``{"pv.efficiency": 0.2}``."""
-    import dataclasses
-
     top: dict[str, Any] = {}
     nested: dict[str, dict[str, Any]] = {}
     for key, value in changes.items():

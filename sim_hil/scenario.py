@@ -113,7 +113,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-from flightsw.records import finite_number
+from flightsw import schema
+from flightsw.schema import SchemaError
 from sim_hil.environment import (
     Cloud, EnvironmentConfig, Gust, IrradianceConfig, RandomClouds, SunConfig, WindConfig,
 )
@@ -142,8 +143,8 @@ FAULT_KINDS = ("pv_string_loss", "sensor_dropout", "sensor_stuck")
 AXIS_KINDS = ("none", "step", "ramp", "Z1", "Z2", "Z3", "Z4", "Z5", "table")
 
 
-class ScenarioError(ValueError):
-    """A scenario file is malformed; the message names the offending key."""
+class ScenarioError(SchemaError):
+    """A scenario file is malformed; one ``file: key.path: problem`` line per problem."""
 
 
 @dataclass(frozen=True)
@@ -268,307 +269,136 @@ def _table(tab, t):
 
 
 # --- parsing ----------------------------------------------------------------------
+# A scenario file has the shape of _ScenarioFile; flightsw.schema checks it (every problem at once).
 
 #: Largest magnitude of any number in a scenario (times [s], positions [m], ...); a week is 6e5 s.
 MAX_MAGNITUDE = 1e7
 
 
-def _finite(c: Any) -> bool:
-    """A real number (not a bool), finite, of magnitude at most MAX_MAGNITUDE."""
-    return finite_number(c, MAX_MAGNITUDE)
+@dataclass(frozen=True)
+class _EnvironmentFile:
+    """The ``[environment]`` table (the irradiance, sun and wind are tables of their own)."""
+
+    ambient_temp_c: float = 20.0
 
 
-def _num(d: Mapping, key: str, where: str, default: Any = None, *, lo: float | None = None,
-         hi: float | None = None, integer: bool = False, allow_inf: bool = False) -> Any:
-    if key not in d:
-        return default
-    v = d[key]
-    name = f"{where}.{key}" if where else key
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ScenarioError(f"{name}: expected a number, got {v!r}")
-    if not _finite(v) and not (allow_inf and v == math.inf):
-        raise ScenarioError(f"{name}: must be finite with magnitude at most {MAX_MAGNITUDE:g}, got {v!r}")
-    if integer:
-        if int(v) != v:
-            raise ScenarioError(f"{name}: expected an integer, got {v!r}")
-        v = int(v)
-    else:
-        v = float(v)
-    if lo is not None and v < lo:
-        raise ScenarioError(f"{name}: must be >= {lo:g}, got {v!r}")
-    if hi is not None and v > hi:
-        raise ScenarioError(f"{name}: must be <= {hi:g}, got {v!r}")
-    return v
-
-
-def _str(d, key, where, default, choices=None):
-    if key not in d:
-        return default
-    v = d[key]
-    name = f"{where}.{key}" if where else key
-    if not isinstance(v, str):
-        raise ScenarioError(f"{name}: expected a string, got {v!r}")
-    if choices and v not in choices:
-        raise ScenarioError(f"{name}: must be one of {', '.join(choices)}, got {v!r}")
-    return v
-
-
-def _bool(d, key, where, default):
-    if key not in d:
-        return default
-    v = d[key]
-    if not isinstance(v, bool):
-        raise ScenarioError(f"{where}.{key}: expected true or false, got {v!r}")
-    return v
-
-
-def _vec(d, key, where, n, default):
-    if key not in d:
-        return default
-    v = d[key]
-    name = f"{where}.{key}"
-    if not isinstance(v, list) or len(v) != n or not all(_finite(c) for c in v):
-        raise ScenarioError(f"{name}: expected a list of {n} finite numbers, got {v!r}")
-    return tuple(float(c) for c in v)
-
-
-def _pairs(d, key, where, default=()):
-    if key not in d:
-        return default
-    v = d[key]
-    name = f"{where}.{key}"
-    if not isinstance(v, list) or not v or not all(
-        isinstance(p, list) and len(p) == 2 and all(_finite(c) for c in p) for p in v
-    ):
-        raise ScenarioError(f"{name}: expected a non-empty list of [t, value] pairs of finite numbers, got {v!r}")
-    out = tuple((float(a), float(b)) for a, b in v)
-    if any(b[0] < a[0] for a, b in zip(out, out[1:])):
-        raise ScenarioError(f"{name}: times must not decrease")
+def _file_fields() -> list:
+    """Scenario's fields as a file holds them: ``[environment]``'s irradiance, sun and wind are tables
+    of their own, the name defaults to the file stem, ``source`` is not in the file."""
+    split = [("environment", _EnvironmentFile), ("irradiance", IrradianceConfig), ("sun", SunConfig),
+             ("wind", WindConfig)]
+    out: list = []
+    for f in dataclasses.fields(Scenario):
+        if f.name == "environment":
+            out += [(n, cls, field(default_factory=cls)) for n, cls in split]
+        elif f.name == "name":
+            out.append(("name", str, field(default="")))
+        elif f.name != "source":
+            out.append((f.name, f.type, field(default=f.default, default_factory=f.default_factory)))
     return out
 
 
-def _table_of(d, key, where) -> Mapping:
-    v = d.get(key, {})
-    if not isinstance(v, Mapping):
-        raise ScenarioError(f"{where + '.' if where else ''}{key}: expected a table, got {v!r}")
-    return v
+# The shape of a scenario file (see the module doc), checked by SCHEMA.
+_ScenarioFile = dataclasses.make_dataclass("_ScenarioFile", _file_fields(), frozen=True)
+_ScenarioFile.__module__ = __name__  # its annotations are this module's names
 
 
-def _only(d: Mapping, allowed: set[str], where: str) -> None:
-    extra = sorted(set(d) - allowed)
-    if extra:
-        raise ScenarioError(f"{where + '.' if where else ''}{extra[0]}: unknown key")
+def _params_problems(params: Mapping[str, float]):
+    """Every [params] entry is a ParamStore parameter within its published range."""
+    from sim_hil.params import ParamError, ParamStore
+    store = ParamStore()
+    for k, v in params.items():
+        try:
+            store.check(k, v)
+        except ParamError as exc:
+            msg = str(exc)
+            yield k, msg[len(k) + 2:] if msg.startswith(f"{k}: ") else msg
 
 
-def _range2(d, key, where, default):
-    v = _vec(d, key, where, 2, default)
-    if v[0] > v[1]:
-        raise ScenarioError(f"{where}.{key}: lower bound above upper bound")
-    return v
+def _end_time(v: float) -> str | None:
+    """A fault's end: a finite time or inf (until the end of the run)."""
+    return None if v == math.inf else schema.finite(MAX_MAGNITUDE)(v)
 
 
-def _axis(d: Mapping, where: str) -> AxisReference:
-    _only(d, {"kind", "amplitude_m", "slope_m_s", "period_s", "table"}, where)
-    kind = _str(d, "kind", where, "none", AXIS_KINDS)
-    tab = _pairs(d, "table", where)
-    if kind == "table" and not tab:
-        raise ScenarioError(f"{where}.table: needed when kind = \"table\"")
-    return AxisReference(kind, _num(d, "amplitude_m", where, 1.0), _num(d, "slope_m_s", where, 1.0),
-                         _num(d, "period_s", where, 10.0, lo=1e-3), tab)
+def _fault_problems(f: Fault):
+    if f.kind != "pv_string_loss" and f.field not in MEASURED_FIELDS:
+        yield "field", f"must name a measured field ({', '.join(MEASURED_FIELDS)}), got {f.field!r}"
+    if f.t_end_s <= f.t_start_s:
+        yield "t_end_s", "must be after t_start_s"
+
+
+def _needs_table(kind_field: str):
+    def invariant(obj: Any):
+        if getattr(obj, kind_field) == "table" and not obj.table:
+            yield "table", f'needed when {kind_field} = "table"'
+    return invariant
+
+
+def _reference_problems(r: Reference):
+    if r.auto and r.waypoints and (r.x.kind != "none" or r.z.kind != "none"):
+        yield "waypoints", "give either waypoints or x/z references, not both"
+
+
+_NONNEG = schema.in_range(0.0)
+_FRACTION = schema.in_range(0.0, 1.0)
+_LATITUDE = schema.in_range(-90.0, 90.0)
+_TIMES = (schema.non_empty, schema.non_decreasing(0))
+_HORIZON = schema.in_range(0.0, 86400.0)
+_RATE = schema.in_range(0.0, 60.0)
+
+#: Every scenario rule, by class and field (the environment and plant classes are not this module's).
+SCHEMA = schema.Schema(
+    checks={
+        _ScenarioFile: {"model": schema.one_of("6dof", "3dof"), "seed": schema.in_range(0, 2**32 - 1),
+                        "dt_s": schema.in_range(1e-4, 0.05), "duration_s": schema.in_range(0.0, 1e6),
+                        "params": (schema.OWN_NUMBERS, _params_problems)},
+        _EnvironmentFile: {"ambient_temp_c": schema.in_range(-60.0, 60.0)},
+        Home: {"latitude_deg": _LATITUDE, "longitude_deg": schema.in_range(-180.0, 180.0)},
+        PlantConfig: {"esc_bandwidth_rad_s": schema.in_range(0.1), "esc_current_limit_a": schema.in_range(1.0),
+                      "ground_alt_m": _NONNEG, "pv_update_s": schema.in_range(1e-3), "initial_soc": _FRACTION,
+                      "pv_derate": _FRACTION, "pv_incidence": schema.one_of("auto", "flat", "sphere", "none")},
+        IrradianceConfig: {"profile": schema.one_of("constant", "clear-sky", "table"),
+                           "irradiance_w_m2": schema.in_range(0.0, 1500.0), "diffuse_fraction": _FRACTION,
+                           "table": _TIMES},
+        Cloud: {"duration_s": _NONNEG, "transmittance": _FRACTION, "ramp_s": schema.in_range(1e-3)},
+        RandomClouds: {"rate_per_min": _RATE, "duration_s": schema.ordered_pair,
+                       "transmittance": schema.ordered_pair, "ramp_s": schema.in_range(1e-3), "horizon_s": _HORIZON},
+        SunConfig: {"mode": schema.one_of("fixed", "ramp", "solar"), "elevation_deg": _LATITUDE,
+                    "elevation_end_deg": _LATITUDE, "ramp_s": _NONNEG, "latitude_deg": _LATITUDE,
+                    "day_of_year": schema.in_range(1, 366)},
+        Gust: {"duration_s": schema.in_range(1e-3)},
+        WindConfig: {"turbulence_std_m_s": _NONNEG, "turbulence_modes": schema.in_range(1, 64),
+                     "random_gust_rate_per_min": _RATE, "random_gust_amplitude_m_s": _NONNEG,
+                     "random_gust_duration_s": schema.ordered_pair, "horizon_s": _HORIZON},
+        Reference: {"start_alt_m": _NONNEG, "t_start_s": _NONNEG},
+        AxisReference: {"kind": schema.one_of(*AXIS_KINDS), "period_s": schema.in_range(1e-3), "table": _TIMES},
+        Waypoint: {"speed_m_s": _NONNEG, "hold_s": _NONNEG, "acceptance_radius_m": _NONNEG},
+        Sensors: {"noise": (schema.keys_in(MEASURED_FIELDS, "measured field"), schema.each(_NONNEG)),
+                  "bias": schema.keys_in(MEASURED_FIELDS, "measured field")},
+        Fault: {"kind": schema.one_of(*FAULT_KINDS), "t_start_s": _NONNEG,
+                "t_end_s": (schema.OWN_NUMBERS, _end_time), "strings": schema.in_range(1)},
+    },
+    invariants={IrradianceConfig: (_needs_table("profile"),), AxisReference: (_needs_table("kind"),),
+                Reference: (_reference_problems,), Fault: (_fault_problems,)},
+    numbers=schema.finite(MAX_MAGNITUDE),
+    error=ScenarioError,
+)
 
 
 def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<dict>", name: str = "") -> Scenario:
-    """Build and validate a Scenario; ScenarioError names the key."""
+    """Build and validate a Scenario; ScenarioError lists every problem, each with its key path."""
     if not isinstance(data, Mapping):
-        raise ScenarioError(f"{source}: expected a table, got {type(data).__name__}")
-    try:
-        return _parse(data, source, name)
-    except ScenarioError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
-
-
-def _parse(d: Mapping[str, Any], source: str, stem: str) -> Scenario:
-    from sim_hil.params import ParamError, ParamStore
-
-    top = {"name", "description", "vehicle", "model", "seed", "dt_s", "duration_s", "home", "plant",
-           "environment", "irradiance", "sun", "wind", "params", "reference", "sensors", "faults"}
-    _only(d, top, "")
-    name = _str(d, "name", "", stem or "scenario")
-    desc = _str(d, "description", "", "")
-    vehicle = _str(d, "vehicle", "", "section7-sphere")
-    model = _str(d, "model", "", "6dof", ("6dof", "3dof"))
-    seed = _num(d, "seed", "", 0, lo=0, hi=2**32 - 1, integer=True)
-    dt = _num(d, "dt_s", "", 0.005, lo=1e-4, hi=0.05)
-    dur = _num(d, "duration_s", "", 600.0, lo=0.0, hi=1e6)
-    h = _table_of(d, "home", "")
-    _only(h, {"latitude_deg", "longitude_deg", "altitude_m"}, "home")
-    home = Home(_num(h, "latitude_deg", "home", 51.5327, lo=-90, hi=90),
-                _num(h, "longitude_deg", "home", -0.4757, lo=-180, hi=180),
-                _num(h, "altitude_m", "home", 30.0))
-    # plant
-    p = _table_of(d, "plant", "")
-    pf = {f.name for f in dataclasses.fields(PlantConfig)}
-    _only(p, pf, "plant")
-    pk: dict[str, Any] = {}
-    if "reversible_rotors" in p:
-        pk["reversible_rotors"] = _bool(p, "reversible_rotors", "plant", None)
-    for k, lo in (("cg_below_cb_m", None), ("esc_bandwidth_rad_s", 0.1), ("esc_current_limit_a", 1.0), ("ground_alt_m", 0.0), ("pv_update_s", 1e-3)):
-        if k in p:
-            pk[k] = _num(p, k, "plant", lo=lo)
-    if "initial_soc" in p:
-        pk["initial_soc"] = _num(p, "initial_soc", "plant", lo=0.0, hi=1.0)
-    if "pv_derate" in p:
-        pk["pv_derate"] = _num(p, "pv_derate", "plant", lo=0.0, hi=1.0)
-    if "pv_incidence" in p:
-        pk["pv_incidence"] = _str(p, "pv_incidence", "plant", "auto", ("auto", "flat", "sphere", "none"))
-    for k in ("rotor_positions_m", "rotor_axes"):
-        if k in p:
-            v = p[k]
-            if not isinstance(v, list) or not all(isinstance(r, list) and len(r) == 3 and all(_finite(c) for c in r)
-                                                  for r in v):
-                raise ScenarioError(f"plant.{k}: expected a list of [x, y, z] rows of finite numbers")
-            pk[k] = tuple(tuple(float(c) for c in r) for r in v)
-    if "rotor_torque_sign" in p:
-        v = p["rotor_torque_sign"]
-        if not isinstance(v, list) or not all(_finite(c) for c in v):
-            raise ScenarioError("plant.rotor_torque_sign: expected a list of finite numbers")
-        pk["rotor_torque_sign"] = tuple(float(c) for c in v)
-    try:
-        plant = PlantConfig(**pk)
-    except (TypeError, ValueError) as exc:
-        msg = str(exc)
-        raise ScenarioError(msg if msg.startswith("plant.") else f"plant: {msg}") from None
-    # environment
-    e = _table_of(d, "environment", "")
-    _only(e, {"ambient_temp_c"}, "environment")
-    ir = _table_of(d, "irradiance", "")
-    _only(ir, {"profile", "irradiance_w_m2", "diffuse_fraction", "table", "clouds", "random_clouds"}, "irradiance")
-    clouds = []
-    cl = ir.get("clouds", [])
-    if not isinstance(cl, list):
-        raise ScenarioError("irradiance.clouds: expected an array of tables ([[irradiance.clouds]])")
-    for i, c in enumerate(cl):
-        w = f"irradiance.clouds[{i}]"
-        if not isinstance(c, Mapping):
-            raise ScenarioError(f"{w}: expected a table")
-        _only(c, {"t_start_s", "duration_s", "transmittance", "ramp_s"}, w)
-        for req in ("t_start_s", "duration_s"):
-            if req not in c:
-                raise ScenarioError(f"{w}.{req}: missing required key")
-        clouds.append(Cloud(_num(c, "t_start_s", w), _num(c, "duration_s", w, lo=0.0),
-                            _num(c, "transmittance", w, 0.3, lo=0.0, hi=1.0), _num(c, "ramp_s", w, 5.0, lo=1e-3)))
-    rc = _table_of(ir, "random_clouds", "irradiance")
-    _only(rc, {"rate_per_min", "duration_s", "transmittance", "ramp_s", "horizon_s"}, "irradiance.random_clouds")
-    w = "irradiance.random_clouds"
-    rclouds = RandomClouds(_num(rc, "rate_per_min", w, 0.0, lo=0.0, hi=60.0), _range2(rc, "duration_s", w, (20.0, 60.0)),
-                           _range2(rc, "transmittance", w, (0.2, 0.6)), _num(rc, "ramp_s", w, 5.0, lo=1e-3),
-                           _num(rc, "horizon_s", w, 3600.0, lo=0.0, hi=86400.0))
-    prof = _str(ir, "profile", "irradiance", "constant", ("constant", "clear-sky", "table"))
-    tab = _pairs(ir, "table", "irradiance")
-    if prof == "table" and not tab:
-        raise ScenarioError("irradiance.table: needed when profile = \"table\"")
-    irr = IrradianceConfig(prof, _num(ir, "irradiance_w_m2", "irradiance", 1000.0, lo=0.0, hi=1500.0),
-                           _num(ir, "diffuse_fraction", "irradiance", 0.1, lo=0.0, hi=1.0), tab, tuple(clouds), rclouds)
-    s = _table_of(d, "sun", "")
-    _only(s, {f.name for f in dataclasses.fields(SunConfig)}, "sun")
-    sun = SunConfig(
-        _str(s, "mode", "sun", "fixed", ("fixed", "ramp", "solar")),
-        _num(s, "elevation_deg", "sun", 60.0, lo=-90, hi=90), _num(s, "azimuth_deg", "sun", 180.0),
-        _num(s, "elevation_end_deg", "sun", 0.0, lo=-90, hi=90), _num(s, "azimuth_end_deg", "sun", None),
-        _num(s, "ramp_s", "sun", 600.0, lo=0.0), _num(s, "latitude_deg", "sun", 51.53, lo=-90, hi=90),
-        _num(s, "day_of_year", "sun", 172, lo=1, hi=366, integer=True), _num(s, "solar_time_h", "sun", 12.0),
-    )
-    wd = _table_of(d, "wind", "")
-    _only(wd, {f.name for f in dataclasses.fields(WindConfig)}, "wind")
-    gusts = []
-    gl = wd.get("gusts", [])
-    if not isinstance(gl, list):
-        raise ScenarioError("wind.gusts: expected an array of tables ([[wind.gusts]])")
-    for i, g in enumerate(gl):
-        w = f"wind.gusts[{i}]"
-        if not isinstance(g, Mapping):
-            raise ScenarioError(f"{w}: expected a table")
-        _only(g, {"t_start_s", "duration_s", "amplitude_ned_m_s"}, w)
-        for req in ("t_start_s", "duration_s", "amplitude_ned_m_s"):
-            if req not in g:
-                raise ScenarioError(f"{w}.{req}: missing required key")
-        gusts.append(Gust(_num(g, "t_start_s", w), _num(g, "duration_s", w, lo=1e-3), _vec(g, "amplitude_ned_m_s", w, 3, None)))
-    wind = WindConfig(
-        _vec(wd, "mean_ned_m_s", "wind", 3, (0.0, 0.0, 0.0)), _num(wd, "turbulence_std_m_s", "wind", 0.0, lo=0.0),
-        _num(wd, "turbulence_modes", "wind", 8, lo=1, hi=64, integer=True), tuple(gusts),
-        _num(wd, "random_gust_rate_per_min", "wind", 0.0, lo=0.0, hi=60.0), _num(wd, "random_gust_amplitude_m_s", "wind", 2.0, lo=0.0),
-        _range2(wd, "random_gust_duration_s", "wind", (2.0, 8.0)), _num(wd, "horizon_s", "wind", 3600.0, lo=0.0, hi=86400.0),
-    )
-    env = EnvironmentConfig(irr, sun, wind, _num(e, "ambient_temp_c", "environment", 20.0, lo=-60, hi=60))
-    # params
-    pr = _table_of(d, "params", "")
+        raise ScenarioError(f"expected a table, got {type(data).__name__}", source=source)
+    f = SCHEMA.build(_ScenarioFile, data, source=source)
+    from sim_hil.params import ParamStore
     store = ParamStore()
-    params: dict[str, float] = {}
-    for k, v in pr.items():
-        try:
-            params[k] = store.check(k, v)
-        except ParamError as exc:
-            raise ScenarioError(f"params.{exc}") from None
-    # reference
-    r = _table_of(d, "reference", "")
-    _only(r, {"auto", "start_alt_m", "t_start_s", "x", "z", "waypoints"}, "reference")
-    wps = []
-    wl = r.get("waypoints", [])
-    if not isinstance(wl, list):
-        raise ScenarioError("reference.waypoints: expected an array of tables ([[reference.waypoints]])")
-    for i, wp in enumerate(wl):
-        w = f"reference.waypoints[{i}]"
-        if not isinstance(wp, Mapping):
-            raise ScenarioError(f"{w}: expected a table")
-        _only(wp, {"north_m", "east_m", "alt_m", "speed_m_s", "hold_s", "acceptance_radius_m"}, w)
-        if "north_m" not in wp:
-            raise ScenarioError(f"{w}.north_m: missing required key")
-        wps.append(Waypoint(_num(wp, "north_m", w), _num(wp, "east_m", w, 0.0), _num(wp, "alt_m", w, 10.0),
-                            _num(wp, "speed_m_s", w, None, lo=0.0), _num(wp, "hold_s", w, 0.0, lo=0.0),
-                            _num(wp, "acceptance_radius_m", w, None, lo=0.0)))
-    ref = Reference(_bool(r, "auto", "reference", False), _num(r, "start_alt_m", "reference", 5.0, lo=0.0),
-                    _num(r, "t_start_s", "reference", 1.0, lo=0.0),
-                    _axis(_table_of(r, "x", "reference"), "reference.x"),
-                    _axis(_table_of(r, "z", "reference"), "reference.z"), tuple(wps))
-    if ref.auto and ref.waypoints and (ref.x.kind != "none" or ref.z.kind != "none"):
-        raise ScenarioError("reference.waypoints: give either waypoints or x/z references, not both")
-    # sensors
-    se = _table_of(d, "sensors", "")
-    _only(se, {"pv", "noise", "bias"}, "sensors")
-    noise = dict(DEFAULT_NOISE)
-    for k, v in _table_of(se, "noise", "sensors").items():
-        if k not in MEASURED_FIELDS:
-            raise ScenarioError(f"sensors.noise.{k}: unknown measured field (known: {', '.join(MEASURED_FIELDS)})")
-        noise[k] = _num({k: v}, k, "sensors.noise", lo=0.0)
-    bias = {}
-    for k, v in _table_of(se, "bias", "sensors").items():
-        if k not in MEASURED_FIELDS:
-            raise ScenarioError(f"sensors.bias.{k}: unknown measured field (known: {', '.join(MEASURED_FIELDS)})")
-        bias[k] = _num({k: v}, k, "sensors.bias")
-    sensors = Sensors(_bool(se, "pv", "sensors", True), noise, bias)
-    # faults
-    faults = []
-    fl = d.get("faults", [])
-    if not isinstance(fl, list):
-        raise ScenarioError("faults: expected an array of tables ([[faults]])")
-    for i, f in enumerate(fl):
-        w = f"faults[{i}]"
-        if not isinstance(f, Mapping):
-            raise ScenarioError(f"{w}: expected a table")
-        _only(f, {"kind", "t_start_s", "t_end_s", "strings", "field"}, w)
-        if "kind" not in f:
-            raise ScenarioError(f"{w}.kind: missing required key")
-        kind = _str(f, "kind", w, "", FAULT_KINDS)
-        fld = _str(f, "field", w, "")
-        if kind != "pv_string_loss" and fld not in MEASURED_FIELDS:
-            raise ScenarioError(f"{w}.field: must name a measured field ({', '.join(MEASURED_FIELDS)}), got {fld!r}")
-        t0 = _num(f, "t_start_s", w, 0.0, lo=0.0)
-        t1 = _num(f, "t_end_s", w, math.inf, allow_inf=True)
-        if t1 <= t0:
-            raise ScenarioError(f"{w}.t_end_s: must be after t_start_s")
-        faults.append(Fault(kind, t0, t1, _num(f, "strings", w, 1, lo=1, integer=True), fld))
-    return Scenario(name, desc, vehicle, model, seed, dt, dur, home, plant, env, params, ref, sensors,
-                    tuple(faults), source)
+    return Scenario(
+        name=f.name or name or "scenario", description=f.description, vehicle=f.vehicle, model=f.model,
+        seed=f.seed, dt_s=f.dt_s, duration_s=f.duration_s, home=f.home, plant=f.plant,
+        environment=EnvironmentConfig(f.irradiance, f.sun, f.wind, f.environment.ambient_temp_c),
+        params={k: store.check(k, v) for k, v in f.params.items()}, reference=f.reference,
+        sensors=dataclasses.replace(f.sensors, noise={**DEFAULT_NOISE, **f.sensors.noise}),
+        faults=f.faults, source=source)
 
 
 def shipped_scenario_path(name: str) -> Path:
@@ -583,10 +413,10 @@ def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
     if not p.suffix and str(name_or_path) in SHIPPED:
         p = shipped_scenario_path(str(name_or_path))
     if not p.exists():
-        raise ScenarioError(f"{name_or_path}: no such scenario file (shipped: {', '.join(SHIPPED)})")
+        raise ScenarioError(f"no such scenario file (shipped: {', '.join(SHIPPED)})", source=str(name_or_path))
     from flightsw.userfiles import UserFileError, load_document
     try:
         data = load_document(p, "toml")
     except UserFileError as exc:
-        raise ScenarioError(f"{p}: {exc}") from None
+        raise ScenarioError(str(exc), source=str(p)) from None
     return scenario_from_dict(data, source=str(p), name=p.stem)

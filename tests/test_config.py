@@ -131,3 +131,18 @@ def test_deploy_example_config_is_valid():
     assert s.connection.url.startswith("serial:///dev/")
     assert s.can.channel == "socketcan:can0"
     assert s.bounds["MPC_XY_VEL_MAX"].max == 8.0
+
+
+def test_one_file_lists_every_problem_with_its_key_path(tmp_path):
+    """Three errors in three tables and an unknown key: one ConfigError lists all four (issue 13)."""
+    p = tmp_path / "three.toml"
+    p.write_text('[connection]\ntelemetry_rate_hz = "fast"\ncolour = 3\n[service]\nmode = "wild"\n'
+                 '[journal]\nflush_interval_s = -1.0\n')
+    with pytest.raises(ConfigError) as ei:
+        load_settings(p, check_core=False)
+    keys = [k for k, _ in ei.value.problems]
+    assert sorted(keys) == ["connection.colour", "connection.telemetry_rate_hz", "journal.flush_interval_s",
+                            "service.mode"], str(ei.value)
+    lines = str(ei.value).splitlines()
+    assert len(lines) == 4 and all(any(ln.startswith(k + ": ") for ln in lines) for k in keys), lines
+    assert "connection.colour: unknown key (known: url, autopilot, system_wait_s," in str(ei.value)

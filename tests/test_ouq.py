@@ -278,6 +278,32 @@ def test_problem_file_errors_name_the_key(tmp_path):
         load_problem(path)
 
 
+def test_problem_file_lists_every_problem_with_its_key_path(tmp_path):
+    """Three errors in three tables and an unknown key: one ProblemError lists all four (issue 13)."""
+    path = tmp_path / "three.toml"
+    path.write_text('response = "steady_flight"\nepsilon = 2.0\nspeed = 3\n'
+                    '[constants]\nrho_kg_m3 = "thick"\n'
+                    '[inputs.eta]\nbounds = [0.05, 0.15]\nmean = 0.5\n'
+                    '[inverse]\ntol = 0.0\n')
+    with pytest.raises(ProblemError) as ei:
+        load_problem(path)
+    keys = [k for k, _ in ei.value.problems]
+    assert sorted(keys) == ["constants.rho_kg_m3", "epsilon", "inputs.eta.mean", "inverse.tol", "speed"], str(ei.value)
+    lines = str(ei.value).splitlines()
+    assert len(lines) == 5 and all(ln.startswith(f"{path}: ") for ln in lines), lines
+    assert f"{path}: speed: unknown key (known: response, threshold, epsilon," in str(ei.value)
+    # the problem as a whole (response arguments, inputs) is checked in one pass too
+    doc = {**SECTION7, "constants": {k: v for k, v in SECTION7["constants"].items() if k != "cd"} | {"spin": 1.0},
+           "inputs": {**SECTION7["inputs"], "eta": {"bounds": [0.2, 0.1]}}}
+    with pytest.raises(ProblemError) as ei:
+        problem_from_dict(doc)
+    assert [k for k, _ in ei.value.problems] == ["inputs.eta.bounds"], str(ei.value)
+    doc["inputs"] = SECTION7["inputs"]
+    with pytest.raises(ProblemError) as ei:
+        problem_from_dict(doc)
+    assert [k for k, _ in ei.value.problems] == ["constants.spin", "constants.cd"], str(ei.value)
+
+
 def test_toml_and_python_api_agree(tmp_path):
     path = ROOT / "examples" / "ouq" / "section7_sphere_steady.toml"
     from_file = solve(load_problem(path))

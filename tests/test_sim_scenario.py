@@ -166,3 +166,29 @@ def test_param_store_types_and_order():
     assert ps.set("BAT1_N_CELLS", 6) == 6.0 and ps.version == v0 + 1
     with pytest.raises(ValueError, match="BAT1_N_CELLS"):
         ps.set("BAT1_N_CELLS", 6.5)
+
+
+def test_one_file_lists_every_problem_with_its_key_path(tmp_path):
+    """Three errors in three tables and an unknown key: one ScenarioError lists all four (issue 13)."""
+    p = tmp_path / "three.toml"
+    p.write_text('seed = 1.5\n[home]\nlatitude_deg = 95.0\n[wind]\nmean_ned_m_s = [1.0, 2.0]\n'
+                 '[[faults]]\nkind = "meteor"\n[sensors]\ncolour = "red"\n')
+    with pytest.raises(ScenarioError) as ei:
+        load_scenario(p)
+    keys = [k for k, _ in ei.value.problems]
+    assert sorted(keys) == ["faults[0].kind", "home.latitude_deg", "seed", "sensors.colour",
+                            "wind.mean_ned_m_s"], str(ei.value)
+    lines = str(ei.value).splitlines()
+    assert len(lines) == 5 and all(ln.startswith(f"{p}: ") for ln in lines), lines
+    assert f"{p}: sensors.colour: unknown key (known: pv, noise, bias)" in lines
+
+
+def test_scenario_rules_hold_inside_arrays_of_tables():
+    doc = {"irradiance": {"clouds": [{"t_start_s": 1.0, "duration_s": 2.0}, {"t_start_s": 1.0, "duration_s": -2.0}]},
+           "faults": [{"kind": "sensor_stuck", "field": "pv_current_a", "t_start_s": 5.0, "t_end_s": 4.0}],
+           "reference": {"waypoints": [{"east_m": 1.0}]}}
+    with pytest.raises(ScenarioError) as ei:
+        scenario_from_dict(doc)
+    assert [k for k, _ in ei.value.problems] == ["irradiance.clouds[1].duration_s", "reference.waypoints[0].north_m",
+                                                  "faults[0].t_end_s"], str(ei.value)
+    assert scenario_from_dict({"faults": [{"kind": "pv_string_loss"}]}).faults[0].t_end_s == math.inf

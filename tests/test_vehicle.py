@@ -103,3 +103,27 @@ def test_with_overrides():
     w = with_overrides(v, **{"pv.efficiency": 0.05, "hull.drag_coefficient": 0.005, "mass_kg": 6.0})
     assert (w.pv.efficiency, w.hull.drag_coefficient, w.mass_kg) == (0.05, 0.005, 6.0)
     assert v.pv.efficiency == 0.089  # the original is untouched (frozen)
+
+
+def test_one_file_lists_every_problem_with_its_key_path(tmp_path):
+    """Three errors in three tables and an unknown key: one VehicleError lists all four (issue 13)."""
+    text = (BASE.replace("mass_kg = 11.3", 'mass_kg = "heavy"', 1)
+            .replace('shape = "sphere"', 'shape = "torus"', 1)
+            .replace("cells_series = 36", "cells_series = 36.5", 1)
+            .replace("[battery]", "[battery]\nvoltage = 3", 1))
+    p = _write(tmp_path, text)
+    with pytest.raises(VehicleError) as ei:
+        load_vehicle(p)
+    keys = [k for k, _ in ei.value.problems]
+    assert sorted(keys) == ["battery.voltage", "hull.shape", "mass_kg", "pv.cells_series"], str(ei.value)
+    lines = str(ei.value).splitlines()
+    assert len(lines) == 4 and all(ln.startswith(f"{p}: ") for ln in lines), lines
+    assert f"{p}: battery.voltage: unknown key (known: cells_series, capacity_ah," in str(ei.value)
+
+
+def test_cross_key_rules_of_different_tables_are_all_reported(tmp_path):
+    text = (BASE.replace("cell_vmp_v = 0.58 ", "cell_vmp_v = 0.70 ", 1)
+            .replace("tilt_deg = [0.0, 90.0]", "tilt_deg = [0.0]", 1))
+    with pytest.raises(VehicleError) as ei:
+        load_vehicle(_write(tmp_path, text))
+    assert {"pv.cell_vmp_v", "rotors.tilt_deg"} <= {k for k, _ in ei.value.problems}, str(ei.value)

@@ -13,40 +13,27 @@ this module does not depend on their exact fields.
 """
 from __future__ import annotations
 
-import collections.abc
 import dataclasses
 import math
-import re
 import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
 from flightsw.records import finite_number
+from flightsw.schema import Schema, SchemaError, show as _show
 
 MODES = ("monitor", "advise", "active")
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://", "udp://", "tcp://")
 
 
-class ConfigError(ValueError):
+class ConfigError(SchemaError):
     """One or more configuration values are wrong; each line of the message starts with its dotted key.
 
     ``problems`` is the list of ``(key, problem)``; ``key`` is the first one's.  Validation
     collects every problem of a file before raising, so one run of ``config --check`` lists them all.
     """
-
-    def __init__(self, key: str, problem: str = "", *, problems: list[tuple[str, str]] | None = None):
-        self.problems: list[tuple[str, str]] = list(problems) if problems else [(key, problem)]
-        self.key = self.problems[0][0]
-        super().__init__("\n".join(f"{k}: {p}" for k, p in self.problems))
-
-    @classmethod
-    def combine(cls, errors: "list[ConfigError]") -> "ConfigError":
-        """One error holding every problem of ``errors`` (in order)."""
-        return cls("", problems=[p for e in errors for p in e.problems])
 
 
 @dataclass(frozen=True)
@@ -157,142 +144,21 @@ class Settings:
 
 
 # ---------------------------------------------------------------------------
-# generic TOML -> frozen dataclass
+# TOML -> frozen dataclass: the one schema mechanism (flightsw.schema)
+
+#: The service config's schema: coercion by annotation, unknown keys refused, every problem at once.
+#: The ranges (LIMITS) and cross-key rules are checked on the whole Settings by _validate.
+SCHEMA = Schema(error=ConfigError)
 
 
 def _check_type(value: Any, tp: Any, key: str) -> Any:
     """Coerce a TOML value to annotation ``tp`` or raise ConfigError naming ``key``."""
-    origin = typing.get_origin(tp)
-    if tp is Any:
-        return value
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _check_type(value, a, key)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(key, f"expected {tp}, got {value!r}")
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise ConfigError(key, f"expected true or false, got {value!r}")
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or (
-                isinstance(value, float) and not value.is_integer()):
-            raise ConfigError(key, f"expected an integer, got {value!r}")
-        return int(value)
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(key, f"expected a number, got {value!r}")
-        try:
-            v = float(value)
-        except OverflowError:
-            raise ConfigError(key, f"{value!r} is out of range") from None
-        if math.isnan(v):
-            raise ConfigError(key, "NaN is not allowed")
-        return v
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(key, f"expected a string, got {value!r}")
-        return value
-    if origin in (tuple, list):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(key, f"expected an array, got {value!r}")
-        args = typing.get_args(tp)
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(args) != len(value):
-                raise ConfigError(key, f"expected {len(args)} values, got {len(value)}")
-            items = [_check_type(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args))]
-        else:
-            a = args[0] if args else Any
-            items = [_check_type(v, a, f"{key}[{i}]") for i, v in enumerate(value)]
-        return tuple(items) if origin is tuple else items
-    if origin in (dict, collections.abc.Mapping) or tp in (dict, Mapping, collections.abc.Mapping):
-        if not isinstance(value, Mapping):
-            raise ConfigError(key, f"expected a table, got {value!r}")
-        args = typing.get_args(tp)
-        vt = args[1] if len(args) == 2 else Any
-        return {k: _check_type(v, vt, f"{key}.{k}") for k, v in value.items()}
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, Mapping):
-            raise ConfigError(key, f"expected a table, got {value!r}")
-        return _build(tp, value, key)
-    if isinstance(tp, type) and issubclass(tp, (int, float, str)):  # enums etc.
-        try:
-            return tp(value)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(key, str(exc)) from None
-    return value
-
-
-def _field_named(msg: str, names: list[str], cls: type) -> str | None:
-    """The field a dataclass' error message is about: ``Class.field`` first, else a whole-word field name."""
-    m = re.search(rf"\b{re.escape(cls.__name__)}\.(\w+)", msg)
-    if m and m.group(1) in names:
-        return m.group(1)
-    return next((n for n in sorted(names, key=len, reverse=True) if re.search(rf"\b{re.escape(n)}\b", msg)), None)
-
-
-def _construct(cls: type, kwargs: Mapping[str, Any], section: str, names: list[str]) -> Any:
-    try:
-        return cls(**kwargs)
-    except ConfigError:
-        raise
-    except (TypeError, ValueError, OverflowError) as exc:
-        # The dataclass' own validation: name the offending key when it says which.
-        msg = str(exc)
-        bad = _field_named(msg, names, cls)
-        raise ConfigError(f"{section}.{bad}" if bad else section, msg) from None
+    return SCHEMA.coerce(value, tp, key)
 
 
 def _build(cls: type, table: Mapping[str, Any], section: str) -> Any:
     """``cls(**table)`` with every key checked; one ConfigError listing all the bad keys."""
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
-    kwargs = {}
-    errors: list[ConfigError] = []
-    for k, v in table.items():
-        key = f"{section}.{k}" if section else k
-        if k not in names:
-            errors.append(ConfigError(key, f"unknown key (known: {', '.join(names)})"))
-            continue
-        try:
-            kwargs[k] = _check_type(v, hints.get(k, Any), key)
-        except ConfigError as exc:
-            errors.append(exc)
-    for f in dataclasses.fields(cls):
-        if (f.init and f.name not in kwargs and f.name not in table and f.default is dataclasses.MISSING
-                and f.default_factory is dataclasses.MISSING):
-            errors.append(ConfigError(f"{section}.{f.name}" if section else f.name, "required key is missing"))
-    if errors:
-        raise ConfigError.combine(errors)
-    try:
-        return _construct(cls, kwargs, section, names)
-    except ConfigError as whole:
-        # The class' own checks stop at the first problem: try each key alone on the defaults
-        # to report every key that is wrong by itself, then the whole error if none is.
-        if len(kwargs) < 2:
-            raise
-        required = {f.name for f in dataclasses.fields(cls) if f.init and f.default is dataclasses.MISSING
-                    and f.default_factory is dataclasses.MISSING}
-        base = {k: v for k, v in kwargs.items() if k in required}
-        alone = []
-        for k, v in kwargs.items():
-            try:
-                _construct(cls, {**base, k: v}, section, names)
-            except ConfigError as exc:
-                alone.append(exc)
-        if not alone:
-            raise
-        if whole.key not in {e.key for e in alone}:
-            alone.append(whole)
-        raise ConfigError.combine(alone) from None
+    return SCHEMA.build(cls, table, section)
 
 
 def build_params(cls: type, table: Mapping[str, Any] | None, section: str) -> Any:
@@ -375,12 +241,6 @@ LIMITS: dict[str, tuple[float, float, bool]] = {
 BOUND_MAGNITUDE_MAX = 1e6
 #: Largest [bounds] max_frac (a change of 100 x the original); inf = no limit.
 BOUND_MAX_FRAC_MAX = 100.0
-
-
-def _show(v: Any) -> str:
-    """repr of a value, shortened (an integer of 400 digits stays one readable line)."""
-    r = repr(v)
-    return r if len(r) <= 40 else f"{r[:20]}...{r[-8:]} ({len(r)} characters)"
 
 
 def _range_problem(v: float, lo: float, hi: float, lo_open: bool) -> str | None:

@@ -28,17 +28,19 @@ package under the entry-point group ``flightsw.ouq_responses`` (a
 the program import an arbitrary module or call an arbitrary function.  Every
 number is finite with magnitude at most :data:`MAX_MAGNITUDE`, at least one
 input is uncertain, and a response's own limits (e.g. the trajectory's number
-of steps) are checked before solving.  Every error names the offending key.
+of steps) are checked before solving.  A file is checked by :mod:`flightsw.schema`:
+one :class:`ProblemError` lists every problem, each with its key.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from flightsw.ouq.responses import RESPONSES, Response, response_from_callable
+from flightsw import schema
 from flightsw.records import finite_number
+from flightsw.schema import SchemaError
 
 RELATIONS = ("==", "<=", ">=")
 #: Largest magnitude of any number in a problem (SI units: 1e12 W is far above any vehicle).
@@ -52,8 +54,8 @@ def _finite(v: Any) -> bool:
     return finite_number(v, MAX_MAGNITUDE)
 
 
-class ProblemError(ValueError):
-    """A problem definition is malformed; the message starts with the offending key."""
+class ProblemError(SchemaError):
+    """A problem definition is malformed; one ``key.path: problem`` line per problem."""
 
 
 @dataclass(frozen=True)
@@ -72,24 +74,9 @@ class Input:
     relation: str = "=="
 
     def __post_init__(self) -> None:
-        key = f"inputs.{self.name}"
-        for label, v in (("bounds", self.lower), ("bounds", self.upper)):
-            if not _finite(v):
-                raise ProblemError(f"{key}.{label}: expected finite numbers (|x| <= {MAX_MAGNITUDE:g}), got {v!r}")
-        if self.lower > self.upper:
-            raise ProblemError(f"{key}.bounds: lower {self.lower!r} is above upper {self.upper!r}")
-        if self.relation not in RELATIONS:
-            raise ProblemError(f"{key}.relation: must be one of {RELATIONS}, got {self.relation!r}")
-        if self.mean is not None:
-            m = self.mean
-            if not _finite(m):
-                raise ProblemError(f"{key}.mean: expected a finite number, got {m!r}")
-            if self.relation == "==" and not (self.lower <= m <= self.upper):
-                raise ProblemError(f"{key}.mean: {m!r} is outside bounds [{self.lower!r}, {self.upper!r}]")
-            if self.relation == "<=" and m < self.lower:
-                raise ProblemError(f"{key}.mean_max: {m!r} is below the lower bound {self.lower!r} (infeasible)")
-            if self.relation == ">=" and m > self.upper:
-                raise ProblemError(f"{key}.mean_min: {m!r} is above the upper bound {self.upper!r} (infeasible)")
+        found = _input_problems(self.lower, self.upper, self.mean, self.relation)
+        if found:
+            raise ProblemError(problems=[(schema.join(f"inputs.{self.name}", k), p) for k, p in found])
 
     @property
     def n_constraints(self) -> int:
@@ -99,6 +86,31 @@ class Input:
     @property
     def width(self) -> float:
         return self.upper - self.lower
+
+
+def _input_problems(lower: float, upper: float, mean: float | None, relation: str) -> list[tuple[str, str]]:
+    """Problems of one input's bounds and mean, keyed relative to ``inputs.NAME``."""
+    out: list[tuple[str, str]] = []
+    for v in (lower, upper):
+        if not _finite(v):
+            out.append(("bounds", f"expected finite numbers (|x| <= {MAX_MAGNITUDE:g}), got {v!r}"))
+    if out:
+        return out[:1]
+    if lower > upper:
+        out.append(("bounds", f"lower {lower!r} is above upper {upper!r}"))
+    if relation not in RELATIONS:
+        out.append(("relation", f"must be one of {RELATIONS}, got {relation!r}"))
+    if mean is not None:
+        m = mean
+        if not _finite(m):
+            out.append(("mean", f"expected a finite number, got {m!r}"))
+        elif relation == "==" and not (lower <= m <= upper):
+            out.append(("mean", f"{m!r} is outside bounds [{lower!r}, {upper!r}]"))
+        elif relation == "<=" and m < lower:
+            out.append(("mean_max", f"{m!r} is below the lower bound {lower!r} (infeasible)"))
+        elif relation == ">=" and m > upper:
+            out.append(("mean_min", f"{m!r} is above the upper bound {upper!r} (infeasible)"))
+    return out
 
 
 @dataclass(frozen=True)
@@ -131,46 +143,54 @@ class OUQProblem:
     def __post_init__(self) -> None:
         object.__setattr__(self, "inputs", tuple(self.inputs))
         object.__setattr__(self, "constants", dict(self.constants))
+        found = self.problems()
+        if found:
+            raise ProblemError(problems=found)
+
+    def problems(self) -> list[tuple[str, str]]:
+        """Every inconsistency of the problem as a whole, ``(key, problem)``; [] when it is sound."""
+        out: list[tuple[str, str]] = []
         names = [i.name for i in self.inputs]
         if not names:
-            raise ProblemError("inputs: at least one uncertain input is needed (none given)")
-        if len(set(names)) != len(names):
-            dup = sorted({n for n in names if names.count(n) > 1})[0]
-            raise ProblemError(f"inputs.{dup}: defined twice")
+            out.append(("inputs", "at least one uncertain input is needed (none given)"))
+        for dup in sorted({n for n in names if names.count(n) > 1}):
+            out.append((f"inputs.{dup}", "defined twice"))
         for k, v in self.constants.items():
             if not _finite(v):
-                raise ProblemError(f"constants.{k}: expected a finite number (|x| <= {MAX_MAGNITUDE:g}), got {v!r}")
-            if k in names:
-                raise ProblemError(f"constants.{k}: also defined as an input")
+                out.append((f"constants.{k}", f"expected a finite number (|x| <= {MAX_MAGNITUDE:g}), got {v!r}"))
+            elif k in names:
+                out.append((f"constants.{k}", "also defined as an input"))
         if not _finite(self.threshold):
-            raise ProblemError(f"threshold: expected a finite number, got {self.threshold!r}")
+            out.append(("threshold", f"expected a finite number, got {self.threshold!r}"))
         if not (_finite(self.epsilon) and 0.0 <= self.epsilon <= 1.0):
-            raise ProblemError(f"epsilon: must be in [0, 1], got {self.epsilon!r}")
+            out.append(("epsilon", f"must be in [0, 1], got {self.epsilon!r}"))
         args = self.response.arguments
+        given = set(names) | set(self.constants)
         if args is not None:
-            given = set(names) | set(self.constants)
             for k in sorted(given - set(args)):
                 where = "inputs" if k in names else "constants"
-                raise ProblemError(f"{where}.{k}: not an argument of response {self.response.name!r} "
-                                   f"(arguments: {', '.join(args)})")
-            missing = [a for a in args if a not in given and a not in self.response.defaults]
-            if missing:
-                raise ProblemError(f"constants.{missing[0]}: missing (response {self.response.name!r} "
-                                   f"needs it as a constant or an input)")
+                out.append((f"{where}.{k}", f"not an argument of response {self.response.name!r} "
+                                            f"(arguments: {', '.join(args)})"))
+            for a in args:
+                if a not in given and a not in self.response.defaults:
+                    out.append((f"constants.{a}", f"missing (response {self.response.name!r} "
+                                                  "needs it as a constant or an input)"))
         check = getattr(self.response, "check", None)
-        if check is not None:
+        if check is not None and not out:
             for arg, why in check({**dict(self.response.defaults), **self.constants}, tuple(names)):
-                raise ProblemError(f"{'inputs' if arg in names else 'constants'}.{arg}: {why}")
-        if self.inverse is not None:
-            if self.inverse.direction not in ("max", "min"):
-                raise ProblemError(f"inverse.direction: must be 'max' or 'min', got {self.inverse.direction!r}")
-            if self.inverse.variable not in set(names) | set(self.constants):
-                raise ProblemError(f"inverse.variable: {self.inverse.variable!r} is neither a constant nor an input")
-            lo, hi = self.inverse.bracket
+                out.append((f"{'inputs' if arg in names else 'constants'}.{arg}", why))
+        inv = self.inverse
+        if inv is not None:
+            if inv.direction not in ("max", "min"):
+                out.append(("inverse.direction", f"must be 'max' or 'min', got {inv.direction!r}"))
+            if inv.variable not in given:
+                out.append(("inverse.variable", f"{inv.variable!r} is neither a constant nor an input"))
+            lo, hi = inv.bracket
             if not (_finite(lo) and _finite(hi) and lo < hi):
-                raise ProblemError(f"inverse.bracket: need finite lo < hi, got {self.inverse.bracket!r}")
-            if not (_finite(self.inverse.tol) and self.inverse.tol > 0):
-                raise ProblemError(f"inverse.tol: must be a finite number > 0, got {self.inverse.tol!r}")
+                out.append(("inverse.bracket", f"need finite lo < hi, got {inv.bracket!r}"))
+            if not (_finite(inv.tol) and inv.tol > 0):
+                out.append(("inverse.tol", f"must be a finite number > 0, got {inv.tol!r}"))
+        return out
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -211,20 +231,6 @@ class OUQProblem:
 
 # --- files ------------------------------------------------------------------
 
-_TOP_KEYS = {"response", "threshold", "constants", "inputs", "epsilon", "name", "description",
-             "inverse", "monotone"}
-_INPUT_KEYS = {"bounds", "mean", "mean_max", "mean_min"}
-_INVERSE_KEYS = {"variable", "direction", "bracket", "tol"}
-
-
-def _number(value: Any, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProblemError(f"{key}: expected a number, got {value!r}")
-    if not _finite(value):
-        raise ProblemError(f"{key}: must be finite with magnitude at most {MAX_MAGNITUDE:g}, got {value!r}")
-    return float(value)
-
-
 def registered_responses() -> dict[str, Any]:
     """Entry points of the group ``flightsw.ouq_responses`` by name (installed packages' responses)."""
     from importlib.metadata import entry_points
@@ -259,88 +265,77 @@ def _resolve_response(spec: Any, key: str = "response") -> Response:
     return response_from_callable(func, name=spec)
 
 
-def problem_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> OUQProblem:
-    """Build and validate an :class:`OUQProblem` from a parsed TOML / JSON mapping."""
+def _response_problem(spec: str) -> str | None:
     try:
-        return _problem_from_dict(data)
+        _resolve_response(spec)
     except ProblemError as exc:
-        raise ProblemError(f"{source}: {exc}") from None
+        return exc.problems[0][1]
+    return None
 
 
-def _problem_from_dict(data: Mapping[str, Any]) -> OUQProblem:
+def _input_file_problems(f: "_InputFile") -> list[tuple[str, str]]:
+    given = [k for k in ("mean", "mean_max", "mean_min") if getattr(f, k) is not None]
+    if len(given) > 1:
+        return [(given[1], "give only one of mean, mean_max, mean_min")]
+    rel = {"mean": "==", "mean_max": "<=", "mean_min": ">="}[given[0]] if given else "=="
+    return _input_problems(f.bounds[0], f.bounds[1], getattr(f, given[0]) if given else None, rel)
+
+
+@dataclass(frozen=True)
+class _InputFile:
+    """One ``[inputs.NAME]`` table of a problem file."""
+
+    bounds: tuple[float, float]
+    mean: float | None = None          # E[X] = mean
+    mean_max: float | None = None      # E[X] <= mean_max
+    mean_min: float | None = None      # E[X] >= mean_min
+
+    def to_input(self, name: str) -> Input:
+        for key, rel in (("mean", "=="), ("mean_max", "<="), ("mean_min", ">=")):
+            if getattr(self, key) is not None:
+                return Input(name, self.bounds[0], self.bounds[1], getattr(self, key), rel)
+        return Input(name, self.bounds[0], self.bounds[1])
+
+
+@dataclass(frozen=True)
+class _ProblemFile:
+    """The shape of a problem file (see the module doc)."""
+
+    response: str = field(metadata={"check": (schema.non_empty, _response_problem)})
+    threshold: float = 1.0
+    epsilon: float = field(default=0.0, metadata={"check": schema.in_range(0.0, 1.0)})
+    constants: Mapping[str, float] = field(default_factory=dict)
+    inputs: Mapping[str, _InputFile] = field(default_factory=dict)
+    name: str = ""
+    description: str = ""
+    inverse: InverseSpec | None = None
+    monotone: Mapping[str, int] | None = field(default=None, metadata={"check": schema.each(schema.one_of(-1, 0, 1))})
+
+
+#: The problem file's schema: every number finite with |x| <= MAX_MAGNITUDE, every problem at once.
+SCHEMA = schema.Schema(
+    checks={InverseSpec: {"direction": schema.one_of("max", "min"), "tol": schema.in_range(0.0, lo_open=True)}},
+    invariants={_InputFile: (_input_file_problems,), InverseSpec: (
+        lambda inv: [("bracket", f"need lo < hi, got {list(inv.bracket)!r}")] if inv.bracket[0] >= inv.bracket[1]
+        else [],)},
+    numbers=schema.finite(MAX_MAGNITUDE),
+    error=ProblemError,
+)
+
+
+def problem_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> OUQProblem:
+    """Build and validate an :class:`OUQProblem` from a parsed TOML / JSON mapping; every problem at once."""
     if not isinstance(data, Mapping):
-        raise ProblemError(f"(top level): expected a table, got {type(data).__name__}")
-    unknown = set(data) - _TOP_KEYS
-    if unknown:
-        raise ProblemError(f"{sorted(unknown)[0]}: unknown key (known: {', '.join(sorted(_TOP_KEYS))})")
-    if "response" not in data:
-        raise ProblemError("response: missing required key")
-    response = _resolve_response(data["response"])
-    threshold = _number(data.get("threshold", 1.0), "threshold")
-    epsilon = _number(data.get("epsilon", 0.0), "epsilon")
-    consts_raw = data.get("constants", {})
-    if not isinstance(consts_raw, Mapping):
-        raise ProblemError("constants: expected a table")
-    constants = {str(k): _number(v, f"constants.{k}") for k, v in consts_raw.items()}
-    inputs_raw = data.get("inputs", {})
-    if not isinstance(inputs_raw, Mapping):
-        raise ProblemError("inputs: expected a table of tables")
-    inputs: list[Input] = []
-    for name, spec in inputs_raw.items():
-        key = f"inputs.{name}"
-        if not isinstance(spec, Mapping):
-            raise ProblemError(f"{key}: expected a table with 'bounds' (and 'mean', 'mean_max' or 'mean_min')")
-        bad = set(spec) - _INPUT_KEYS
-        if bad:
-            raise ProblemError(f"{key}.{sorted(bad)[0]}: unknown key (known: {', '.join(sorted(_INPUT_KEYS))})")
-        if "bounds" not in spec:
-            raise ProblemError(f"{key}.bounds: missing required key")
-        b = spec["bounds"]
-        if not isinstance(b, (list, tuple)) or len(b) != 2:
-            raise ProblemError(f"{key}.bounds: expected [lower, upper], got {b!r}")
-        lo, hi = _number(b[0], f"{key}.bounds"), _number(b[1], f"{key}.bounds")
-        given = [k for k in ("mean", "mean_max", "mean_min") if k in spec]
-        if len(given) > 1:
-            raise ProblemError(f"{key}.{given[1]}: give only one of mean, mean_max, mean_min")
-        mean, rel = None, "=="
-        if given:
-            mean = _number(spec[given[0]], f"{key}.{given[0]}")
-            rel = {"mean": "==", "mean_max": "<=", "mean_min": ">="}[given[0]]
-        inputs.append(Input(str(name), lo, hi, mean, rel))
-    inverse = None
-    if "inverse" in data:
-        inv = data["inverse"]
-        if not isinstance(inv, Mapping):
-            raise ProblemError("inverse: expected a table")
-        bad = set(inv) - _INVERSE_KEYS
-        if bad:
-            raise ProblemError(f"inverse.{sorted(bad)[0]}: unknown key (known: {', '.join(sorted(_INVERSE_KEYS))})")
-        br = inv.get("bracket", [0.0, 30.0])
-        if not isinstance(br, (list, tuple)) or len(br) != 2:
-            raise ProblemError(f"inverse.bracket: expected [lo, hi], got {br!r}")
-        inverse = InverseSpec(
-            variable=str(inv.get("variable", "v_m_s")),
-            direction=str(inv.get("direction", "max")),
-            bracket=(_number(br[0], "inverse.bracket"), _number(br[1], "inverse.bracket")),
-            tol=_number(inv.get("tol", 1e-3), "inverse.tol"),
-        )
-    elif "v_m_s" in constants:
-        inverse = InverseSpec()
-    mono = data.get("monotone")
-    if mono is not None:
-        if not isinstance(mono, Mapping):
-            raise ProblemError("monotone: expected a table argument -> +1 / -1 / 0")
-        for k, v in mono.items():
-            if v not in (-1, 0, 1) or isinstance(v, bool):
-                raise ProblemError(f"monotone.{k}: expected +1, -1 or 0, got {v!r}")
-    name = data.get("name", "")
-    desc = data.get("description", "")
-    for k, v in (("name", name), ("description", desc)):
-        if not isinstance(v, str):
-            raise ProblemError(f"{k}: expected a string, got {v!r}")
-    return OUQProblem(inputs=tuple(inputs), response=response, constants=constants, threshold=threshold,
-                      epsilon=epsilon, name=name, description=desc, inverse=inverse,
-                      monotone_override=dict(mono) if mono else None)
+        raise ProblemError("(top level)", f"expected a table, got {type(data).__name__}", source=source)
+    f = SCHEMA.build(_ProblemFile, data, source=source)
+    inverse = f.inverse if f.inverse is not None else InverseSpec() if "v_m_s" in f.constants else None
+    try:
+        return OUQProblem(inputs=tuple(spec.to_input(str(n)) for n, spec in f.inputs.items()),
+                          response=_resolve_response(f.response), constants=dict(f.constants),
+                          threshold=f.threshold, epsilon=f.epsilon, name=f.name, description=f.description,
+                          inverse=inverse, monotone_override=dict(f.monotone) if f.monotone else None)
+    except ProblemError as exc:
+        raise exc.with_source(source) from None
 
 
 def load_problem(path: str | Path) -> OUQProblem:
@@ -348,9 +343,9 @@ def load_problem(path: str | Path) -> OUQProblem:
     from flightsw.userfiles import UserFileError, load_document  # the file side; the rest stays pure
     p = Path(path)
     if not p.exists():
-        raise ProblemError(f"{p}: no such problem file")
+        raise ProblemError("no such problem file", source=str(p))
     try:
         data = load_document(p)
     except UserFileError as exc:
-        raise ProblemError(f"{p}: {exc}") from None
+        raise ProblemError(str(exc), source=str(p)) from None
     return problem_from_dict(data, source=str(p))
