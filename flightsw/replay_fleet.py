@@ -114,7 +114,7 @@ FLEET_COLUMNS = (
     "measured_flight_time_s", "measured_min_cell_v", "measured_batteries",
     "estimated_energy_consumed_wh", "estimated_energy_generated_wh", "estimated_r_cell_mohm",
     "estimated_soc_end", "estimated_time_pnon_above_1_s", "estimated_ouq_bound_p95", "acting_decisions",
-    "vehicle_used", "vehicle_generic", "duration_s", "samples", "readable", "complete", "stop_reason",
+    "vehicle_used", "vehicle_generic", "vehicle_has_pv", "duration_s", "samples", "readable", "complete", "stop_reason",
     "report", "out_dir", "wall_s",
 )
 
@@ -144,7 +144,7 @@ def fleet_row(r: Mapping[str, Any]) -> dict[str, Any]:
         "estimated_time_pnon_above_1_s": r.get("time_pnon_above_1_s"),
         "estimated_ouq_bound_p95": ub.get("p95"),
         "acting_decisions": (r.get("decisions") or {}).get("acting"),
-        "vehicle_used": veh.get("name"), "vehicle_generic": veh.get("generic"),
+        "vehicle_used": veh.get("name"), "vehicle_generic": veh.get("generic"), "vehicle_has_pv": veh.get("has_pv"),
         "duration_s": r.get("duration_s"), "samples": r.get("samples"), "readable": bool(r.get("readable")),
         "complete": r.get("complete"), "stop_reason": r.get("stop_reason") or r.get("error"),
         "report": report, "out_dir": out_dir, "wall_s": r.get("wall_s"),

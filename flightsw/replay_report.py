@@ -420,6 +420,7 @@ INDEX_LABELS = {
     "estimated_r_cell_mohm": "internal R [mOhm/cell]", "estimated_soc_end": "SoC at the end [%]",
     "estimated_time_pnon_above_1_s": "P_non > 1 [s]", "estimated_ouq_bound_p95": "OUQ U p95 [-]",
     "acting_decisions": "acting decisions", "vehicle_used": "vehicle", "vehicle_generic": "generic vehicle",
+    "vehicle_has_pv": "PV on the vehicle",
     "duration_s": "log length [s]", "samples": "samples", "readable": "readable", "complete": "complete",
     "stop_reason": "stop reason",
 }
@@ -440,8 +441,13 @@ def write_index(fleet: Mapping[str, Any], path: Path) -> Path:
     cols = [k for k in FLEET_COLUMNS if k not in ("out_dir", "report", "wall_s")]
     base = path.parent
 
+    #: by definition on a vehicle without PV (P_g = 0, P_non infinite, U = L = 1): said, not shown as figures
+    no_pv_cols = ("estimated_energy_generated_wh", "estimated_time_pnon_above_1_s", "estimated_ouq_bound_p95")
+
     def cell(r, k):
         v = r.get(k)
+        if k in no_pv_cols and r.get("vehicle_has_pv") is False:
+            return '<td data-v="" title="a vehicle without PV generates nothing and is never self-powered">no PV</td>'
         if k == "estimated_soc_end" and isinstance(v, (int, float)):
             v = 100.0 * v
         if k == "log":
