@@ -150,7 +150,9 @@ def run(args) -> int:
             threading.Thread(target=_fly_loop, args=(fw, gcs, watch, args.vehicle, stop, flight), daemon=True,
                              name="hil-flight").start()
         try:
-            settings = demo_settings(args, port, can_channel, journal)
+            # the firmware's SITL battery is off (parameter files): the plant's battery is on CAN only
+            settings = demo_settings(args, port, can_channel, journal).with_overrides(
+                can={"use_battery_info": True})
         except ConfigError as exc:
             print(f"config error: {exc}", file=sys.stderr)
             return 2
