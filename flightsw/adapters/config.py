@@ -146,11 +146,6 @@ class Settings:
 # ---------------------------------------------------------------------------
 # TOML -> frozen dataclass: the one schema mechanism (flightsw.schema)
 
-#: The service config's schema: coercion by annotation, unknown keys refused, every problem at once.
-#: The ranges (LIMITS) and cross-key rules are checked on the whole Settings by _validate.
-SCHEMA = Schema(error=ConfigError)
-
-
 def _check_type(value: Any, tp: Any, key: str) -> Any:
     """Coerce a TOML value to annotation ``tp`` or raise ConfigError naming ``key``."""
     return SCHEMA.coerce(value, tp, key)
@@ -292,51 +287,75 @@ def _known_param_specs() -> dict[str, Any]:
     return {s.name: s for ap in ("px4", "ardupilot") for s in table(ap)}
 
 
-def _validate(s: Settings) -> None:
-    """Every range and consistency check; one ConfigError listing all the problems."""
-    out: list[tuple[str, str]] = []
-    for key, (lo, hi, lo_open) in LIMITS.items():
-        sec, name = key.split(".")
-        why = _range_problem(getattr(getattr(s, sec), name), lo, hi, lo_open)
-        if why:
-            out.append((key, why))
-    c = s.connection
-    if not any(c.url.startswith(p) for p in URL_SCHEMES):
-        out.append(("connection.url", f"{c.url!r} is not a MAVSDK URL (udpin://HOST:PORT, "
-                                      "udpout://, tcpin://, tcpout://, serial:///dev/ttyX:BAUD)"))
-    if c.autopilot not in ("auto", "px4", "ardupilot"):
-        out.append(("connection.autopilot", f"must be auto, px4 or ardupilot, not {c.autopilot!r}"))
+def _mavsdk_url(url: str) -> str | None:
+    if any(url.startswith(p) for p in URL_SCHEMES):
+        return None
+    return (f"{url!r} is not a MAVSDK URL (udpin://HOST:PORT, udpout://, tcpin://, tcpout://, "
+            "serial:///dev/ttyX:BAUD)")
+
+
+def _can_channel(channel: str) -> str | None:
+    if not channel:
+        return None  # no CAN
+    from flightsw.adapters.can_bus import parse_channel  # local: python-can only when CAN is used
+    try:
+        parse_channel(channel)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _journal_path(path: str) -> str | None:
+    if not path:
+        return "must not be empty"
+    return "must not contain a NUL character" if "\0" in path else None
+
+
+def _limit(lo: float, hi: float, lo_open: bool):
+    return lambda v: _range_problem(v, lo, hi, lo_open)
+
+
+_SECTIONS = {"connection": ConnectionConfig, "can": CanConfig, "service": ServiceConfig,
+             "journal": JournalConfig, "write": WriteConfig}
+
+#: The rules of one key each, by section class and key: the LIMITS ranges and the choices.
+CHECKS: dict[type, dict[str, Any]] = {
+    cls: {key.split(".")[1]: _limit(*LIMITS[key]) for key in LIMITS if key.split(".")[0] == sec}
+    for sec, cls in _SECTIONS.items()}
+CHECKS[ConnectionConfig].update(
+    url=_mavsdk_url,
+    autopilot=lambda v: None if v in ("auto", "px4", "ardupilot") else f"must be auto, px4 or ardupilot, not {v!r}",
+    pv_current_sign=lambda v: None if v in (1.0, -1.0) else "must be 1 or -1")
+CHECKS[CanConfig]["channel"] = _can_channel
+CHECKS[ServiceConfig]["mode"] = lambda v: None if v in MODES else f"must be one of {', '.join(MODES)}, not {v!r}"
+CHECKS[JournalConfig].update(
+    synchronous=lambda v: None if v.upper() in ("FULL", "NORMAL", "EXTRA") else f"must be FULL or NORMAL, not {v!r}",
+    path=_journal_path)
+
+
+def _connection_problems(c: ConnectionConfig):
+    """The [connection] rules across keys."""
     if c.executor_workers < c.max_concurrent_calls + 4:
-        out.append(("connection.executor_workers",
-                    f"must be >= max_concurrent_calls + 4 (= {c.max_concurrent_calls + 4}) so "
-                    "pending param calls cannot starve telemetry getters"))
-    if c.pv_current_sign not in (1.0, -1.0):
-        out.append(("connection.pv_current_sign", "must be 1 or -1"))
+        yield "executor_workers", (f"must be >= max_concurrent_calls + 4 (= {c.max_concurrent_calls + 4}) so "
+                                   "pending param calls cannot starve telemetry getters")
     if c.main_battery_id == c.pv_battery_id:
-        out.append(("connection.pv_battery_id", f"must differ from main_battery_id ({c.main_battery_id})"))
-    if s.can.channel:
-        from flightsw.adapters.can_bus import parse_channel  # local: python-can only when CAN is used
-        try:
-            parse_channel(s.can.channel)
-        except ValueError as exc:
-            out.append(("can.channel", str(exc)))
-    if s.service.mode not in MODES:
-        out.append(("service.mode", f"must be one of {', '.join(MODES)}, not {s.service.mode!r}"))
-    if s.journal.synchronous.upper() not in ("FULL", "NORMAL", "EXTRA"):
-        out.append(("journal.synchronous", f"must be FULL or NORMAL, not {s.journal.synchronous!r}"))
-    if not s.journal.path:
-        out.append(("journal.path", "must not be empty"))
-    elif "\0" in s.journal.path:
-        out.append(("journal.path", "must not contain a NUL character"))
+        yield "pv_battery_id", f"must differ from main_battery_id ({c.main_battery_id})"
+
+
+#: The service config's schema: coercion by annotation, unknown keys refused, the one-key rules above
+#: and the [connection] rules across keys, every problem at once.  [bounds] is checked by _validate
+#: against the autopilots' parameter table.
+SCHEMA = Schema(checks=CHECKS, invariants={ConnectionConfig: (_connection_problems,)}, error=ConfigError)
+
+
+def _validate(s: Settings) -> None:
+    """The [bounds] entries against the parameter table; one ConfigError listing all the problems."""
+    out: list[tuple[str, str]] = []
     known = _known_param_specs() if s.bounds else {}
     for name, b in s.bounds.items():
         out.extend(_bound_problems(name, b, known))
     if out:
         raise ConfigError("", problems=out)
-
-
-_SECTIONS = {"connection": ConnectionConfig, "can": CanConfig, "service": ServiceConfig,
-             "journal": JournalConfig, "write": WriteConfig}
 
 
 def settings_from_mapping(data: Mapping[str, Any], *, source: str = "<mapping>",
