@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import collections.abc
 import dataclasses
+import functools
 import math
 import re
 import types
@@ -349,7 +350,7 @@ class Schema:
         return value
 
     def _dataclass(self, cls: type, table: Mapping[str, Any], key: str, problems: list[Problem]) -> Any:
-        hints = typing.get_type_hints(cls)
+        hints = _hints(cls)
         flds = [f for f in dataclasses.fields(cls) if f.init]
         names = [f.name for f in flds]
         table_checks = self.checks.get(cls, {})
@@ -427,6 +428,12 @@ class Schema:
                     return [(k, p)]
             bad = _field_named(msg, names, cls)
             return [(join(key, bad) if bad else key, msg)]
+
+
+@functools.lru_cache(maxsize=None)
+def _hints(cls: type) -> dict[str, Any]:
+    """A dataclass' resolved annotations (resolved once per class)."""
+    return typing.get_type_hints(cls)
 
 
 def _field_named(msg: str, names: list[str], cls: type) -> str | None:
