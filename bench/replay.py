@@ -143,7 +143,7 @@ def raw_parse(path: Path, fmt: str, notes: list | None = None) -> int:
 def bench_log(path: Path, vehicle, repeat: int, notes: list) -> dict:
     from flightsw.adapters.logs import detect_format
     from flightsw.replay import replay_log, write_outputs
-    from flightsw.replay_report import write_report
+    from flightsw.replay.report import write_report
 
     fmt = detect_format(path)
     raw_parse(path, fmt, notes)  # warm-up: imports, dialect, page cache

@@ -21,7 +21,7 @@ from sim_fixtures import cloud_scenario, free_udp_port
 
 from flightsw.adapters.config import load_settings
 from flightsw.adapters.journal import JournalReader
-from flightsw.audit import audit_flight
+from flightsw.replay.audit import audit_flight
 
 pytestmark = pytest.mark.e2e
 ROOT = Path(__file__).resolve().parents[1]

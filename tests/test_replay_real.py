@@ -10,7 +10,7 @@ import pytest
 
 from flightsw.cli import main as cli_main
 from flightsw.replay import replay_log
-from flightsw.replay_analysis import headline
+from flightsw.replay.analysis import headline
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real logs folder {DATA} is missing")

@@ -47,7 +47,7 @@ def log_samples_and_vehicle(path, vehicle=None) -> tuple[list, Any, str]:
 
     ``vehicle``: a Vehicle, a shipped name or a TOML path; None = the non-solar
     generic multirotor with the rotor count, cells and capacity the log says
-    (:func:`flightsw.replay_analysis.generic_vehicle`).
+    (:func:`flightsw.replay.analysis.generic_vehicle`).
     """
     from flightsw.adapters.logs import detect_format, open_log
     from flightsw.adapters.logs.flightinfo import FlightInfo, read_flight_info
@@ -55,7 +55,7 @@ def log_samples_and_vehicle(path, vehicle=None) -> tuple[list, Any, str]:
 
     path = os.fspath(path)
     if vehicle is None:
-        from flightsw.replay_analysis import generic_vehicle
+        from flightsw.replay.analysis import generic_vehicle
 
         try:
             info = read_flight_info(path, detect_format(path))

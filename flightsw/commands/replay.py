@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     vehicles = configs = None
     if args.manifest is not None:
-        from flightsw.replay_fleet import ManifestError, load_manifest
+        from flightsw.replay.fleet_table import ManifestError, load_manifest
 
         try:
             entries = load_manifest(args.manifest)
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         print(f"flightsw replay: no such file or directory: {', '.join(missing)}", file=sys.stderr)
         return 2
-    from flightsw.replay_fleet import scan_inputs
+    from flightsw.replay.fleet_table import scan_inputs
 
     if vehicles is not None:
         logs, skipped = [Path(x) for x in args.logs], []
@@ -182,7 +182,7 @@ def _wh(x) -> str:
 
 
 def _print_one(s: dict) -> None:
-    from flightsw.replay_analysis import headline
+    from flightsw.replay.analysis import headline
 
     print(f"{s['log']}: {s['format']}, {s['samples']} samples, {s['duration_s']:.3f} s; "
           f"{'complete' if s['complete'] else 'INCOMPLETE: ' + s['stop_reason']}")
@@ -204,7 +204,7 @@ def _audit(args: argparse.Namespace) -> int:
     """``flightsw replay TLOG --config C --against JOURNAL``: the recorded flight, step by step."""
     from flightsw.adapters.config import ConfigError, load_settings
     from flightsw.adapters.journal import JournalError
-    from flightsw.audit import AuditError, audit_flight
+    from flightsw.replay.audit import AuditError, audit_flight
     from flightsw.vehicle import VehicleError, load_vehicle
 
     if len(args.logs) != 1:

@@ -358,7 +358,7 @@ def _report_footer(s: Mapping[str, Any], track: Mapping[str, Any]) -> str:
 
 
 def _report_header(s: Mapping[str, Any], a: Mapping[str, Any], modes, t0: float) -> str:
-    from flightsw.replay_analysis import headline
+    from flightsw.replay.analysis import headline
 
     m = s.get("measured") or {}
     rows_m = "".join(
@@ -436,7 +436,7 @@ def _group(k: str) -> str:
 def write_index(fleet: Mapping[str, Any], path: Path) -> Path:
     """The fleet index: every log with its headline numbers, linking its report; a click on a heading sorts
     (again: the other way), and ``index.html#sort=<column key>`` or ``#sort=-<key>`` opens it sorted."""
-    from flightsw.replay_fleet import FLEET_COLUMNS
+    from flightsw.replay.fleet_table import FLEET_COLUMNS
 
     cols = [k for k in FLEET_COLUMNS if k not in ("out_dir", "report", "wall_s")]
     base = path.parent
