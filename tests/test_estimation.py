@@ -221,6 +221,9 @@ def test_persistent_step_is_accepted_not_rejected_forever():
                      if s.t_s > 22.0])
     rms, rms0 = float(np.sqrt(np.mean(late ** 2))), float(np.sqrt(np.mean(base ** 2)))
     assert rms < 0.05 * ISC and rms < 1.1 * rms0 + 0.01 * ISC, (rms, rms0)
+    # the model's systematic error is in the reported covariance, not fed back as process
+    # noise: measured 0.085 A here, 0.166 A while the filter's own P carried it
+    assert rms0 < 0.02 * ISC, rms0
 
 
 def test_stuck_pv_sensor_detected_and_ignored():

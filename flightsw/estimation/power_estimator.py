@@ -181,13 +181,14 @@ class PowerEstimator:
         if u.calibrated:
             self._scale0, self._scale_std0 = u.motor_current_scale, u.motor_current_scale_std
             self._offset0_w, self._offset_std0_w = u.load_offset_w, max(u.load_offset_std_w, 1e-3)
-        # Unobservable-subspace floor (see "Observability"): the model error a plant
+        # Unobservable-subspace error (see "Observability"): the model error a plant
         # within the declared tolerances has, per parameter over |duty|.
         self._err_tab = model_error_table(vehicle, self._motor)
         self._du_rel2 = self.model_scale_std ** 2 + self.model_spread_rel ** 2  # [-]
         # the part of a load step's error no learned constant scale absorbs (the spread
         # of the tolerance-driven error over operating points): kept after learning
         self._du_rel2_learned = self.model_spread_rel ** 2  # [-]
+        self._du_rel2_step = self._du_rel2
         self._av_tol_w2 = (u.avionics_power_w * vehicle.avionics_power_w) ** 2 / 3.0
         # physical range of the scale: the prior's, or the declared tolerances' where wider
         s_span = 4.0 * max(self._scale_std0, self.model_scale_std)
@@ -263,7 +264,8 @@ class PowerEstimator:
         self._learned_s = self.params.converge_min_time_s if self._calibrated else 0.0
         if self._calibrated:
             self._model_y2 = self.vehicle.uncertainty.model_residual_a ** 2
-        self._floor_on = False  # the tolerance floor bound the load variance on the last sample
+        self._sys_var = 0.0  # systematic load-error variance in the reported covariance [A^2]
+        self._sys_battery = False  # ... added along I_L + I_PV (battery measured), else along I_L
         self._learn_rows = 0  # motor-model rows fused while the load was measured (calibration evidence)
         self._last: Estimate | None = None
         self._nis_src: tuple | None = None
@@ -522,7 +524,7 @@ class PowerEstimator:
                 # a load step the model predicts is off by the model's relative error:
                 # its white part, and, while the load has never been measured, the
                 # vehicle's declared tolerances (a step is as wrong as the model)
-                Pl[6] += (rel * du) ** 2 + var_m + (self._du_rel2 if not learned else self._du_rel2_learned) * du * du
+                Pl[6] += (rel * du) ** 2 + var_m + (self._du_rel2_step if not learned else self._du_rel2_learned) * du * du
             self._i_m_prev = i_m
             rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m, -1.0), s_ * s_ * var_m + var_av, _NZ_MOTOR,
                          self._c_duty, 2))
@@ -623,13 +625,6 @@ class PowerEstimator:
                     self._counts["numeric_reset"] += 1
                     reasons.append("numerical failure: update skipped")
 
-        # --- honest when it cannot know: while nothing measures the load (no ESC
-        # current, no PV sensor with the battery current), the load's error is the
-        # model's, which the data cannot reveal; floor the load variance there.
-        self._floor_on = False
-        if mres is not None and not (load_measured or esc_fresh) and math.isfinite(Pl[6]):
-            Pl = self._unobservable_floor(Pl, duty, mres[0], v, bat_fresh or bool(mask & 1))
-
         # --- keep the state physical (projection of the mean onto the limits).
         # filterpy's Joseph-form update keeps P symmetric to rounding.
         if not updated and not math.isfinite(sum(xl) + sum(Pl)):
@@ -649,6 +644,21 @@ class PowerEstimator:
         c4 = -lm if c4 < -lm else (lm if c4 > lm else c4)
         xl[IPV], xl[LOAD], xl[SCALE], xl[OFFSET] = c0, c1, c3, c4
         self._x, self._P = xl, Pl
+        # --- honest when it cannot know: while nothing measures the load (no ESC
+        # current, no PV sensor with the battery current), the load's error is the
+        # model's systematic error, which the data cannot reveal; the reported
+        # covariance carries it there (_systematic_var, _with_systematic).
+        # The last one computed is kept while the model input is missing (losing data
+        # does not make the model right); it is dropped once the load is measured.
+        Pr = Pl
+        if load_measured or esc_fresh:
+            self._sys_var = 0.0
+        else:
+            if mres is not None:
+                self._sys_var = self._systematic_var(duty, mres[0], v)
+                self._sys_battery = self._has_pv and (bat_fresh or bool(mask & 1))
+            if self._sys_var > 0.0 and math.isfinite(self._sys_var):
+                Pr = self._with_systematic(Pl, self._sys_var, self._sys_battery)
         self._load_from_model = False  # only the first sample's model value re-centres
         prior_only = not (c_bat.seen or (self._has_pv and (c_pv.seen or c_g.seen)))
         if prior_only:
@@ -657,13 +667,12 @@ class PowerEstimator:
             self._ipv_updates += 1
         if updated and mask & 2 and (load_measured or esc_fresh):
             self._learn_rows += 1
-        est = self._make_estimate(t, tuple(used), reasons, xl, Pl, self._convergence(prior_only, Pl[0]), notes)
+        est = self._make_estimate(t, tuple(used), reasons, xl, Pr, self._convergence(prior_only, Pr[0]), notes)
         self._last = est
         return est
 
-    def _unobservable_floor(self, Pl: list[float], duty: tuple[float, ...] | None, i_m: float, v: float,
-                            battery: bool) -> list[float]:
-        """P with the load variance floored by the model error the data cannot reveal.
+    def _systematic_var(self, duty: tuple[float, ...] | None, i_m: float, v: float) -> float:
+        """Variance of the motor model's systematic load error the data cannot reveal [A^2].
 
         Without a measured load, the motor model (Eq. 8-15) alone places I_L and,
         through the battery current (Eq. 16, z_b = I_L - I_PV + b), I_PV: both
@@ -673,14 +682,13 @@ class PowerEstimator:
         the model at the current duties (:func:`model_error_table`, summed over
         motors, quadrature over parameters, plus the avionics-power tolerance);
         after they were learned (the load measured for ``converge_min_time_s``),
-        the running mean squared model residual seen then.  The floor is added
-        along I_L + I_PV when the battery current is measured (it leaves the
-        measured I_L - I_PV untouched), along I_L otherwise.  Rank one, PSD.
+        the running mean squared model residual seen then plus the tolerance
+        error's spread over operating points (a scale and offset learned at one
+        operating point do not hold at another).
         """
-        learned = self._learned_s >= self.params.converge_min_time_s
-        if learned:
-            var_f = self._model_y2
-        elif duty is not None and self._err_tab:
+        if self._learned_s >= self.params.converge_min_time_s:
+            return self._model_y2 + (self.model_spread_rel * i_m) ** 2
+        if duty is not None and self._err_tab:
             sc = v / self._v_nom
             var_f = self._av_tol_w2 / (v * v)
             n = _ERR_GRID_N
@@ -691,19 +699,26 @@ class PowerEstimator:
                     j = int(x)
                     e += row[n] if j >= n else row[j] + (x - j) * (row[j + 1] - row[j])
                 var_f += e * e * sc * sc
-        else:
-            var_f = (self.model_scale_std * i_m) ** 2 + self._av_tol_w2 / (v * v)
-        alpha = var_f - Pl[6]
-        if not alpha > 0.0:
-            return Pl
-        Pl = list(Pl)
-        Pl[6] += alpha
-        if battery and self._has_pv:
-            Pl[0] += alpha
-            Pl[1] += alpha
-            Pl[5] += alpha
-        self._floor_on = not learned
-        return Pl
+            return var_f
+        return (self.model_scale_std * i_m) ** 2 + self._av_tol_w2 / (v * v)
+
+    @staticmethod
+    def _with_systematic(Pl: list[float], var_f: float, battery: bool) -> list[float]:
+        """The reported covariance: the filter's P plus the systematic load error (rank one, PSD).
+
+        Added along I_L + I_PV when the battery current is measured (it leaves the
+        measured I_L - I_PV untouched), along I_L otherwise.  Only the reported
+        covariance carries it: in the filter's own P it acted as fresh process
+        noise every sample, and I_PV then followed the model's white noise (same-model
+        stream: I_PV RMSE 0.166 A against 0.085 A).
+        """
+        Pr = list(Pl)
+        Pr[6] += var_f
+        if battery:
+            Pr[0] += var_f
+            Pr[1] += var_f
+            Pr[5] += var_f
+        return Pr
 
     # ----------------------------------------------------------------- gating
     def _row_innovation(self, row: tuple, xl: list[float], Pl: list[float]) -> tuple[float, float]:
@@ -1101,7 +1116,7 @@ def model_error_table(vehicle: Vehicle, model: MotorLoadModel) -> tuple[tuple[fl
     within +-tolerance), at the nominal bus voltage.  The estimator sums the
     rows over the motors at their duties (one parameter errs alike on every
     motor) and in quadrature over parameters: the unobservable-subspace
-    covariance floor (see ``PowerEstimator``).  Pure arithmetic.
+    systematic error added to the reported covariance (see ``PowerEstimator._systematic_var``).  Pure arithmetic.
     """
     if model.n == 0:
         return ()
