@@ -199,6 +199,9 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
         "converge_s": converge_s,
         "degraded_frac": float(np.mean(degr[late])),
         "pv_sensor": bool(sc.sensors.pv),
+        # a PV sensor that sticks or drops out (a scenario fault) informs I_PV only until then
+        "pv_sensor_fails_at_s": min((f.t_start_s for f in sc.faults if getattr(f, "field", None) == "pv_current_a"
+                                     and f.kind in ("sensor_stuck", "sensor_dropout")), default=None),
         "pv_sensor_noise_pct_isc": float(sc.sensors.noise.get("pv_current_a", 0.0)) / isc * 100,
         "stats": {k: v for k, v in est.stats.items() if v},
         "withheld": list(drop),
@@ -284,6 +287,7 @@ def _mismatch_run(job: tuple) -> tuple:
         out["battery_current_rejected"] = r["stats"].get("battery_current_a.rejected", 0)
         out["samples"] = r["samples"]
         out["pv_sensor"] = r["pv_sensor"]
+        out["pv_sensor_fails_at_s"] = r["pv_sensor_fails_at_s"]
     except Exception as exc:  # one failing plant must not hide the others
         out = {"error": f"{type(exc).__name__}: {exc}"}
     return name, drop, seed, out
@@ -317,7 +321,10 @@ def mismatch_table(names, n_seeds: int, *, duration_s: float, sample_dt_s: float
         runs = [r for r in cfg["seeds"].values() if "error" not in r]
         if not runs:
             continue
-        cfg["observable"] = bool(runs[0]["pv_sensor"] or "esc_current_a" not in cfg["withheld"])
+        # I_PV observable: ESC current, or a PV sensor that keeps working (one that sticks
+        # or drops out mid-run leaves I_PV unobservable from then on)
+        working_pv = runs[0]["pv_sensor"] and runs[0].get("pv_sensor_fails_at_s") is None
+        cfg["observable"] = bool(working_pv or "esc_current_a" not in cfg["withheld"])
         w = {k: max(r[k] for r in runs) for k in ("pc_rmse_pct", "ipv_rmse_pct_isc", "battery_current_rejected")}
         w.update({k: min(r[k] for r in runs) for k in ("nees_in_band_frac", "nis_in_band_frac")})
         w["worst_seed_pc"] = max(cfg["seeds"], key=lambda k: cfg["seeds"][k].get("pc_rmse_pct", -1.0))

@@ -9,7 +9,6 @@ import dataclasses
 import math
 
 import numpy as np
-import pytest
 from test_estimation_real import DATA, QUAD, _need  # the real logs' folder, and the skip when absent
 
 from flightsw.cli import main
