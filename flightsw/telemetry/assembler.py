@@ -117,6 +117,7 @@ class TelemetryPolicy:
     n_motors: int | None = None
     clock_back_s: float = 1.0
     settle_s: float = 0.02
+    max_gap_s: float = 0.0            # logs without a battery stream: a Sample anyway after this long (0: never)
     can_stale_s: float = 3.0          # a CAN power reading older than this is not used [s of sample time]
     can_battery: bool = False         # take battery V/I/SoC from CAN BatteryInfo when MAVLink has none
     named_values: Mapping[str, tuple[str, float]] = field(default_factory=lambda: dict(DEFAULT_NAMED_VALUES))
@@ -128,8 +129,11 @@ class TelemetryPolicy:
             raise ValueError(f"stale_after_s must be > 0, got {self.stale_after_s!r}")
         if self.pv_current_sign not in (1.0, -1.0):
             raise ValueError(f"pv_current_sign must be 1 or -1, got {self.pv_current_sign!r}")
-        if not (isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s < self.min_interval_s):
+        if not (isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s
+                and (self.settle_s < self.min_interval_s or math.isinf(self.sample_rate_hz))):
             raise ValueError(f"settle_s must be in [0, {self.min_interval_s:g}) s, got {self.settle_s!r}")
+        if not (isinstance(self.max_gap_s, (int, float)) and self.max_gap_s >= 0):
+            raise ValueError(f"max_gap_s must be >= 0, got {self.max_gap_s!r}")
         if self.n_motors is not None and self.n_motors < 1:
             raise ValueError(f"n_motors must be >= 1, got {self.n_motors!r}")
         if self.pv_battery_id >= 0 and self.pv_battery_id == self.main_battery_id:
@@ -207,11 +211,23 @@ class TelemetryAssembler:
         self.stale_drops: dict[str, int] = {}
         self.no_current_ids: set[int] = set()  # battery ids seen without a current sensor
         self._can: dict[str, tuple[Any, float]] = {}   # "pv" / "battery" -> (fields, t)
+        self.first_t_s: float | None = None    # time of the first value (gap Samples count from it)
 
     # ------------------------------------------------------------ state
+    def set(self, t_s: float, name: str, value: Any, msg_type: str) -> None:
+        """One Sample field from a message of type ``msg_type`` at ``t_s`` (the log readers whose
+        messages are not MAVLink map their fields here); impossible values masked and counted."""
+        self._set(t_s, name, value, msg_type)
+
+    def trigger(self, t_s: float) -> None:
+        """A flight-battery report at ``t_s`` from a reader's own field mapping (see :meth:`set`)."""
+        self._trigger(t_s)
+
     def _set(self, t_s: float, name: str, value: Any, msg_type: str) -> None:
         if value is None:
             return
+        if self.first_t_s is None:
+            self.first_t_s = t_s
         value, bad = mask_absurd(name, value)
         if bad:
             self.masked[name] = self.masked.get(name, 0) + bad
@@ -366,14 +382,21 @@ class TelemetryAssembler:
         last = self.last_emit_t_s
         if last is not None:
             dt = t_s - last
-            if not (dt >= self.policy.min_interval_s or dt < -self.policy.clock_back_s):
+            # at the rate, and never a second Sample at the same time (a clock going back far is a reboot)
+            if not ((dt >= self.policy.min_interval_s and dt > 0.0) or dt < -self.policy.clock_back_s):
                 return
         self.pending_t_s = t_s
 
     def poll(self, t_s: float) -> Sample | None:
         """Call before applying a message at ``t_s``: the pending Sample, once its tick has settled."""
         p = self.pending_t_s
-        if p is None or not (t_s - p > self.policy.settle_s or t_s < p):
+        if p is None:
+            gap = self.policy.max_gap_s
+            ref = self.last_emit_t_s if self.last_emit_t_s is not None else self.first_t_s
+            if gap > 0.0 and ref is not None and t_s - ref >= gap:
+                return self.sample(t_s)   # a log without battery reports still replays what it has
+            return None
+        if not (t_s - p > self.policy.settle_s or t_s < p):
             return None
         self.pending_t_s = None
         return self.sample(p)
@@ -399,8 +422,8 @@ class TelemetryAssembler:
             vals.append(v[0])
         return tuple(vals)
 
-    def sample(self, t_s: float) -> Sample:
-        """The Sample at ``t_s`` from the fresh values (marks it emitted)."""
+    def sample(self, t_s: float) -> Sample | None:
+        """The Sample at ``t_s`` from the fresh values (marks it emitted); None when nothing is fresh."""
         kw: dict[str, Any] = {}
         stale = self.policy.stale_after_s
         for name, value in self._values.items():
@@ -415,6 +438,8 @@ class TelemetryAssembler:
             if i is not None:
                 kw["esc_current_a"], _ = mask_absurd("esc_current_a", i)
         self._merge_can(t_s, kw)
+        if not kw:
+            return None
         self.last_emit_t_s = t_s
         self.samples += 1
         return Sample(t_s=t_s, source=self.source, armed=self.armed, landed=self.landed, **kw)

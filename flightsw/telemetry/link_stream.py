@@ -90,6 +90,7 @@ class LinkTelemetry:
         """A Sample of the freshest values at ``local_s``, outside the schedule (a look: the rate is untouched)."""
         asm = self.asm
         last, count = asm.last_emit_t_s, asm.samples
-        s = asm.sample(self.clock.now(local_s))
+        t = self.clock.now(local_s)
+        s = asm.sample(t)
         asm.last_emit_t_s, asm.samples = last, count
-        return s
+        return s if s is not None else Sample(t_s=t, source=asm.source)

@@ -157,21 +157,18 @@ class LogReport:
 
 
 class SampleMerger:
-    """Carry the last known value of each Sample field and build Samples on triggers.
+    """The log formats' face of the one :class:`~flightsw.telemetry.assembler.TelemetryAssembler`.
 
-    ``update(t_s, field, value, msg_type)`` records a value.  ``trigger(t_s)``
-    asks for a Sample at ``t_s`` (a battery message); the Sample is built by
-    ``poll(t)`` once a message later than ``t_s + settle_s`` arrives (or by
-    ``flush()`` at the end), so the other messages of the same telemetry tick
-    (the PV channel sent right after the main battery) are in it.  Values
-    older than ``stale_after_s`` are left out (None) and counted in
-    ``report.stale_drops``.  ``max_gap_s``: when no Sample was built for that
-    long, ``poll`` builds one anyway (logs without a battery stream still
-    replay what they have); 0 disables.  ``min_interval_s`` rate-limits.
+    DataFlash, ULog and CSV messages are not MAVLink, so their readers map each message to Sample
+    fields themselves (``update(t_s, field, value, msg_type)``) and say when the flight battery
+    reported (``trigger(t_s)``); freshness (``stale_after_s``), settling (``settle_s``: the PV
+    channel logged right after the battery is in the same Sample), the rate (``min_interval_s``,
+    0: every report), the masking of impossible values and gap Samples (``max_gap_s``: a log
+    without a battery stream still replays what it has; 0 disables) are the assembler's, the same
+    code the live link and the tlog reader run.  Here only the report's bookkeeping.
     """
 
-    __slots__ = ("_values", "_times", "stale_after_s", "max_gap_s", "report", "source",
-                 "last_emit_t_s", "_present", "min_interval_s", "first_t_s", "settle_s", "pending_t_s")
+    __slots__ = ("asm", "report", "source", "stale_after_s", "max_gap_s", "min_interval_s", "settle_s")
 
     def __init__(self, report: LogReport, source: str, *, stale_after_s: float = 2.0,
                  max_gap_s: float = 2.0, min_interval_s: float = 0.0, settle_s: float = 0.02) -> None:
@@ -179,102 +176,71 @@ class SampleMerger:
             raise ValueError(f"stale_after_s must be > 0, got {stale_after_s!r}")
         if not (max_gap_s >= 0 and min_interval_s >= 0 and settle_s >= 0):
             raise ValueError("max_gap_s, min_interval_s and settle_s must be >= 0")
-        self._values: dict[str, Any] = {}
-        self._times: dict[str, float] = {}
-        self._present: set[str] = set()
+        from flightsw.telemetry.assembler import TelemetryAssembler, TelemetryPolicy
+
         self.stale_after_s = float(stale_after_s)
         self.max_gap_s = float(max_gap_s)
         self.min_interval_s = float(min_interval_s)
         self.settle_s = float(settle_s)
+        # the policy's interval is 0.95 / rate: a hair above it, so rounding never lengthens the interval asked for
+        rate = 0.95 / self.min_interval_s * (1.0 + 1e-12) if self.min_interval_s > 0 else math.inf
+        settle = self.settle_s if math.isinf(rate) else min(self.settle_s, 0.5 * self.min_interval_s)
+        # log time never goes back (LogClock joins clock steps into one monotonic time): a row that does
+        # is out of place and makes no Sample, where the live link would take a reboot
+        self.asm = TelemetryAssembler(TelemetryPolicy(sample_rate_hz=rate, stale_after_s=self.stale_after_s,
+                                                      settle_s=settle, max_gap_s=self.max_gap_s,
+                                                      clock_back_s=math.inf), source=source)
         self.report = report
         self.source = source
-        self.last_emit_t_s: float | None = None
-        self.first_t_s: float | None = None
-        self.pending_t_s: float | None = None
+
+    @property
+    def last_emit_t_s(self) -> float | None:
+        return self.asm.last_emit_t_s
+
+    @property
+    def pending_t_s(self) -> float | None:
+        return self.asm.pending_t_s
 
     def update(self, t_s: float, name: str, value: Any, msg_type: str) -> None:
         """Record ``value`` of field ``name`` at ``t_s``; impossible values are masked to NaN and counted."""
-        if value is None:
-            return
-        value, bad = mask_absurd(name, value)
-        if bad:
-            masked = self.report.masked_values
-            masked[name] = masked.get(name, 0) + bad
-        if self.first_t_s is None:
-            self.first_t_s = t_s
-        self._values[name] = value
-        self._times[name] = t_s
-        if name not in self._present:
-            self._present.add(name)
-            self.report.sources.setdefault(name, [])
-        src = self.report.sources[name]
-        if msg_type not in src:
-            src.append(msg_type)
+        self.asm.set(t_s, name, value, msg_type)
 
     def forget(self, name: str) -> None:
         """Drop a field (its source said "unknown")."""
-        self._values.pop(name, None)
-        self._times.pop(name, None)
+        self.asm.forget(name)
 
     def value(self, name: str) -> Any:
-        return self._values.get(name)
+        return self.asm.value(name)
 
     def trigger(self, t_s: float) -> None:
         """Ask for a Sample at ``t_s`` (merged with messages up to ``t_s + settle_s``)."""
-        if self.pending_t_s is None:
-            self.pending_t_s = t_s
+        self.asm.trigger(t_s)
+
+    def _book(self, s: Sample | None) -> Sample | None:
+        if s is not None:
+            rep = self.report
+            rep.samples += 1
+            if rep.t_first_s is None:
+                rep.t_first_s = s.t_s
+            rep.t_last_s = s.t_s
+        return s
 
     def poll(self, t_s: float) -> Sample | None:
         """Call before handling a message at ``t_s``: the pending Sample once settled, or a gap Sample."""
-        p = self.pending_t_s
-        if p is not None:
-            if t_s - p > self.settle_s:
-                self.pending_t_s = None
-                return self.emit(p)
-            return None
-        if self.max_gap_s > 0:
-            ref = self.last_emit_t_s if self.last_emit_t_s is not None else self.first_t_s
-            if ref is not None and t_s - ref >= self.max_gap_s:
-                return self.emit(t_s)
-        return None
+        return self._book(self.asm.poll(t_s))
 
     def flush(self) -> Sample | None:
         """The pending Sample at the end of the log, if any."""
-        p = self.pending_t_s
-        if p is None:
-            return None
-        self.pending_t_s = None
-        return self.emit(p)
+        return self._book(self.asm.flush())
 
     def emit(self, t_s: float) -> Sample | None:
-        """A Sample at ``t_s`` from the fresh values, or None when rate-limited or empty."""
-        last = self.last_emit_t_s
-        if last is not None and (t_s - last < self.min_interval_s or t_s <= last):
-            return None
-        kw: dict[str, Any] = {}
-        stale = self.stale_after_s
-        for name, value in self._values.items():
-            age = t_s - self._times[name]
-            if age <= stale:
-                kw[name] = value
-            else:
-                drops = self.report.stale_drops
-                drops[name] = drops.get(name, 0) + 1
-        if not kw:
-            return None
-        self.last_emit_t_s = t_s
-        rep = self.report
-        rep.samples += 1
-        if rep.t_first_s is None:
-            rep.t_first_s = t_s
-        rep.t_last_s = t_s
-        return Sample(t_s=t_s, source=self.source, **kw)
+        """A Sample at ``t_s`` now (a row of a CSV log is one tick), or None when rate-limited or empty."""
+        self.asm.trigger(t_s)
+        return self._book(self.asm.flush())
 
     def finish(self) -> None:
-        """Fill fields_present / fields_missing in the report."""
-        rep = self.report
-        rep.fields_present = [f for f in SAMPLE_FIELDS if f in self._present]
-        rep.fields_missing = {f: FIELD_CONSEQUENCE[f] for f in SAMPLE_FIELDS if f not in self._present}
+        """Fill fields_present / fields_missing, sources, masked values and stale drops in the report."""
+        report_from_assembler(self.report, self.asm)
 
 
 class LogClock:
