@@ -156,6 +156,16 @@ class LogReport:
         return d
 
 
+def counted(rep: LogReport, s: Sample | None) -> Sample | None:
+    """``s``, counted in the report (samples, first and last time)."""
+    if s is not None:
+        rep.samples += 1
+        if rep.t_first_s is None:
+            rep.t_first_s = s.t_s
+        rep.t_last_s = s.t_s
+    return s
+
+
 class SampleMerger:
     """The log formats' face of the one :class:`~flightsw.telemetry.assembler.TelemetryAssembler`.
 
@@ -217,13 +227,7 @@ class SampleMerger:
         self.asm.trigger(t_s)
 
     def _book(self, s: Sample | None) -> Sample | None:
-        if s is not None:
-            rep = self.report
-            rep.samples += 1
-            if rep.t_first_s is None:
-                rep.t_first_s = s.t_s
-            rep.t_last_s = s.t_s
-        return s
+        return counted(self.report, s)
 
     def poll(self, t_s: float) -> Sample | None:
         """Call before handling a message at ``t_s``: the pending Sample once settled, or a gap Sample."""

@@ -22,7 +22,7 @@ import math
 import struct
 from typing import Iterator, Mapping
 
-from flightsw.adapters.logs.base import LogClock, LogReader, report_from_assembler
+from flightsw.adapters.logs.base import LogClock, LogReader, counted, report_from_assembler
 from flightsw.records import Sample
 from flightsw.telemetry import mavlink_codec
 from flightsw.telemetry.assembler import DEFAULT_NAMED_VALUES, MESSAGES, TelemetryAssembler, TelemetryPolicy
@@ -274,13 +274,7 @@ class TlogReader(LogReader):
         return self._counted(self.assembler.feed(t, msg.get_type(), msg))
 
     def _counted(self, s: Sample | None) -> Sample | None:
-        if s is not None:
-            rep = self.report
-            rep.samples += 1
-            if rep.t_first_s is None:
-                rep.t_first_s = s.t_s
-            rep.t_last_s = s.t_s
-        return s
+        return counted(self.report, s)
 
     def _finish_fields(self) -> None:
         report_from_assembler(self.report, self.assembler)
