@@ -71,6 +71,7 @@ FIRMWARE_OWN = {
         "EKF2_ACCBIAS_": "learned accelerometer bias",
         "SENS_BOARD_": "board offsets",
         "MPC_THR_HOVER": "hover thrust estimate (MPC_USE_HTE)",
+        "EKF2_SENS_EN": "sensor-enable mask PX4 (v1.16, SIH) sets itself after start; flightsw never writes EKF2_*",
     },
 }
 
@@ -727,7 +728,7 @@ return update, 1000
 """
 
 
-@pytest.mark.timeout(420)
+@pytest.mark.timeout(1200 if LONG else 420)   # its flight is 10 minutes with FLIGHTSW_FIRMWARE_LONG
 def test_ardupilot_sitl_with_pv_feed(tmp_path):
     """The write path on real firmware: a PV current the estimator can converge on (shipped config
     plus the PV battery id).  The "+" frame's SITL battery holds SIM_BATT_VOLTAGE (12.6 V) bit-identical:
@@ -828,7 +829,7 @@ class SocketcandMppt:
             self.sent += 1
 
 
-@pytest.mark.timeout(480)
+@pytest.mark.timeout(1200 if LONG else 480)   # its flight is 10 minutes with FLIGHTSW_FIRMWARE_LONG
 def test_px4_sitl_with_pv_feed(px4, tmp_path):
     """The write path on real PX4: a DroneCAN MPPT (socketcand on loopback) gives the estimator the PV
     current SIH lacks; MPC_* writes, read-backs, PX4's MPC_XY_CRUISE / MPC_VEL_MANUAL clamp to

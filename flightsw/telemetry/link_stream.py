@@ -43,7 +43,7 @@ class LinkTelemetry:
         self.clock = VehicleClock(max_forward_jump_s=max_forward_jump_s, confirm_samples=confirm_samples,
                                   untimed_fallback_s=untimed_fallback_s)
         self.clock.start(0.0)   # local time counts from the link's start
-        self.withheld = 0       # Samples made before the vehicle's clock was known (never emitted)
+        self.withheld = 0       # Samples made before the vehicle's clock and arming state were known (never emitted)
 
     @property
     def policy(self) -> TelemetryPolicy:
@@ -77,7 +77,9 @@ class LinkTelemetry:
         if ready is not None:
             ok, switched = self.clock.ready(local_s)
             out.went_untimed = switched
-            if ok:
+            # nor before a HEARTBEAT said whether the vehicle is armed: the first Sample of a service
+            # started on a flying vehicle must say it flies (the policy never acts on "unknown")
+            if ok and ready.armed is not None:
                 out.samples.append(ready)
             else:
                 self.withheld += 1
