@@ -466,6 +466,10 @@ class MavsdkLink:
             return
         self._assemble(m.message_name, json.loads(m.fields_json), arrival, m.system_id, m.component_id)
 
+    def wall_time_of_local_zero_s(self) -> float:
+        """The wall-clock time [s since the epoch] of the link's local time 0 (the recording's origin)."""
+        return time.time() - (time.monotonic_ns() - self._origin_ns) * 1e-9
+
     def local_us(self) -> int:
         """Local time of the link [whole us since it started] (the time base of the recording)."""
         return self._local_us()

@@ -26,7 +26,6 @@ import math
 import os
 import signal
 import sys
-import time
 from typing import Any, Callable, TextIO
 
 from flightsw.adapters.aiotools import cancel_and_wait, with_timeout
@@ -117,12 +116,11 @@ class Service(Actuation, Loops):
         assert self.journal is not None and self.link is not None
         os.makedirs(self.record_dir, exist_ok=True)
         path = os.path.join(self.record_dir, f"flight-{self.journal.session}.tlog")
-        # the link's local time 0 (its monotonic origin) on the wall clock
-        t0 = time.time() - (time.monotonic_ns() - self.link._origin_ns) * 1e-9
+        t0 = self.link.wall_time_of_local_zero_s()
         self.recorder = TelemetryRecorder(path, t0_unix_s=t0, autopilot=self.settings.connection.autopilot)
         self.link.recorder = self.recorder
         self.journal.set_meta("record_tlog", os.path.abspath(path))
-        self.journal.set_meta("record_t0_us", str(self.recorder.writer._t0_us))
+        self.journal.set_meta("record_t0_us", str(self.recorder.t0_us))
         self.journal.set_meta("record_first_step", str(self.journal._next_step))
         self._print(f"[record] MAVLink received -> {path}")
 

@@ -177,6 +177,11 @@ class TelemetryRecorder:
         self.errors = 0
         self.recorded = 0
 
+    @property
+    def t0_us(self) -> int:
+        """The origin of the recording's timestamps [us since the epoch]: local time 0 of the link."""
+        return self.writer._t0_us
+
     def record(self, local_us: int, name: str, fields: Mapping[str, Any], system_id: int, component_id: int) -> None:
         mav = self.writer._mav
         try:
