@@ -860,11 +860,15 @@ def test_px4_sitl_with_pv_feed(px4, tmp_path):
 @pytest.mark.timeout(480)
 def test_ardupilot_sitl_service_started_in_flight(ardupilot, tmp_path):
     run = run_service_flight(ardupilot, tmp_path, fly_ardupilot, SHORT_FLIGHT_S, start_airborne_s=20.0)
+    _check_started_in_flight(ardupilot, run, _ardupilot_ground_checks)
+
+
+def _check_started_in_flight(fw: Firmware, run: Run, ground_checks: Callable[[Firmware, JournalFacts], None]) -> None:
     facts = read_journal(run.journal)
     try:
-        check_acceptance(ardupilot, run, facts)
-        print(check_started_flying(ardupilot, run, facts, ardupilot.booted_at))
-        _ardupilot_ground_checks(ardupilot, facts)
+        check_acceptance(fw, run, facts)
+        print(check_started_flying(fw, run, facts, fw.booted_at))
+        ground_checks(fw, facts)
     finally:
         print(run.out[-3000:])
 
@@ -878,10 +882,4 @@ def test_px4_sitl_service_started_in_flight(px4, tmp_path):
                                  args=("--can", "socketcand:can0"), env=mppt.env)
     finally:
         mppt.close()
-    facts = read_journal(run.journal)
-    try:
-        check_acceptance(px4, run, facts)
-        print(check_started_flying(px4, run, facts, px4.booted_at))
-        _px4_ground_checks(px4, facts)
-    finally:
-        print(run.out[-3000:])
+    _check_started_in_flight(px4, run, _px4_ground_checks)
