@@ -24,6 +24,16 @@ Stages (each a small class with its own frozen params dataclass):
    LIMIT_SPEED / RESTORE with hysteresis and dwell, deciding inside the
    parameter table narrowed by ``PipelineConfig.bounds`` (the config's
    ``[bounds]``), every value through the write plan the live writer applies.
+4. :class:`~flightsw.endurance.live.LiveEndurance` (issue 17) - the AtlantikSolar
+   excess time and charge margin and the night certificate U from the present
+   estimate (its P_c is the consumption: see that module for why) and state of
+   charge, at most once per ``endurance.period_s`` of *sample* time (it costs
+   milliseconds, a step tens of microseconds), carried between evaluations into
+   :attr:`Step.excess_time_s`, :attr:`Step.charge_margin_s`,
+   :attr:`Step.night_certificate_u`; the date and place from the sample's GPS
+   time and fix when present, else the config's.  With ``policy.night_speed_limit``
+   a failing night certificate also asks for the largest speed it allows, which
+   the policy may set (LIMIT_SPEED).
 
 Build it from the validated settings with
 :func:`flightsw.pipeline_factory.pipeline_from_settings` (the service, replay,
@@ -37,7 +47,8 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from flightsw.control.autopilot_params import ParamMap
-from flightsw.control.policy import PolicyParams, RetunePolicy
+from flightsw.control.policy import NightLimit, PolicyParams, RetunePolicy
+from flightsw.endurance.live import LiveEndurance, LiveEnduranceParams, NightReport
 from flightsw.estimation import EstimatorParams, PowerEstimator
 from flightsw.estimation.clock_guard import ClockGuard, ClockVerdict
 from flightsw.estimation.plausibility import PlausibilityLimits, screen_sample
@@ -73,6 +84,7 @@ class PipelineConfig:
         stale: margin not ok, no decision.
     plausibility_current_margin: factor on the vehicle's own current limits
         (:class:`PlausibilityLimits`); 0 switches the screen off.
+    endurance: the live margins and night certificate (the config's ``[endurance]``).
     """
 
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
@@ -86,6 +98,7 @@ class PipelineConfig:
     clock_confirm_samples: int = 3
     stale_estimate_s: float = 2.0
     plausibility_current_margin: float = 3.0
+    endurance: LiveEnduranceParams = field(default_factory=LiveEnduranceParams)
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOTS:
@@ -135,6 +148,11 @@ class Pipeline:
         self.steps = 0
         self.notes: list[str] = []          # time-base changes and other pipeline events, in order
         self._no_pv_noted = False
+        e = self.config.endurance
+        self.endurance = LiveEndurance(vehicle, e) if (e.enabled and vehicle.has_pv) else None
+        self._night: NightReport | None = None
+        self._night_t_s = -math.inf
+        self._soc: float | None = None
         self.counts = {"clock_held": 0, "clock_new_base": 0, "implausible": 0, "stale": 0}
 
     @property
@@ -167,6 +185,26 @@ class Pipeline:
                       pnon_sup=m.pnon_sup, ok=m.ok, certified_speed_m_s=m.certified_speed_m_s,
                       certified=m.certified, note="carried forward")
 
+    def _night_for(self, estimate: Estimate, sample: Sample) -> NightReport | None:
+        """The endurance report: a fresh one once per ``endurance.period_s`` of sample time, else the last."""
+        le = self.endurance
+        if le is None:
+            return None
+        soc = sample.battery_remaining_frac
+        if soc is not None:
+            self._soc = float(soc) if is_finite(soc) else self._soc
+        t = estimate.t_s
+        if not is_finite(t):
+            return self._night
+        last = self._night
+        # a report that could not even start (no SoC or P_c yet: cheap) is retried at the next sample
+        retry = last is not None and not is_finite(last.night_u) and last.note.startswith("no ")
+        if last is None or retry or t - self._night_t_s >= le.params.period_s or t < self._night_t_s:
+            self._night = le.evaluate(estimate, sample, soc=self._soc, speed_m_s=_speed_m_s(sample),
+                                      ask_speed=self.config.policy.night_speed_limit)
+            self._night_t_s = t
+        return self._night
+
     def _hold(self, sample: Sample, why: str) -> Step | None:
         """A step that uses nothing of ``sample``: the last estimate (stale), margin not ok, no action."""
         last = self._last
@@ -181,7 +219,9 @@ class Pipeline:
                         certified=False, note=f"not ok: {why}")
         t = sample.t_s if is_finite(sample.t_s) else m.t_s
         return Step(sample=sample, estimate=est, margin=margin,
-                    decision=Decision(t, Action.NONE, f"holding: {why}"))
+                    decision=Decision(t, Action.NONE, f"holding: {why}"),
+                    excess_time_s=last.excess_time_s, charge_margin_s=last.charge_margin_s,
+                    night_certificate_u=last.night_certificate_u)
 
     def step(self, sample: Sample) -> Step:
         """Run the guards, estimator, OUQ monitor and policy on one sample."""
@@ -209,8 +249,13 @@ class Pipeline:
                 self.steps += 1
                 return held
         margin = self._margin_for(estimate, sample)
+        night = self._night_for(estimate, sample)
         if self.vehicle.has_pv:
-            decision = self.policy.decide(margin, estimate, sample, self._params)
+            limit = None
+            if night is not None and night.asked_speed:
+                limit = NightLimit(t_s=night.t_s, upper_bound=night.night_u, epsilon=night.epsilon,
+                                   speed_m_s=night.allowed_speed_m_s)
+            decision = self.policy.decide(margin, estimate, sample, self._params, night=limit)
         else:  # no PV: speed or gains cannot make it self-powered; said once in the notes
             if not self._no_pv_noted:
                 self._no_pv_noted = True
@@ -220,7 +265,10 @@ class Pipeline:
             self.note_params(self.param_map.expected_after({w.name: w.value for w in decision.writes},
                                                            self._params))
         self.steps += 1
-        step = Step(sample=sample, estimate=estimate, margin=margin, decision=decision)
+        if night is None:
+            step = Step(sample, estimate, margin, decision)
+        else:
+            step = Step(sample, estimate, margin, decision, night.excess_time_s, night.charge_margin_s, night.night_u)
         self._last = step
         return step
 
@@ -231,6 +279,9 @@ class Pipeline:
         self._margin = None
         self._margin_t_s = -math.inf
         self._last = None
+        self._night = None
+        self._night_t_s = -math.inf
+        self._soc = None
 
     def note_reset(self, why: str, t_s: float | None = None) -> None:
         """Reset every stage because the source says so (e.g. the link saw the autopilot reboot)."""

@@ -4,7 +4,7 @@ The live service (``flightsw run`` / ``demo``), replay (``flightsw replay``, the
 audit), the benches and the tests build their pipeline here, so a replay with
 the flight's config computes what the vehicle computed: the same
 ``[estimator]`` / ``[monitor]`` / ``[policy]`` tables, the same
-``service.margin_period_s`` and the same ``[bounds]`` narrowing the parameter
+``service.margin_period_s``, the same ``[endurance]`` and the same ``[bounds]`` narrowing the parameter
 table the policy decides in.  What differs between them is said by the caller
 in one place: ``assume_writes_applied`` (replay of a log flightsw did not fly).
 """
@@ -34,7 +34,8 @@ def pipeline_config(settings: Settings, autopilot: str = "px4", *,
     if autopilot not in AUTOPILOTS:
         raise ValueError(f"autopilot: must be one of {AUTOPILOTS}, got {autopilot!r}")
     return PipelineConfig(estimator=core_params(settings, "estimator"), monitor=core_params(settings, "monitor"),
-                          policy=core_params(settings, "policy"), autopilot=autopilot,
+                          policy=core_params(settings, "policy"), endurance=core_params(settings, "endurance"),
+                          autopilot=autopilot,
                           bounds=dict(settings.bounds), margin_period_s=settings.service.margin_period_s,
                           assume_writes_applied=assume_writes_applied)
 

@@ -59,6 +59,8 @@ class Sample:
         attitude_rpy_rad: (roll, pitch, yaw) [rad].
         airspeed_m_s: airspeed [m/s] when measured.
         irradiance_w_m2: measured irradiance [W/m^2] (pyranometer), rare.
+        lat_deg, lon_deg: GPS fix [deg] (north +, east +) when the source has one.
+        time_utc_s: GPS / system UTC time of the sample [s since 1970] when the source has it.
         source: where the sample came from ("mavsdk", "tlog", "truth", ...).
         armed: the autopilot reports its motors armed (None = not reported).
         landed: the autopilot reports the vehicle on the ground (None = not
@@ -84,6 +86,9 @@ class Sample:
     source: str = ""
     armed: bool | None = None
     landed: bool | None = None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    time_utc_s: float | None = None
 
     @property
     def ground_speed_m_s(self) -> float | None:
@@ -197,9 +202,19 @@ class Decision:
 
 @dataclass(frozen=True, slots=True)
 class Step:
-    """What the pipeline produced for one sample: the shared live/replay output."""
+    """What the pipeline produced for one sample: the shared live/replay output.
+
+    excess_time_s, charge_margin_s: the AtlantikSolar margins from the present estimate and state of
+        charge [s]; night_certificate_u: U = sup P[min SoC < reserve] through the coming night
+        (:mod:`flightsw.endurance.live`).  Evaluated at most once per ``[endurance] period_s`` of sample
+        time and carried between evaluations; NaN before the first one, when it cannot be computed
+        (no state of charge, no P_c) and on a vehicle without PV.
+    """
 
     sample: Sample
     estimate: Estimate
     margin: Margin
     decision: Decision
+    excess_time_s: float = math.nan
+    charge_margin_s: float = math.nan
+    night_certificate_u: float = math.nan

@@ -149,7 +149,8 @@ def test_service_keeps_pnon_below_one_through_clouds(tmp_path):
     assert summary.conflicts == 0, "one honest vehicle must never look like two sources"
     # PX4 republishes only the last NAMED_VALUE_FLOAT it received: one name per period, in rotation
     nv = mv.named_values
-    assert set(nv) == {"P_non", "U_bound", "I_PV"}, nv
+    # issue 17: the live endurance numbers go too (when the pipeline has them)
+    assert {"P_non", "U_bound", "I_PV"} <= set(nv) <= {"P_non", "U_bound", "I_PV", "EXCESS_H", "CHG_MRG_H", "NIGHT_U"}, nv
     assert max(nv.values()) - min(nv.values()) <= 1, nv
     # the journal holds each step, and every parameter write is within its bound
     r = JournalReader(tmp_path / "svc.sqlite")

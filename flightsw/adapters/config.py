@@ -121,6 +121,7 @@ class Settings:
     estimator: Mapping[str, Any] = field(default_factory=dict)
     monitor: Mapping[str, Any] = field(default_factory=dict)
     policy: Mapping[str, Any] = field(default_factory=dict)
+    endurance: Mapping[str, Any] = field(default_factory=dict)
     bounds: Mapping[str, Bound] = field(default_factory=dict)
     source: str = "<defaults>"
 
@@ -168,7 +169,7 @@ def build_params(cls: type, table: Mapping[str, Any] | None, section: str) -> An
 
 
 def param_class(section: str) -> type:
-    """The core dataclass for ``section`` (estimator | monitor | policy)."""
+    """The core dataclass for ``section`` (estimator | monitor | policy | endurance)."""
     if section == "estimator":
         from flightsw.estimation import EstimatorParams
         return EstimatorParams
@@ -178,7 +179,10 @@ def param_class(section: str) -> type:
     if section == "policy":
         from flightsw.control.policy import PolicyParams
         return PolicyParams
-    raise ConfigError(section, "not a core section (estimator, monitor, policy)")
+    if section == "endurance":
+        from flightsw.endurance.live import LiveEnduranceParams
+        return LiveEnduranceParams
+    raise ConfigError(section, "not a core section (estimator, monitor, policy, endurance)")
 
 
 def core_params(settings: Settings, section: str) -> Any:
@@ -358,6 +362,10 @@ def _validate(s: Settings) -> None:
         raise ConfigError("", problems=out)
 
 
+#: the core's parameter tables, by field name of their dataclass (param_class)
+_CORE_SECTIONS = ("estimator", "monitor", "policy", "endurance")
+
+
 def settings_from_mapping(data: Mapping[str, Any], *, source: str = "<mapping>",
                           check_core: bool = True) -> Settings:
     """Validate a parsed TOML document (merged over the defaults); one ConfigError lists every problem."""
@@ -367,9 +375,9 @@ def settings_from_mapping(data: Mapping[str, Any], *, source: str = "<mapping>",
     kw: dict[str, Any] = {"source": source}
     errors: list[ConfigError] = []
     for sec, value in merged.items():
-        if sec not in _SECTIONS and sec not in ("estimator", "monitor", "policy", "bounds"):
+        if sec not in _SECTIONS and sec not in _CORE_SECTIONS + ("bounds",):
             errors.append(ConfigError(str(sec) or '""', "unknown section (known: connection, can, service, journal, "
-                                                "write, estimator, monitor, policy, bounds)"))
+                                                "write, estimator, monitor, policy, endurance, bounds)"))
             continue
         if not isinstance(value, Mapping):
             errors.append(ConfigError(sec, "must be a table"))
@@ -397,7 +405,7 @@ def settings_from_mapping(data: Mapping[str, Any], *, source: str = "<mapping>",
     except ConfigError as exc:
         errors.append(exc)
     if check_core:
-        for sec in ("estimator", "monitor", "policy"):
+        for sec in _CORE_SECTIONS:
             if sec in kw:
                 try:
                     core_params(s, sec)

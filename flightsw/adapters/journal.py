@@ -5,6 +5,10 @@ Tables (every row carries ``t_s`` = vehicle time [s] and ``wall_s`` = Unix time 
 * ``samples``, ``estimates``, ``margins``, ``decisions``: one row each per
   pipeline step, keyed by ``step_id``; the full record is kept as JSON next to
   a few columns worth querying directly.
+* ``endurance``: per step too, the Step's live endurance numbers (issue 17):
+  ``excess_time_s``, ``charge_margin_s``, ``night_certificate_u`` (NULL where
+  NaN: not computed, no PV).  A journal written before it has no such table;
+  :meth:`JournalReader.steps` then gives None for them.
 * ``param_writes``: every parameter write: value before, value requested,
   value read back, the acknowledgement / verification result and the retune
   transaction it belongs to.
@@ -57,6 +61,9 @@ CREATE TABLE IF NOT EXISTS margins (
     step_id INTEGER PRIMARY KEY, t_s REAL, upper_bound REAL, lower_bound REAL,
     epsilon REAL, pnon_sup REAL, ok INTEGER, certified_speed_m_s REAL,
     json TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS endurance (
+    step_id INTEGER PRIMARY KEY, t_s REAL, excess_time_s REAL, charge_margin_s REAL,
+    night_certificate_u REAL);
 CREATE TABLE IF NOT EXISTS decisions (
     step_id INTEGER PRIMARY KEY, t_s REAL, action TEXT, reason TEXT,
     mode TEXT, executed INTEGER, json TEXT NOT NULL);
@@ -205,7 +212,7 @@ class Journal:
             w.join(timeout=30.0)
 
     def _commit(self, batch: list[tuple[int, Step, str, bool, float]]) -> int:
-        s_rows, e_rows, m_rows, d_rows = [], [], [], []
+        s_rows, e_rows, m_rows, d_rows, n_rows = [], [], [], [], []
         for sid, st, mode, executed, wall in batch:
             s, e, m, d = st.sample, st.estimate, st.margin, st.decision
             s_rows.append((sid, s.t_s, wall, _num(s.battery_voltage_v), _num(s.battery_current_a),
@@ -216,6 +223,8 @@ class Journal:
                            _num(m.pnon_sup), int(bool(m.ok)), _num(m.certified_speed_m_s), _dumps(m)))
             d_rows.append((sid, d.t_s, getattr(d.action, "value", str(d.action)), d.reason, mode,
                            int(executed), _dumps(d)))
+            n_rows.append((sid, s.t_s, _num(st.excess_time_s), _num(st.charge_margin_s),
+                           _num(st.night_certificate_u)))
         con = self._con
         try:
             con.execute("BEGIN")
@@ -223,6 +232,7 @@ class Journal:
             con.executemany("INSERT INTO estimates VALUES (?,?,?,?,?,?,?,?,?,?)", e_rows)
             con.executemany("INSERT INTO margins VALUES (?,?,?,?,?,?,?,?,?)", m_rows)
             con.executemany("INSERT INTO decisions VALUES (?,?,?,?,?,?,?)", d_rows)
+            con.executemany("INSERT INTO endurance VALUES (?,?,?,?,?)", n_rows)
             con.execute("COMMIT")
         except BaseException:
             if con.in_transaction:
@@ -344,6 +354,7 @@ class JournalReader:
         missing = {"samples", "param_writes", "originals", "events"} - tables
         if missing:
             raise JournalError(f"{self.path}: not a flightsw journal (missing tables {sorted(missing)})")
+        self._has_endurance = "endurance" in tables
 
     def integrity_check(self) -> str:
         """SQLite's ``PRAGMA integrity_check`` ("ok" when consistent)."""
@@ -360,9 +371,12 @@ class JournalReader:
         q = ("SELECT s.step_id, s.t_s, s.wall_s, s.battery_voltage_v, s.battery_current_a, s.pv_current_a,"
              " s.ground_speed_m_s, e.ipv_a, e.ipv_std_a, e.pg_w, e.pc_w, e.pnon, e.pnon_std, e.degraded,"
              " m.upper_bound, m.lower_bound, m.epsilon, m.pnon_sup, m.ok, m.certified_speed_m_s,"
-             " d.action, d.reason, d.mode, d.executed, d.json AS decision_json"
-             " FROM samples s JOIN estimates e USING(step_id) JOIN margins m USING(step_id)"
-             " JOIN decisions d USING(step_id)")
+             " d.action, d.reason, d.mode, d.executed, d.json AS decision_json,"
+             + (" n.excess_time_s, n.charge_margin_s, n.night_certificate_u" if self._has_endurance else
+                " NULL AS excess_time_s, NULL AS charge_margin_s, NULL AS night_certificate_u")
+             + " FROM samples s JOIN estimates e USING(step_id) JOIN margins m USING(step_id)"
+             " JOIN decisions d USING(step_id)"
+             + (" LEFT JOIN endurance n USING(step_id)" if self._has_endurance else ""))
         if tail is not None:
             q = f"SELECT * FROM ({q} ORDER BY s.step_id DESC LIMIT {int(tail)}) ORDER BY step_id"
         else:

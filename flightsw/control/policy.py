@@ -8,6 +8,12 @@ Actions (:class:`flightsw.records.Action`):
 * RETUNE_GAINS scale the force-PID k_P,F (and k_I,F) down, keeping k_D,F
   (Fig. 23: P_non falls with smaller k_P and larger k_D), or move toward
   configured low-power gains, through the force-PID <-> cascade mapping;
+* LIMIT_SPEED  also, when ``night_speed_limit`` is on and the night certificate
+  fails (U_night > epsilon, :mod:`flightsw.endurance.live`), lower the speed caps
+  to the largest speed that certificate allows (rounded down to the parameter's
+  resolution, then through the same write plan: never outside the bounds, never
+  a raise; the slowest allowed speed when the certificate allows none); while it
+  fails, a RESTORE never raises the caps above that speed;
 * RESTORE      step back toward the saved original values;
 * NONE         otherwise, with the reason (band, confirming, dwell, ...).
 
@@ -56,7 +62,25 @@ from typing import Mapping
 from flightsw.control.autopilot_params import ParamError, ParamMap
 from flightsw.records import Action, Decision, Estimate, Margin, ParamWrite, Sample, is_finite
 
-__all__ = ["PolicyParams", "RetunePolicy"]
+__all__ = ["NightLimit", "PolicyParams", "RetunePolicy"]
+
+
+@dataclass(frozen=True)
+class NightLimit:
+    """The night certificate the pipeline asked about (policy ``night_speed_limit``).
+
+    upper_bound: U = sup P[min SoC < reserve] through the night at the present speed; epsilon its
+    admissible value; speed_m_s: the largest speed [m/s] with U <= epsilon (None: no speed allows it).
+    """
+
+    t_s: float
+    upper_bound: float
+    epsilon: float
+    speed_m_s: float | None
+
+    @property
+    def fails(self) -> bool:
+        return is_finite(self.upper_bound) and self.upper_bound > self.epsilon
 
 
 @dataclass(frozen=True)
@@ -95,6 +119,8 @@ class PolicyParams:
     act_when_disarmed: bool = False
     #: act on an estimate flagged degraded (Estimate.degraded)
     act_on_degraded: bool = False
+    #: issue 17: when the night certificate fails, lower the speed caps to the largest speed it allows
+    night_speed_limit: bool = False
 
     def __post_init__(self) -> None:
         self._check_discipline()
@@ -141,7 +167,7 @@ class PolicyParams:
         v = self.max_sample_gap_s
         if not (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and not math.isnan(v)):
             raise ValueError(f"PolicyParams.max_sample_gap_s must be > 0 (inf = never), got {v!r}")
-        for name in ("act_when_disarmed", "act_on_degraded"):
+        for name in ("act_when_disarmed", "act_on_degraded", "night_speed_limit"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PolicyParams.{name} must be true or false, got {getattr(self, name)!r}")
 
@@ -182,6 +208,7 @@ class RetunePolicy:
         self._write_counts: dict[str, int] = {}
         self._writes_total = 0
         self._last_written: dict[str, float] = {}
+        self._night: NightLimit | None = None
 
     def set_originals(self, values: Mapping[str, float]) -> None:
         """The values RESTORE returns to (autopilot names and units).
@@ -220,7 +247,12 @@ class RetunePolicy:
     # --- decision -------------------------------------------------------------
 
     def decide(self, margin: Margin, estimate: Estimate | None, sample: Sample | None,
-               current: Mapping[str, float]) -> Decision:
+               current: Mapping[str, float], *, night: NightLimit | None = None) -> Decision:
+        """The decision on this margin; ``night``: the night certificate (acted on only when
+        ``night_speed_limit`` is on)."""
+        if not self.params.night_speed_limit:
+            night = None
+        self._night = night if night is not None and night.fails else None
         t = margin.t_s if margin is not None else math.nan
         if not is_finite(t):
             return Decision(t_s=float("nan") if t is None else t, action=Action.NONE,
@@ -283,6 +315,13 @@ class RetunePolicy:
                             f"t = {self._last_action_t:.1f} s; next allowed at t = {next_ok:.1f} s", (), numbers)
         if failing:
             return self._degrade(t, margin, sample, current, numbers, u, eps_fail, low)
+        if self._night is not None:
+            numbers["night_U"] = float(self._night.upper_bound)
+            if self._night.speed_m_s is not None:
+                numbers["night_speed_m_s"] = float(self._night.speed_m_s)
+            d = self._night_limit(t, current, numbers, hold, can_act, next_ok)
+            if d is not None:
+                return d
         if recovered and self.degraded:
             if not can_act:
                 return Decision(t, Action.NONE, f"recovered (U = {u:.4f} < {eps_rec:.4f}) but waiting for the "
@@ -517,6 +556,9 @@ class RetunePolicy:
             # only speed known to cost least is the slowest allowed one.
             v_t = p.min_speed_m_s
             basis = "no certified speed and P_non,sup unbounded (P_g may be ~0): slowest allowed speed"
+        if self._night is not None and self._night.speed_m_s is not None and (v_t is None or v_t > self._night.speed_m_s):
+            v_t = float(self._night.speed_m_s)   # not above what the night certificate allows
+            basis = f"the night certificate's largest speed {v_t:.2f} m/s"
         if v_t is not None:
             v_t = max(v_t, p.min_speed_m_s)
             numbers["target_speed_m_s"] = v_t
@@ -577,6 +619,49 @@ class RetunePolicy:
                         f"{why_fail}: retune {how}; k_P,F {kp:.1f} -> {numbers.get('new_kp_f', kp_t):.1f} N/m "
                         f"(change-limited, within bounds)", writes, numbers)
 
+    def _night_target(self, current) -> dict[str, float]:
+        """Speed-cap targets (autopilot units) at the night certificate's speed, rounded down."""
+        ng = self._night
+        assert ng is not None
+        v = ng.speed_m_s if ng.speed_m_s is not None else self.params.min_speed_m_s
+        out = {}
+        for nm in self.map.speed_names():
+            if nm in current:
+                x = self.map.to_autopilot_units(nm, float(v))
+                res = self.map.resolution(nm)
+                if res > 0:  # never above the certified speed by the rounding
+                    x = math.floor(x / res + 1e-9) * res
+                out[nm] = x
+        return out
+
+    def _night_limit(self, t, current, numbers, hold, can_act, next_ok) -> Decision | None:
+        """LIMIT_SPEED to the night certificate's speed (None: nothing to do, the usual logic goes on)."""
+        ng = self._night
+        assert ng is not None
+        v_lim = self._speed_limit(current)
+        v = ng.speed_m_s
+        why = (f"night certificate U = {ng.upper_bound:.4f} > epsilon {ng.epsilon:.4f}: "
+               + (f"largest certified speed {v:.2f} m/s" if v is not None else
+                  "no speed is certified: slowest allowed speed"))
+        if v_lim is None or (v is not None and v_lim <= v + 1e-9):
+            return None
+        if hold is not None:
+            return Decision(t, Action.NONE, f"{why}; {hold}: no action", (), numbers)
+        if not can_act:
+            return Decision(t, Action.NONE, f"{why}; the last action was at t = {self._last_action_t:.1f} s, "
+                            f"next allowed at t = {next_ok:.1f} s", (), numbers)
+        skipped: list[str] = []
+        writes = self._affordable(self._writes(self._night_target(current), current, lower_only=True,
+                                               skipped=skipped), current, skipped)
+        if not writes:
+            return None
+        self._save_originals(current)
+        self.degraded = True
+        self._acted(t)
+        self._commit(writes, numbers)
+        return Decision(t, Action.LIMIT_SPEED, f"{why}; speed cap {v_lim:.2f} m/s lowered: "
+                        f"{', '.join(f'{w.name}={w.value:g}' for w in writes)} (within bounds)", writes, numbers)
+
     def _restore(self, t, margin, current, numbers, u, eps_rec, dwell) -> Decision:
         orig = self._originals or {}
         if not orig:
@@ -595,6 +680,11 @@ class RetunePolicy:
                 if nm in targets and self.map.to_si(nm, targets[nm]) > v_ok:
                     targets[nm] = self.map.to_autopilot_units(nm, v_ok)
                     cap_note = f"; speed held at {v_ok:.2f} m/s ({self.params.speed_margin:g} x certified speed)"
+        if self._night is not None:  # the night certificate still fails: not above its speed
+            for nm, x in self._night_target(current).items():
+                if nm in targets and targets[nm] > x:
+                    targets[nm] = x
+                    cap_note = f"; speed held at the night certificate's {self._night.speed_m_s} m/s"
         skipped: list[str] = []
         writes = self._writes(targets, current, exact=orig, skipped=skipped)
 

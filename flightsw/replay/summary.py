@@ -149,6 +149,7 @@ def summarize(res: ReplayResult, opts: ReplayOptions) -> dict[str, Any]:
         "ouq_lower_bound": _percentiles(c["lower_bound"]),
         "epsilon": next((x for x in c["epsilon"] if math.isfinite(x)), None),
         "pnon": _percentiles(c["pnon"]),
+        "endurance": endurance_summary(c),
         "degraded_steps": sum(1 for d in c["degraded"] if d),
         "degraded_reasons": degraded_reasons,
         "decisions": {
@@ -183,6 +184,25 @@ def summarize(res: ReplayResult, opts: ReplayOptions) -> dict[str, Any]:
     }
 
 
+def endurance_summary(c: Mapping[str, list]) -> dict[str, Any] | None:
+    """The live endurance numbers along the log (issue 17): min, last and where the minimum was, from the
+    timeline columns ``excess_time_s``, ``charge_margin_s``, ``night_certificate_u`` (the Step's fields);
+    None when the timeline does not carry them."""
+    if "excess_time_s" not in c:
+        return None
+    t = c["t_s"]
+    out: dict[str, Any] = {}
+    for key, worst in (("excess_time_s", min), ("charge_margin_s", min), ("night_certificate_u", max)):
+        col = c.get(key) or []
+        pts = [(v, tt) for v, tt in zip(col, t) if v is not None and isinstance(v, (int, float)) and math.isfinite(v)]
+        if not pts:
+            out[key] = {"worst": None, "worst_at_s": None, "last": None, "evaluated_steps": 0}
+            continue
+        v_w, t_w = worst(pts, key=lambda p: p[0])
+        out[key] = {"worst": v_w, "worst_at_s": t_w, "last": pts[-1][0], "evaluated_steps": len(pts)}
+    return out
+
+
 def _fmt(x: Any, nd: int = 3) -> str:
     if x is None:
         return "n/a"
@@ -197,6 +217,23 @@ def _headline(s: Mapping[str, Any]) -> list[str]:
     from flightsw.replay.analysis import headline
 
     return headline(s) + ([f"vehicle: {s['vehicle']['why']}"] if (s.get("vehicle") or {}).get("why") else [])
+
+
+def _endurance_lines(e: Mapping[str, Any] | None) -> list[str]:
+    """The endurance section of summary.md (worst = min for the margins, max for U)."""
+    if e is None:
+        return []
+    h = 1.0 / 3600.0
+
+    def hours(x):
+        return None if x is None else x * h
+    ex, cm, nu = e["excess_time_s"], e["charge_margin_s"], e["night_certificate_u"]
+    return ["## Endurance (live, from the estimate and the state of charge)", "",
+            "| quantity | worst | at t [s] | last |", "| --- | --- | --- | --- |",
+            f"| excess time [h] (min) | {_fmt(hours(ex['worst']))} | {_fmt(ex['worst_at_s'])} | {_fmt(hours(ex['last']))} |",
+            f"| charge margin [h] (min) | {_fmt(hours(cm['worst']))} | {_fmt(cm['worst_at_s'])} | {_fmt(hours(cm['last']))} |",
+            f"| night certificate U (max) | {_fmt(nu['worst'])} | {_fmt(nu['worst_at_s'])} | {_fmt(nu['last'])} |",
+            ""]
 
 
 def summary_markdown(s: Mapping[str, Any]) -> str:
@@ -240,6 +277,7 @@ def summary_markdown(s: Mapping[str, Any]) -> str:
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
         "| | " + " | ".join(_fmt(ub.get(k)) for k in ("p5", "p25", "p50", "p75", "p95", "p99", "max")) + " |",
         "",
+        *_endurance_lines(s.get("endurance")),
         "## Decisions",
         "",
         "counts: " + (", ".join(f"{k}: {v}" for k, v in sorted(s["decisions"]["counts"].items())) or "none"),

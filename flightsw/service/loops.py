@@ -11,13 +11,30 @@ from flightsw.service.summary import format_status
 
 log = logging.getLogger("flightsw.service")
 
+#: NAMED_VALUE_FLOAT names (<= 10 characters, MAVLink's limit) of the Step's endurance fields, in hours
+#: for the two margins (a float32 of hours reads at a glance on a ground station)
+ENDURANCE_NAMES = (("EXCESS_H", "excess_time_s", 1.0 / 3600.0), ("CHG_MRG_H", "charge_margin_s", 1.0 / 3600.0),
+                   ("NIGHT_U", "night_certificate_u", 1.0))
+
+
+def endurance_values(step: Step) -> tuple[tuple[str, float], ...]:
+    """The endurance NAMED_VALUE_FLOATs of ``step`` that are finite (an infinite margin is not sent)."""
+    out = []
+    for name, field, scale in ENDURANCE_NAMES:
+        v = getattr(step, field, math.nan)
+        if isinstance(v, float) and math.isfinite(v):
+            out.append((name, v * scale))
+    return tuple(out)
+
 
 class Loops:
     """The loops of a running service (mixin of :class:`~flightsw.service.service.Service`)."""
 
     # ------------------------------------------------------------------ loops
     async def _report_loop(self) -> None:
-        """NAMED_VALUE_FLOAT P_non, U_bound, I_PV to the ground.
+        """NAMED_VALUE_FLOAT P_non, U_bound, I_PV to the ground, and the live endurance numbers
+        (issue 17) when the pipeline has them: EXCESS_H (excess time [h]), CHG_MRG_H (charge
+        margin [h]), NIGHT_U (the night certificate's U); a NaN one (not computed, no PV) is not sent.
 
         ArduPilot forwards every one to its other links.  PX4 keeps only the
         last NAMED_VALUE_FLOAT it received and republishes it at its own stream
@@ -32,6 +49,7 @@ class Loops:
             if st is None or self.link is None or not self.link.connected or not self.settings.service.ground_reports:
                 continue
             values = (("P_non", st.estimate.pnon), ("U_bound", st.margin.upper_bound), ("I_PV", st.estimate.ipv_a))
+            values += endurance_values(st)
             if self.link.autopilot == "px4":
                 values = (values[turn % len(values)],)
                 turn += 1

@@ -60,6 +60,9 @@ def format_status(step: Step, mode: str, link_ok: bool, note: str = "") -> str:
     spd = s.ground_speed_m_s
     spd_s = f"{spd:4.1f}m/s" if spd is not None else " -- m/s"
     ok = "ok" if m.ok else "!!"
+    exc, night_u = getattr(step, "excess_time_s", math.nan), getattr(step, "night_certificate_u", math.nan)
+    night = ((f" exc={exc / 3600.0:.1f}h" if is_finite(exc) else "")
+             + (f" nightU={night_u:.3f}" if is_finite(night_u) else ""))
     return (f"t={s.t_s:7.1f}s {v} {i} {spd_s} Ipv={e.ipv_a:5.2f}±{e.ipv_std_a:4.2f}A Pnon={e.pnon:5.2f} "
-            f"U={m.upper_bound:5.3f}/eps={m.epsilon:g} {ok} act={d.action.value} mode={mode}"
+            f"U={m.upper_bound:5.3f}/eps={m.epsilon:g} {ok} act={d.action.value} mode={mode}{night}"
             f"{'' if link_ok else ' LINK-LOST'}{(' ' + note) if note else ''}")
