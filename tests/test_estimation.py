@@ -565,45 +565,94 @@ def test_no_esc_no_pv_sensor_from_spin_up():
     assert rmse(e_p, 0.0) <= 0.05 * mean_pc, rmse(e_p, 0.0) / mean_pc
 
 
-def test_spd_inverse_matches_numpy_and_falls_back_when_not_positive_definite():
-    from flightsw.estimation.power_estimator import spd_inverse
+def _recording_update(monkeypatch):
+    """Wrap the estimator's measurement update; returns the list of (x, P, rows, x+, P+) of each call."""
+    from flightsw.estimation import power_estimator as pe
 
+    calls = []
+    real = pe.kalman_update
+
+    def rec(xl, Pl, rows):
+        xo, Po = real(xl, Pl, rows)
+        calls.append((list(xl), list(Pl), list(rows), list(xo), list(Po)))  # copies: the caller edits them
+        return xo, Po
+
+    monkeypatch.setattr(pe, "kalman_update", rec)
+    return calls
+
+
+def test_the_plain_float_update_is_filterpys_batch_update(monkeypatch):
+    """kalman_update (scalar rows one after the other) = filterpy's KalmanFilter.update with all rows at once.
+
+    On the updates the estimator really makes (a stream with battery, motor model, ESC and PV
+    rows; held states, opened covariances) and on random SPD covariances with dense rows.
+    """
+    from filterpy.kalman import KalmanFilter
+
+    from flightsw.estimation.power_estimator import kalman_update
+
+    def filterpy_update(xl, Pl, rows):
+        kf = KalmanFilter(dim_x=5, dim_z=len(rows))
+        kf.x, kf.P = np.array(xl, dtype=float), np.array(Pl, dtype=float).reshape(5, 5)
+        kf.update(np.array([r[1] for r in rows]), np.diag([r[3] for r in rows]), np.array([r[2] for r in rows]))
+        return kf.x, kf.P
+
+    calls = _recording_update(monkeypatch)
+    e = PowerEstimator(VEH)
+    for s, _, _ in stream(300, seed=9, pv_sensor=True, esc=True):
+        e.update(s)
+    assert len(calls) > 250 and max(len(c[2]) for c in calls) >= 4
+    for xl, Pl, rows, xo, Po in calls:
+        xr, Pr = filterpy_update(xl, Pl, rows)
+        scale = max(1.0, float(np.max(np.abs(Pr))))
+        assert np.allclose(xo, xr, rtol=1e-9, atol=1e-9 * scale)
+        assert np.allclose(np.array(Po).reshape(5, 5), Pr, rtol=1e-8, atol=1e-10 * scale)
     rng = np.random.default_rng(5)
-    for n in (1, 2, 4, 5, 9):  # 9: beyond the cached identities, numpy's path
-        a = rng.normal(size=(n, n))
-        s = a @ a.T + 0.1 * np.eye(n)
-        assert np.allclose(spd_inverse(s) @ s, np.eye(n), atol=1e-9)
-    indefinite = np.array([[1.0, 2.0], [2.0, 1.0]])  # eigenvalues 3, -1: no Cholesky factor
-    assert np.allclose(spd_inverse(indefinite), np.linalg.inv(indefinite))
-    with pytest.raises(np.linalg.LinAlgError):
-        spd_inverse(np.zeros((3, 3)))
+    for _ in range(50):
+        a = rng.normal(size=(5, 5))
+        P = a @ a.T + 0.1 * np.eye(5)
+        rows = [("r", float(rng.normal()), tuple(rng.normal(size=5)), float(rng.uniform(0.01, 2.0)))
+                for _ in range(int(rng.integers(1, 6)))]
+        xl = rng.normal(size=5).tolist()
+        xo, Po = kalman_update(xl, P.ravel().tolist(), rows)
+        xr, Pr = filterpy_update(xl, P.ravel().tolist(), rows)
+        assert np.allclose(xo, xr, rtol=1e-9, atol=1e-12) and np.allclose(np.array(Po).reshape(5, 5), Pr, atol=1e-10)
+        assert Po == np.array(Po).reshape(5, 5).T.ravel().tolist()  # exactly symmetric
 
 
-def test_nis_is_computed_on_demand_and_matches_the_update():
-    """last_nis (lazy) equals y' S^-1 y of filterpy's update for the same sample."""
+def test_nis_is_computed_on_demand_and_matches_the_update(monkeypatch):
+    """last_nis (lazy) equals y' S^-1 y of the fused rows, S = H P H' + R (numpy, from the update's inputs)."""
+    calls = _recording_update(monkeypatch)
     e = PowerEstimator(VEH)
     seen = 0
     for s, _, _ in stream(300, seed=9, pv_sensor=True, esc=True):
+        n0 = len(calls)
         e.update(s)
-        kf = e._kf
-        if e.last_nis_dof and kf.y is not None and len(kf.y) == e.last_nis_dof:
-            direct = float(kf.y @ kf.SI @ kf.y)
+        if e.last_nis_dof and len(calls) == n0 + 1:
+            xl, Pl, rows, _, _ = calls[-1]
+            H = np.array([r[2] for r in rows])
+            y = np.array([r[1] for r in rows]) - H @ np.array(xl)
+            S = H @ np.array(Pl).reshape(5, 5) @ H.T + np.diag([r[3] for r in rows])
+            direct = float(y @ np.linalg.solve(S, y))
+            assert e.last_nis_dof == len(rows)
             assert e.last_nis == pytest.approx(direct, rel=1e-6, abs=1e-9)
             seen += 1
     assert seen > 250
 
 
-def test_a_failing_inverse_skips_the_update_without_raising():
-    """A LinAlgError inside filterpy's update (singular S) is a counted numeric failure, not a crash."""
+def test_a_failing_update_is_skipped_without_raising(monkeypatch):
+    """A division by zero inside the update (S = 0) is a counted numeric failure, not a crash."""
+    from flightsw.estimation import power_estimator as pe
+
     e = PowerEstimator(VEH)
     samples = [s for s, _, _ in stream(40, seed=4)]
     for s in samples[:20]:
         before = e.update(s)
 
-    def singular(_s):
-        raise np.linalg.LinAlgError("singular matrix")
+    def singular(*_a):
+        raise ZeroDivisionError("float division by zero")
 
-    e._kf.inv = singular
+    monkeypatch.setattr(pe, "kalman_update", singular)
     after = e.update(samples[20])
     assert e.stats["numeric_reset"] == 1
     assert "numerical failure: update skipped" in after.degraded_reason

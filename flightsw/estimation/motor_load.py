@@ -253,7 +253,7 @@ class RotorSpeedFilter:
     the measurement (the model is off, not the sensor).
 
     Plain floats on purpose (one scalar filter per rotor; numpy would cost
-    more than the arithmetic).  The power filter itself is filterpy's.
+    more than the arithmetic).  The power filter is plain floats too.
     """
 
     __slots__ = ("model", "n", "omega_var", "accel_psd", "path_frac", "gate", "reset_count",

@@ -1,6 +1,6 @@
 """Power-balance estimator: I_PV, P_g, P_c and P_non from telemetry (Section IV).
 
-State (linear Kalman filter; the measurement update is filterpy's ``KalmanFilter.update``)::
+State (linear Kalman filter; the measurement update is :func:`kalman_update`, plain floats)::
 
     x = [ I_PV   PV current into the bus                         [A]
           I_L    bus load current (motors + avionics)            [A]
@@ -29,12 +29,13 @@ uncertainty stays in the covariance instead of drifting.  The bias is always
 held (below).
 
 The predict (F = I, so P + Q dt on the diagonal) is done in plain floats;
-the update is one ``KalmanFilter.update`` with all accepted rows, whose
-innovation covariance S is inverted by Cholesky (:func:`spd_inverse`, set as
-the filter's ``inv``).  Between samples x and P are plain Python lists (P
-flat, row-major): at 4 x 4, numpy calls cost more than the arithmetic.
+the update fuses all accepted rows at once (:func:`kalman_update`: R is
+diagonal, so the scalar updates one after the other are the batch update;
+the same result as filterpy's ``KalmanFilter.update`` to rounding, tested).
+x and P are plain Python lists (P flat, row-major): at 5 x 5, numpy calls
+cost more than the arithmetic.
 
-Measurements (each a row of H; all fused in one filterpy ``update``):
+Measurements (each a row of H; all fused in one update):
 
 * Bus balance, Eq. (16) with alpha = 1 (I_b = alpha I_a - I_PV, MAVLink
   sign: positive = discharging), the battery current sensor reads
@@ -108,8 +109,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
-from scipy.linalg import lapack as _lapack
 
 from flightsw.estimation.channels import ABSENT, BAD, OK, STUCK, Channel, finite_scalar, finite_tuple
 from flightsw.estimation.motor_load import MotorLoadModel, RotorSpeedFilter
@@ -212,7 +211,7 @@ class PowerEstimator:
         self._r_v = p.battery_voltage_std_v**2
         self._v_var_max = (0.5 * self._v_span) ** 2 + self._r_v  # voltage unknown: half the span
         self._rotor_on = self._rotor.enabled
-        self._h_cache: dict[int, tuple] = {}
+        self._h_cache: dict[int, tuple[str, ...]] = {}  # row-set key -> inputs used
         self._r_pv = p.pv_current_std_a**2
         self._r_esc = self._n * p.esc_current_std_a**2
         self._duty_var = p.duty_std**2
@@ -235,19 +234,14 @@ class PowerEstimator:
         self._c_omega = self._ch["rotor_speed_rad_s"]
         self._c_bat = self._ch["battery_current_a"]
         self._c_g = self._ch["irradiance_w_m2"]
-        self._kf = KalmanFilter(dim_x=NX, dim_z=1)
-        self._kf.inv = spd_inverse  # S = H P H' + R is SPD (R > 0): Cholesky, not LU
-        self._x_buf = np.zeros(NX)
-        self._P_buf = np.zeros((NX, NX))
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget everything: back to the prior, counters zeroed."""
-        # State and covariance as Python lists between samples (numpy arrays
-        # only around filterpy's update: 4x4 numpy ops cost more than the maths).
+        # State and covariance as Python lists (5x5 numpy ops cost more than the maths).
         self._x: list[float] | None = None
-        self._P: list[float] | None = None  # flat, row-major 4x4
+        self._P: list[float] | None = None  # flat, row-major 5x5
         self._t: float | None = None
         self._v = self._v_nom
         self._v_var = (0.5 * self._v_span) ** 2
@@ -403,7 +397,7 @@ class PowerEstimator:
         if self._x is None:
             self._init_state(v)
         xl = list(self._x)  # type: ignore[arg-type]
-        Pl = list(self._P)  # type: ignore[arg-type]  # flat, row-major 4x4
+        Pl = list(self._P)  # type: ignore[arg-type]  # flat, row-major 5x5
 
         # --- predict (random walk, exact for any dt): P' = P + Q dt on the diagonal.
         c_pv = self._c_pv
@@ -558,7 +552,7 @@ class PowerEstimator:
                              (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2, _NZ_IPV, c_g, 16))
 
         # --- gate each scalar innovation (plain floats: numpy is slower at 5x5),
-        # then one filterpy update with the accepted rows.
+        # then one update with the accepted rows.
         self._nis_src, self._nis, self.last_nis_dof = None, 0.0, 0
         updated = False
         mask = 0
@@ -566,41 +560,23 @@ class PowerEstimator:
             acc, ys, mask, Pl = self._gate(rows, xl, Pl, reasons)
             if acc:
                 nacc = len(acc)
-                # H, and the inputs-used list, from a template cached per row set
-                # (only the motor row's -I_m entry changes); R diagonal filled in
-                # place: both cost less than building them from lists every sample.
-                # Rows come in a fixed order, so the accepted-row bits and which
-                # motor inputs fed the model row identify the template.
+                # The inputs-used list from a template cached per row set: rows come
+                # in a fixed order, so the accepted-row bits and which motor inputs
+                # fed the model row identify it.
                 mflags = (omega is not None) + 2 * (duty is not None and v_ok)
                 key = 4 * mask + mflags
-                hk = self._h_cache.get(key)
-                if hk is None:  # at most 4 x 2^5 row sets exist
-                    names_used: list[str] = []
+                names_used = self._h_cache.get(key)
+                if names_used is None:  # at most 4 x 2^5 row sets exist
+                    nu: list[str] = []
                     for r in acc:
                         if r[0] == "motor_model":
-                            names_used += ["rotor_speed_rad_s"] * (mflags & 1) + ["motor_duty"] * (mflags >> 1)
+                            nu += ["rotor_speed_rad_s"] * (mflags & 1) + ["motor_duty"] * (mflags >> 1)
                         else:
-                            names_used.append(r[0])
-                    k_m = [r[0] for r in acc].index("motor_model") if mask & 2 else -1
-                    hk = self._h_cache[key] = (np.array([r[2] for r in acc]), k_m, tuple(names_used),
-                                               np.zeros((nacc, nacc)))
-                H, k_m, names_used, R = hk
-                if k_m >= 0:
-                    H[k_m, SCALE] = acc[k_m][2][SCALE]  # the template is ours: set in place
-                # R's diagonal in place (off-diagonal stays 0).  The views are made
-                # here, not kept: a copied or unpickled estimator must not write
-                # into a detached copy.
-                R.ravel()[:: nacc + 1] = [r[3] for r in acc]
-                kf = self._kf
-                # filterpy reads x and P and assigns new arrays: reusable buffers.
-                self._x_buf[:] = xl
-                self._P_buf.ravel()[:] = Pl
-                kf.x, kf.P = self._x_buf, self._P_buf
+                            nu.append(r[0])
+                    names_used = self._h_cache[key] = tuple(nu)
                 try:
-                    kf.update(np.array([r[1] for r in acc]), R, H)
-                    xo = kf.x.tolist()
-                    Pn = kf.P.ravel().tolist()
-                except np.linalg.LinAlgError:  # singular S (cannot happen with R > 0): skip, below
+                    xo, Pn = kalman_update(xl, Pl, acc)
+                except (ZeroDivisionError, OverflowError):  # S = 0 (cannot happen with R > 0): skip, below
                     xo, Pn = [math.nan] * NX, list(Pl)
                 xn = list(xo)
                 held = self._held[(est_bias, est_scale, est_offset)]
@@ -626,7 +602,7 @@ class PowerEstimator:
                     reasons.append("numerical failure: update skipped")
 
         # --- keep the state physical (projection of the mean onto the limits).
-        # filterpy's Joseph-form update keeps P symmetric to rounding.
+        # kalman_update keeps P exactly symmetric.
         if not updated and not math.isfinite(sum(xl) + sum(Pl)):
             self._counts["numeric_reset"] += 1
             reasons.append("numerical failure: reset to prior")
@@ -1052,7 +1028,6 @@ class PowerEstimator:
         )
 
 
-_EYES = tuple(np.eye(k) for k in range(8))
 _SQRT3 = math.sqrt(3.0)
 
 
@@ -1151,22 +1126,57 @@ def model_scale_tolerance(vehicle: Vehicle, model: MotorLoadModel) -> tuple[floa
     return math.sqrt(var_s), math.sqrt(var_spread)
 
 
-def spd_inverse(S: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive definite matrix via Cholesky (LAPACK potrf / potrs).
+def kalman_update(xl: list[float], Pl: list[float], rows: list[tuple]) -> tuple[list[float], list[float]]:
+    """Kalman measurement update of the 5-state filter with ``rows``, in plain floats.
 
-    The innovation covariance S = H P H' + R of the update is SPD because R
-    is positive definite; the Cholesky route is about twice as fast as
-    ``numpy.linalg.inv`` at this size (filterpy's ``KalmanFilter.inv`` hook).
-    A matrix that is not numerically SPD falls back to ``numpy.linalg.inv``.
+    ``xl`` the state, ``Pl`` its covariance (flat, row-major 5 x 5, symmetric),
+    ``rows`` measurement rows ``(name, z, h, r, ...)`` with ``h`` the 5-element
+    row of H and ``r`` its variance.  R is diagonal, so the batch update
+    K = P H' (H P H' + R)^-1 equals the scalar updates one row after the other
+    (each with the state and covariance the previous one left): per row
+    S = h P h' + r, x += P h' (z - h x) / S, P -= (P h')(P h')' / S, the upper
+    triangle computed and mirrored (P stays exactly symmetric).  The same
+    result as filterpy's ``KalmanFilter.update`` to rounding (test), at about a
+    third of its cost at this size (numpy calls on 5 x 5 arrays cost more than
+    the arithmetic).  Returns new lists; the inputs are not changed.
+    Raises ZeroDivisionError when some S is 0 (not with r > 0 and P PSD).
     """
-    n = S.shape[0]
-    if n < len(_EYES):
-        c, info = _lapack.dpotrf(S, lower=False, clean=False)
-        if info == 0:
-            x, info = _lapack.dpotrs(c, _EYES[n], lower=False)
-            if info == 0:
-                return x
-    return np.linalg.inv(S)
+    x0, x1, x2, x3, x4 = xl
+    (p00, p01, p02, p03, p04, _, p11, p12, p13, p14, _, _, p22, p23, p24, _, _, _, p33, p34,
+     _, _, _, _, p44) = Pl
+    for row in rows:
+        z, h, r = row[1], row[2], row[3]
+        h0, h1, h2, h3, h4 = h
+        a0 = h0 * p00 + h1 * p01 + h2 * p02 + h3 * p03 + h4 * p04  # (P h')_i
+        a1 = h0 * p01 + h1 * p11 + h2 * p12 + h3 * p13 + h4 * p14
+        a2 = h0 * p02 + h1 * p12 + h2 * p22 + h3 * p23 + h4 * p24
+        a3 = h0 * p03 + h1 * p13 + h2 * p23 + h3 * p33 + h4 * p34
+        a4 = h0 * p04 + h1 * p14 + h2 * p24 + h3 * p34 + h4 * p44
+        si = 1.0 / (h0 * a0 + h1 * a1 + h2 * a2 + h3 * a3 + h4 * a4 + r)
+        g = (z - h0 * x0 - h1 * x1 - h2 * x2 - h3 * x3 - h4 * x4) * si
+        x0 += a0 * g
+        x1 += a1 * g
+        x2 += a2 * g
+        x3 += a3 * g
+        x4 += a4 * g
+        b0, b1, b2, b3, b4 = a0 * si, a1 * si, a2 * si, a3 * si, a4 * si
+        p00 -= a0 * b0
+        p01 -= a0 * b1
+        p02 -= a0 * b2
+        p03 -= a0 * b3
+        p04 -= a0 * b4
+        p11 -= a1 * b1
+        p12 -= a1 * b2
+        p13 -= a1 * b3
+        p14 -= a1 * b4
+        p22 -= a2 * b2
+        p23 -= a2 * b3
+        p24 -= a2 * b4
+        p33 -= a3 * b3
+        p34 -= a3 * b4
+        p44 -= a4 * b4
+    return [x0, x1, x2, x3, x4], [p00, p01, p02, p03, p04, p01, p11, p12, p13, p14, p02, p12, p22, p23, p24,
+                                  p03, p13, p23, p33, p34, p04, p14, p24, p34, p44]
 
 
 def _cap_variance(P: np.ndarray, cap: np.ndarray) -> np.ndarray:
