@@ -10,19 +10,30 @@ is there) and a .tlog this bench records itself by flying sim_hil behind its MAV
 * replay: :func:`flightsw.replay.replay_log` (reader, flight info, the live Pipeline on every Sample,
   the analysis) as ``flightsw replay`` runs it (no vehicle file for the real logs: the generic vehicle
   from the log; the sim's own vehicle for its tlog);
-* with report: replay plus :func:`flightsw.replay.write_outputs` (timeline CSV/Parquet, PNGs, summary,
-  the interactive report.html), split into the report alone and the rest.
+* with report: replay plus :func:`flightsw.replay.write_outputs` as ``flightsw replay`` writes them by default
+  (timeline CSV/Parquet, summary, the interactive report.html; the static PNGs only with ``--png``, timed
+  apart here as ``png_cpu_s``), split into the report alone and the rest.
 
-All in process CPU time, best of ``--repeat`` after a warm-up (imports excluded; wall time on a shared
-2-core machine is noise), wall time reported too.  Target: replay with report <= 2x the raw parse.
+Two figures per log, both in process CPU time (wall time on a shared 2-core machine is noise):
 
-    .venv/bin/python bench/replay.py [--json] [--duration 60] [--repeat 3]
+* **warm** (an analyst's season of logs in one process): best of ``--repeat`` after a warm-up run of the
+  same log: imports done, and the report page of this log's structure built by bokeh once in the warm-up
+  and filled in each timed run.  ``report_new_structure_cpu_s`` is the report of a structure the process
+  has not built yet (imports done): the first log of each structure pays it once;
+* **cold** (one log, one process): a fresh interpreter per run doing only that (the replay with its
+  report, or the raw parse), its whole CPU time from interpreter start: imports (pymavlink, pyulog, numpy,
+  bokeh...) and the first page build included; best of ``--cold-repeat``.
+
+Target: replay with report <= 2x the raw parse.
+
+    .venv/bin/python bench/replay.py [--json] [--duration 60] [--repeat 3] [--cold-repeat 2]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import socket
+import subprocess
 import sys
 import tempfile
 import time
@@ -140,9 +151,37 @@ def raw_parse(path: Path, fmt: str, notes: list | None = None) -> int:
     return n
 
 
-def bench_log(path: Path, vehicle, repeat: int, notes: list) -> dict:
-    from flightsw.adapters.logs import detect_format
+_COLD = """
+import sys, tempfile, time
+sys.path[:0] = [{repo!r}, {bench!r}]
+if {raw!r}:
+    import replay as bench
+    bench.raw_parse(__import__("pathlib").Path({path!r}), {fmt!r})
+else:
     from flightsw.replay import replay_log, write_outputs
+    res = replay_log({path!r}, {vehicle!r})
+    with tempfile.TemporaryDirectory() as d:
+        write_outputs(res, d)
+print(time.process_time())
+"""
+
+
+def cold_cpu_s(path: Path, fmt: str, vehicle, raw: bool, repeat: int) -> float:
+    """Best CPU time [s] of a fresh interpreter doing only the raw parse or only the replay with its report."""
+    code = _COLD.format(repo=str(REPO), bench=str(Path(__file__).resolve().parent), raw=raw, path=str(path),
+                        fmt=fmt, vehicle=vehicle)
+    best = None
+    for _ in range(repeat):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        c = float(out.stdout.strip().splitlines()[-1])
+        best = c if best is None else min(best, c)
+    return best
+
+
+def bench_log(path: Path, vehicle, repeat: int, notes: list, cold_repeat: int = 2) -> dict:
+    from flightsw.adapters.logs import detect_format
+    from flightsw.replay import plots, replay_log, write_outputs
+    from flightsw.replay import report as report_mod
     from flightsw.replay.report import write_report
 
     fmt = detect_format(path)
@@ -163,6 +202,22 @@ def bench_log(path: Path, vehicle, repeat: int, notes: list) -> dict:
 
     out_c, out_w, _ = _timed(outputs, repeat)
     html_c, _, _ = _timed(report, repeat)
+
+    def new_structure():
+        report_mod._PAGES.clear()
+        report()
+
+    new_c, _, _ = _timed(new_structure, 1)
+
+    def png():
+        with tempfile.TemporaryDirectory() as d:
+            plots.write_plots(res, Path(d))
+
+    png_c, _, _ = _timed(png, 1)
+    cold_raw = cold_rep = None
+    if cold_repeat > 0:
+        cold_raw = cold_cpu_s(path, fmt, vehicle, True, cold_repeat)
+        cold_rep = cold_cpu_s(path, fmt, vehicle, False, cold_repeat)
     s = res.summary
     return {
         "log": path.name, "format": fmt, "log_s": s["duration_s"], "types_decoded": len(wanted_types(fmt)),
@@ -175,6 +230,9 @@ def bench_log(path: Path, vehicle, repeat: int, notes: list) -> dict:
         "cost_vs_raw_parse": (rep_c + out_c) / raw_c,
         "cost_vs_raw_parse_wall": (rep_w + out_w) / raw_w,
         "log_s_per_cpu_s": s["duration_s"] / (rep_c + out_c),
+        "report_new_structure_cpu_s": new_c, "png_cpu_s": png_c,
+        "cold_raw_parse_cpu_s": cold_raw, "cold_replay_with_report_cpu_s": cold_rep,
+        "cold_cost_vs_raw_parse": (cold_rep / cold_raw) if cold_rep is not None else None,
     }
 
 
@@ -183,6 +241,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds in the generated tlog")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--cold-repeat", type=int, default=2, help="fresh-interpreter runs per log and side (0: none)")
     ap.add_argument("--vehicle", default="brunel-quadrotor", help="sim_hil's vehicle for the generated tlog")
     ap.add_argument("--scenario", default="demo-clouds")
     ap.add_argument("--data", type=Path, default=DATA, help="folder of real logs (default ../shared/data)")
@@ -197,14 +256,19 @@ def main(argv=None) -> int:
         gen_s = time.perf_counter() - t0
         if not any(p.suffix.lower() == ".tlog" for p in real):
             notes.append("no .tlog among the real logs: a .tlog recorded here from sim_hil stands in")
-        rows = [bench_log(p, None, args.repeat, notes) for p in real] + [bench_log(tlog, args.vehicle, args.repeat, notes)]
+        rows = [bench_log(p, None, args.repeat, notes, args.cold_repeat) for p in real] + [
+            bench_log(tlog, args.vehicle, args.repeat, notes, args.cold_repeat)]
     worst = max(r["cost_vs_raw_parse"] for r in rows)
     tot_raw = sum(r["raw_parse_cpu_s"] for r in rows)
     tot = sum(r["replay_with_report_cpu_s"] for r in rows)
+    colds = [r["cold_cost_vs_raw_parse"] for r in rows if r["cold_cost_vs_raw_parse"] is not None]
     out = {
         "cost_vs_raw_parse": worst,
+        "cold_cost_vs_raw_parse": max(colds) if colds else None,
         "cost_vs_raw_parse_total": tot / tot_raw,
-        "cost_measure": "process CPU time, best of --repeat (wall time is noisy on a shared machine)",
+        "cost_measure": "process CPU time, best of --repeat (wall time is noisy on a shared machine); warm: "
+                        "imports done and the log's report page structure built in a warm-up; cold: a fresh "
+                        "interpreter per run, imports and the first page build included",
         "target_cost_vs_raw_parse": TARGET,
         "target_met": worst <= TARGET,
         "per_log": rows,
@@ -216,13 +280,19 @@ def main(argv=None) -> int:
         print(json.dumps(out, indent=2))
     else:
         for r in rows:
+            cold = (f"; COLD (fresh process, imports included): raw parse {r['cold_raw_parse_cpu_s'] * 1e3:.0f} ms, "
+                    f"replay + report {r['cold_replay_with_report_cpu_s'] * 1e3:.0f} ms -> "
+                    f"{r['cold_cost_vs_raw_parse']:.2f}x" if r["cold_cost_vs_raw_parse"] is not None else "")
             print(f"{r['log']:38s} {r['format']:14s} {r['log_s']:6.1f} log s, {r['raw_messages']:6d} msgs of "
-                  f"{r['types_decoded']:2d} types: raw parse {r['raw_parse_cpu_s'] * 1e3:7.1f} ms; replay "
-                  f"{r['replay_cpu_s'] * 1e3:7.1f} ms ({r['replay_vs_raw_parse']:.2f}x), + outputs "
-                  f"{r['outputs_cpu_s'] * 1e3:7.1f} ms (report.html {r['report_html_cpu_s'] * 1e3:6.1f} ms) "
-                  f"-> {r['cost_vs_raw_parse']:.2f}x raw parse")
-        print(f"worst {worst:.2f}x, all logs {out['cost_vs_raw_parse_total']:.2f}x raw parse "
+                  f"{r['types_decoded']:2d} types: WARM raw parse {r['raw_parse_cpu_s'] * 1e3:6.1f} ms; replay "
+                  f"{r['replay_cpu_s'] * 1e3:6.1f} ms ({r['replay_vs_raw_parse']:.2f}x), + outputs "
+                  f"{r['outputs_cpu_s'] * 1e3:5.1f} ms (report.html {r['report_html_cpu_s'] * 1e3:4.1f} ms; "
+                  f"{r['report_new_structure_cpu_s'] * 1e3:.0f} ms for a new page structure) "
+                  f"-> {r['cost_vs_raw_parse']:.2f}x raw parse{cold}; PNGs (--png) {r['png_cpu_s'] * 1e3:.0f} ms")
+        print(f"WARM: worst {worst:.2f}x, all logs {out['cost_vs_raw_parse_total']:.2f}x raw parse "
               f"(target <= {TARGET}x): {'met' if out['target_met'] else 'NOT met'}")
+        if colds:
+            print(f"COLD: worst {max(colds):.2f}x raw parse (each side in a fresh interpreter, its imports included)")
         for n in notes:
             print("note:", n)
     return 0

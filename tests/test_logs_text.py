@@ -65,10 +65,10 @@ def test_firmware_lines():
 
 @needs_data
 @pytest.mark.parametrize("path,fmt,autopilot,firmware,cells,rotors", [
-    (TEXT, "dataflash-text", "ardupilot", "ArduCopter V3.0.1", 4, None),
+    (TEXT, "dataflash-text", "ardupilot", "ArduCopter V3.0.1", 4, 8),  # its MOT format: Mot1..Mot8 (an octo)
     (BIN, "dataflash", "ardupilot", "ArduCopter V3.1.3", 4, None),
     (ULG8, "ulog", "px4", "PX4 1.16.1", 8, 4),
-    (ULG2, "ulog", "px4", "PX4 1.11.2", 6, None),
+    (ULG2, "ulog", "px4", "PX4 1.11.2", 12, None),  # the main bus battery (instance 1, 49.5 V): BAT2_N_CELLS
 ])
 def test_flight_info_of_every_real_log(path, fmt, autopilot, firmware, cells, rotors):
     info = read_flight_info(str(path), fmt)

@@ -52,7 +52,7 @@ def test_replay_runs_the_live_pipeline_and_writes_every_output(sim_logs, tmp_pat
     assert [st.decision.action.value for st in direct] == c["action"]
 
     out = tmp_path / "out"
-    files = write_outputs(res, out)
+    files = write_outputs(res, out, png=True)
     try:
         import pyarrow.parquet as pq
     except ImportError:  # parquet is optional: the summary must say it was not written

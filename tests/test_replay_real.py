@@ -101,7 +101,10 @@ def test_no_vehicle_file_builds_the_generic_vehicle_from_the_log_and_says_so(rep
     assert v["generic"] and not v["has_pv"] and v["rotor_count"] == 4 and v["cells"] == 8
     assert "CA_ROTOR_COUNT" in v["why"] and "BAT1_N_CELLS" in v["why"]
     t = replays["arducopter-3.0.1-octo-text.log"].summary["vehicle"]
-    assert "assumed: the log does not say" in t["why"]  # ArduCopter 3.0 logs no frame
+    # ArduCopter 3.0 logs no frame parameter, but its MOT format has one column per motor: Mot1..Mot8
+    assert t["rotor_count"] == 8 and "MOT format" in t["why"]
+    b = replays["arducopter-3.1.3-2014-10-18.bin"].summary["vehicle"]
+    assert "assumed: the log does not say" in b["why"]  # 3.1.3 logs RCOU (8 channels whatever the frame)
 
 
 @needs_data

@@ -68,29 +68,45 @@ class InternalResistanceRLS:
         n = max(1, int(cells))
         self.cells = n
         self.params = params
-        self.theta = np.array([float(voltage_v), R_DEFAULT_OHM_PER_CELL * n])
-        self.P = np.diag([P_OCV_PER_CELL * n, P_R_PER_CELL * n])
-        self.norm = float(np.linalg.norm(self.P))
+        # theta = (OCV, R) and the 2 x 2 covariance P, as plain floats: a reading is a few dozen flops,
+        # where numpy's per-call overhead on 2-vectors cost ~20 us
+        self._th = (float(voltage_v), R_DEFAULT_OHM_PER_CELL * n)
+        self._P = (P_OCV_PER_CELL * n, 0.0, 0.0, P_R_PER_CELL * n)
+        self.norm = math.hypot(self._P[0], self._P[3])
         self.accepted = 0
         self.rejected = 0
+
+    @property
+    def theta(self) -> np.ndarray:
+        return np.array(self._th)
+
+    @property
+    def P(self) -> np.ndarray:
+        return np.array(self._P).reshape(2, 2)
 
     def update(self, voltage_v: float, current_a: float) -> tuple[float, float]:
         """One reading; returns (OCV [V], R [Ohm], unclipped)."""
         lam = self.params.forgetting
-        x = np.array([1.0, -current_a])
-        err = voltage_v - float(x @ self.theta)
-        px = self.P @ x
-        k = px / (lam + float(x @ px))
-        theta = self.theta + k * err
-        P = (self.P - np.outer(k, x @ self.P)) / lam
-        norm = float(np.linalg.norm(P))
+        th0, th1 = self._th
+        p00, p01, p10, p11 = self._P
+        i = current_a  # x = (1, -i)
+        err = voltage_v - (th0 - i * th1)
+        px0, px1 = p00 - i * p01, p10 - i * p11            # P x
+        s = lam + px0 - i * px1                            # lam + x' P x
+        k0, k1 = px0 / s, px1 / s
+        xp0, xp1 = p00 - i * p10, p01 - i * p11            # x' P
+        q00, q01 = (p00 - k0 * xp0) / lam, (p01 - k0 * xp1) / lam
+        q10, q11 = (p10 - k1 * xp0) / lam, (p11 - k1 * xp1) / lam
+        norm = math.sqrt(q00 * q00 + q01 * q01 + q10 * q10 + q11 * q11)
         if not self.params.covariance_gate or norm < self.norm:
-            self.theta, self.P, self.norm = theta, P, norm
+            self._th = (th0 + k0 * err, th1 + k1 * err)
+            self._P = (q00, q01, q10, q11)
+            self.norm = norm
             self.accepted += 1
         else:
-            self.theta = np.array([voltage_v + self.theta[1] * current_a, self.theta[1]])
+            self._th = (voltage_v + th1 * current_a, th1)
             self.rejected += 1
-        return float(self.theta[0]), float(self.theta[1])
+        return self._th
 
 
 def _lowpass(prev: float, x: float, dt: float, tau: float) -> float:
@@ -147,12 +163,12 @@ def battery_health(t_s: Sequence[float], voltage_v: Sequence[float], current_a: 
         i_ok = math.isfinite(ik)
         if rls is None:
             rls = InternalResistanceRLS(cells, vk + (R_DEFAULT_OHM_PER_CELL * cells * ik if i_ok else 0.0), p)
-        r = max(float(rls.theta[1]), 0.0)
+        r = max(rls._th[1], 0.0)
         if i_ok and ik > p.min_current_a:
             _, r_raw = rls.update(vk, ik)
             r = max(r_raw, 0.0)
         out_r[k] = r
-        out_ocv[k] = float(rls.theta[0])
+        out_ocv[k] = rls._th[0]
         vc = vk + r * (ik if i_ok and ik > 0 else 0.0)
         out_vc[k] = vc
         soc_inst = min(1.0, max(0.0, (vc / cells - p.v_empty_cell_v) / span))

@@ -37,7 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pv-battery-id", type=int, default=1, help="BATTERY_STATUS id of the PV/MPPT channel in tlogs")
     p.add_argument("--stale-after", type=float, default=2.0, metavar="S",
                    help="drop a carried value older than this many log seconds (default 2)")
-    p.add_argument("--no-plots", action="store_true", help="skip PNG plots and report.html")
+    p.add_argument("--no-plots", action="store_true", help="skip report.html (and the PNGs)")
+    p.add_argument("--png", action="store_true",
+                   help="also write the static PNG figures (for papers; about 0.8 s per log, so off by default)")
     p.add_argument("--monitor-only", action="store_true",
                    help="do not assume the policy's parameter writes took effect (default: assume, as in active mode)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -115,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"  not a log: {f}: {why}", file=sys.stderr)
         return 1
     opts = ReplayOptions(fmt=args.fmt, autopilot=args.autopilot, pv_battery_id=args.pv_battery_id,
-                         stale_after_s=args.stale_after, plots=not args.no_plots,
+                         stale_after_s=args.stale_after, plots=not args.no_plots, png=args.png,
                          apply_writes=not args.monitor_only)
     single = (len(logs) == 1 and Path(args.logs[0]).is_file() and len(args.logs) == 1 and not args.scheduler
               and vehicles is None)

@@ -9,6 +9,7 @@
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Mapping, Sequence
 
@@ -19,12 +20,20 @@ from flightsw.analysis.measured import battery_measured, bus_power, flight_time
 GENERIC = "generic-multirotor"
 
 
+@functools.lru_cache(maxsize=1)
+def _generic_base():
+    """The shipped generic multirotor (a frozen Vehicle: loaded once per process)."""
+    from flightsw.vehicle import load_vehicle
+
+    return load_vehicle(GENERIC)
+
+
 def generic_vehicle(info: FlightInfo):
     """(Vehicle, what was taken from the log / assumed): generic-multirotor with the log's rotor count,
     cells and capacity where the log says them."""
-    from flightsw.vehicle import load_vehicle, with_overrides
+    from flightsw.vehicle import with_overrides
 
-    base = load_vehicle(GENERIC)
+    base = _generic_base()
     over: dict[str, Any] = {}
     said = []
     if info.rotor_count:

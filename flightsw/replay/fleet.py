@@ -30,7 +30,7 @@ def replay_to_dir(path: str, vehicle: str | None, out_dir: str, config_path: str
     opts = options or ReplayOptions()
     try:
         res = replay_log(path, vehicle, options=opts, config_path=config_path)
-        write_outputs(res, out_dir, plots=opts.plots and res.readable)
+        write_outputs(res, out_dir, plots=opts.plots and res.readable, png=opts.png)
         summary = dict(res.summary)
         summary["out_dir"] = str(out_dir)
         return summary

@@ -21,10 +21,10 @@ def write_timeline_csv(columns: Mapping[str, list], path: Path) -> None:
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
-        n = len(columns["t_s"])
-        cols = [columns[c] for c in COLUMNS]
-        for k in range(n):
-            w.writerow([("" if (isinstance(col[k], float) and math.isnan(col[k])) else col[k]) for col in cols])
+        # a missing number is an empty cell (x != x only for NaN), column by column then written at once
+        cols = [col if c in _STRING_COLUMNS or c in _BOOL_COLUMNS else ["" if x != x else x for x in col]
+                for c, col in ((c, columns[c]) for c in COLUMNS)]
+        w.writerows(zip(*cols))
 
 
 def write_timeline_parquet(columns: Mapping[str, list], path: Path) -> None:
@@ -50,8 +50,13 @@ def _json_default(x):
     return str(x)
 
 
-def write_outputs(res: ReplayResult, out_dir: str | os.PathLike, *, plots: bool = True) -> dict[str, Path]:
-    """Write the replay's files into ``out_dir``; returns name -> path."""
+def write_outputs(res: ReplayResult, out_dir: str | os.PathLike, *, plots: bool = True,
+                  png: bool = False) -> dict[str, Path]:
+    """Write the replay's files into ``out_dir``; returns name -> path.
+
+    plots: the interactive report.html.  png: the static matplotlib figures for papers as well (they
+    cost about 0.15 s each, most of a short log's replay: made only when asked, ``flightsw replay --png``).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
@@ -63,14 +68,14 @@ def write_outputs(res: ReplayResult, out_dir: str | os.PathLike, *, plots: bool 
     except ImportError:
         files.pop("timeline.parquet")
         res.summary.setdefault("notes", []).append("timeline.parquet not written: pyarrow is not installed")
-    if plots and res.columns["t_s"]:
+    if plots and png and res.columns["t_s"]:
         from flightsw.replay import plots as replay_plots
 
         try:
             files.update(replay_plots.write_plots(res, out))
         except Exception as exc:  # the summary is always written, plots or not
             res.summary.setdefault("notes", []).append(f"plots not written: {type(exc).__name__}: {exc}")
-    elif plots:
+    elif plots and not res.columns["t_s"]:
         res.summary.setdefault("notes", []).append("no plots: no step was replayed")
     res.summary["files"] = sorted(files)
     files["summary.json"] = out / "summary.json"

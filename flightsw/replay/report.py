@@ -8,6 +8,11 @@ read); the OUQ bounds are a band between the lower and the upper bound with epsi
 PV power is drawn only for a vehicle with PV (a non-solar vehicle generates nothing).  The GPS track
 is a latitude / longitude plot (no map tiles: they would need the network).
 
+Each line is decimated to at most MAX_POINTS rows keeping every run's minimum and maximum (no spike is
+lost).  Bokeh builds the page of a given structure (which figures, which lines) once per process; each
+later log of that structure fills its own texts and data into the serialised page (a season of logs
+replayed in one process pays bokeh's model building once per structure, not once per log).
+
 The page records its own script errors and whether BokehJS rendered (``data-js-errors`` and
 ``data-bokeh-docs`` on ``<html>``), so a headless browser test can read both from the DOM.
 """
@@ -21,12 +26,17 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-#: at most this many points per line (a report stays a few MB for an hour of 50 Hz data)
-MAX_POINTS = 5000
+#: at most this many points per line: min/max-preserving decimation keeps every peak and dip of a longer
+#: series (a zoomable report does not need 100k points per line, and stays a few MB for an hour of 50 Hz)
+MAX_POINTS = 4000
 MODE_COLORS = ("#e8f1fa", "#fdf0e0", "#e9f6e9", "#f6e8f4", "#f4f4dc", "#e6f4f4", "#f2e6e6", "#ececec")
 EVENT_COLORS = {"arm": "#2ca02c", "disarm": "#7f7f7f", "failsafe": "#d62728", "battery": "#ff7f0e",
                 "error": "#9467bd", "flight": "#1f77b4", "info": "#8c564b"}
 PNON_RANGE = (0.01, 1000.0)
+PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
+#: the endurance fields of the pipeline's Step records, as the report plots them: column, label, colour
+ENDURANCE = (("excess_time_s", "excess time (estimated)", "#1f77b4"),
+             ("charge_margin_s", "charge margin (estimated)", "#2ca02c"))
 
 _PROBE = """<script>
 (function(){var h=document.documentElement;var errs=[];
@@ -50,21 +60,45 @@ window.addEventListener('load', function(){setTimeout(probe,0);});})();
 </script>"""
 
 
-def _thin(t: np.ndarray, *ys: np.ndarray, sparse: bool = False):
-    """At most MAX_POINTS samples.  A missing value breaks the line (a gap in the log stays a gap), except
-    with ``sparse``: a column carried only on some rows, drawn through the rows that have it."""
+def decimate(t: np.ndarray, *ys: np.ndarray, max_points: int = MAX_POINTS, sparse: bool = False):
+    """At most about ``max_points`` rows of (t, *ys), keeping in each of ``max_points / 2`` equal runs of
+    rows the one where the first series is lowest and the one where it is highest (min/max-preserving:
+    every spike and dip of the series stays in the plot, at its time), plus the first and last rows.
+    A run with a missing value keeps one (a gap in the log stays a gap in the line), except with
+    ``sparse``: a column carried only on some rows, drawn through the rows that have it."""
     if ys and sparse:
         ok = np.isfinite(t) & np.isfinite(ys[0])
         if not ok.all():
             t, ys = t[ok], tuple(y[ok] for y in ys)
-    if t.size <= MAX_POINTS:
+    n = t.size
+    if n <= max_points:
         return (t, *ys)
-    k = np.linspace(0, t.size - 1, MAX_POINTS).astype(int)
-    return (t[k], *(y[k] for y in ys))
+    y = ys[0] if ys else t
+    runs = max(1, max_points // 2 - 1)
+    size = -(-n // runs)
+    pad = runs * size - n
+    yp = np.concatenate([y.astype(float, copy=False), np.full(pad, np.nan)]).reshape(runs, size)
+    real = np.concatenate([np.ones(n, bool), np.zeros(pad, bool)]).reshape(runs, size)
+    fin = np.isfinite(yp)
+    base = np.arange(runs) * size
+    has = fin.any(axis=1)
+    lo = np.argmin(np.where(fin, yp, np.inf), axis=1) + base
+    hi = np.argmax(np.where(fin, yp, -np.inf), axis=1) + base
+    gap = ~fin & real
+    has_gap = gap.any(axis=1)
+    g = np.argmax(gap, axis=1) + base
+    k = np.unique(np.concatenate([[0, n - 1], lo[has], hi[has], g[has_gap]]))
+    return (t[k], *(y_[k] for y_ in ys))
 
 
 def _col(c: Mapping[str, Sequence], key: str) -> np.ndarray:
-    return np.asarray([np.nan if x is None else x for x in c.get(key, [])], dtype=float)
+    v = c.get(key)
+    if v is None or len(v) == 0:
+        return np.empty(0)
+    try:
+        return np.asarray(v, dtype=float)  # None -> NaN in a float array
+    except (TypeError, ValueError):
+        return np.asarray([np.nan if x is None else x for x in v], dtype=float)
 
 
 def _esc(x: Any) -> str:
@@ -87,110 +121,319 @@ def _mode_spans(modes: Sequence[Mapping], t0: float, t_end: float) -> list[tuple
             for k, m in enumerate(modes)]
 
 
-def _decoration_sources(modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float):
-    """One data source for the mode bands and one for the event lines, shared by every time plot (a few
-    models in the page instead of one annotation per band per plot: the page builds several times faster)."""
-    from bokeh.models import ColumnDataSource
-
-    color = _mode_colors(modes)
-    spans = _mode_spans(modes, t0, t_end)
-    bands = ColumnDataSource({"x0": [a for a, _, _ in spans], "x1": [b for _, b, _ in spans],
-                              "color": [color[n] for _, _, n in spans]})
-    lines = ColumnDataSource({"x": [e["t_s"] - t0 for e in events],
-                              "color": [EVENT_COLORS.get(e["kind"], "#333") for e in events]})
-    return bands, lines
-
-
-def _decorate(fig, sources) -> None:
-    """Flight-mode bands and event lines on one time plot."""
-    bands, lines = sources
-    if bands.data["x0"]:
-        fig.vstrip(x0="x0", x1="x1", source=bands, fill_color="color", fill_alpha=0.6, line_alpha=0, level="underlay")
-    if lines.data["x"]:
-        fig.vspan(x="x", source=lines, line_color="color", line_dash="dashed", line_width=1)
-
-
-def _timeline_strip(fig, modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float) -> None:
-    """The flight timeline plot: each mode named in its band, each event a hoverable marker with its text."""
-    from bokeh.models import ColumnDataSource, HoverTool, LabelSet
-
-    spans = _mode_spans(modes, t0, t_end)
-    if spans:
-        color = _mode_colors(modes)
-        band = ColumnDataSource({"a": [x for x, _, _ in spans], "b": [y for _, y, _ in spans],
-                                 "mode": [n for _, _, n in spans], "color": [color[n] for _, _, n in spans]})
-        r = fig.quad(left="a", right="b", bottom=0.5, top=1.0, source=band, fill_color="color", fill_alpha=0.9,
-                     line_color="#999", legend_label="flight mode (hover)")
-        fig.add_tools(HoverTool(renderers=[r], tooltips=[("mode", "@mode"), ("from [s]", "@a{0.0}"),
-                                                         ("to [s]", "@b{0.0}")]))
-        # names only in bands wide enough to hold them (the rest: hover); two rows for neighbours
-        wide = [(x, n) for x, y, n in spans if (y - x) >= 0.04 * max(t_end, 1e-3)]
-        src = ColumnDataSource({"x": [x for x, _ in wide], "y": [0.8 if k % 2 == 0 else 0.58 for k in range(len(wide))],
-                                "text": [" " + n for _, n in wide]})
-        fig.add_layout(LabelSet(x="x", y="y", text="text", source=src, text_font_size="11px", text_color="#222"))
-    if events:
-        kinds = [e["kind"] for e in events]
-        src = ColumnDataSource({"t": [e["t_s"] - t0 for e in events], "y": [0.2 + 0.1 * (k % 2) for k in range(len(events))],
-                                "kind": kinds, "text": [e["text"] for e in events],
-                                "color": [EVENT_COLORS.get(k, "#333") for k in kinds]})
-        r = fig.scatter("t", "y", source=src, size=11, color="color", marker="inverted_triangle",
-                        legend_label="event (hover)")
-        fig.add_tools(HoverTool(renderers=[r], tooltips=[("time [s]", "@t{0.0}"), ("event", "@kind: @text")]))
-    else:
-        from bokeh.models import Label
-
-        fig.add_layout(Label(x=5, y=5, x_units="screen", y_units="screen", text="no events in the log",
-                             text_font_size="11px", text_color="#555"))
-
-
-def _note(fig, text: str) -> None:
-    """A sentence drawn inside a plot that has nothing to show, saying why."""
-    from bokeh.models import Label
-
-    fig.add_layout(Label(x=12, y=12, x_units="screen", y_units="screen", text=text, text_font_size="13px",
-                         text_color="#a00", background_fill_color="white", background_fill_alpha=0.85))
+def _bat_name(b) -> str:
+    """A battery instance in words: a charging one (current mostly into it) is the PV / MPPT channel, whose
+    'voltage' is the array's (it falls towards 0 V in shade), not a pack's."""
+    return f"PV/MPPT channel {b.instance} (array)" if getattr(b, "charging", False) else f"battery {b.instance}"
 
 
 def _chips(names_colors: Mapping[str, str]) -> str:
     return " ".join(f'<span class="chip" style="background:{c}">{_esc(n)}</span>' for n, c in names_colors.items())
 
 
-def _track_plot(track: Mapping[str, Sequence[float]], t0: float):
-    """The GPS track in metres east / north of the first fix (flat earth: one Earth radius, the project's),
-    equal scales; latitude, longitude, altitude and time on hover.  No map tiles: they need the network."""
-    from bokeh.models import ColumnDataSource, HoverTool
-    from bokeh.plotting import figure
+# ---------------------------------------------------------------------------
+# the page as a plan: figures and glyphs with their per-log texts and data apart from the structure.
+# Bokeh builds a page of a given structure once per process (a few hundred models: 0.3-0.7 s); every
+# later log of the same structure fills the texts and the data into that page's serialised form.
 
-    from flightsw.telemetry.conventions import EARTH_RADIUS_M
-
-    tt, lat, lon, alt = _thin(np.asarray(track["t_s"], float) - t0, np.asarray(track["lat_deg"], float),
-                              np.asarray(track["lon_deg"], float), np.asarray(track["alt_m"], float))
-    north = np.radians(lat - lat[0]) * EARTH_RADIUS_M
-    east = np.radians(lon - lon[0]) * EARTH_RADIUS_M * math.cos(math.radians(float(lat[0])))
-    where = f"{abs(lat[0]):.6f} deg {'N' if lat[0] >= 0 else 'S'}, {abs(lon[0]):.6f} deg {'E' if lon[0] >= 0 else 'W'}"
-    tr = figure(title=f"GPS track from the first fix ({where}; no map: the report needs no network)", height=460, sizing_mode="stretch_width", match_aspect=True,
-                tools="pan,wheel_zoom,box_zoom,reset,save", x_axis_label="east of the first fix [m]",
-                y_axis_label="north of the first fix [m]")
-    src = ColumnDataSource({"e": east, "n": north, "lat": lat, "lon": lon, "t": tt, "alt": alt})
-    tr.line("e", "n", source=src, color="#1f77b4", legend_label="track")
-    r = tr.scatter("e", "n", source=src, size=3, color="#1f77b4")
-    tr.add_tools(HoverTool(renderers=[r], tooltips=[("time [s]", "@t{0.0}"), ("latitude [deg]", "@lat{0.000000}"),
-                                                    ("longitude [deg]", "@lon{0.000000}"),
-                                                    ("altitude [m]", "@alt{0.0}")]))
-    tr.scatter([east[0]], [north[0]], size=11, color="#2ca02c", legend_label="start")
-    tr.scatter([east[-1]], [north[-1]], size=11, color="#d62728", legend_label="end")
-    return tr
+_TOKEN = "@@FSW{}@@"
+#: the shared time axis' end in the page being built (replaced by each log's own)
+_T_END = 9.87654321e+299
 
 
-def report_html(res) -> str:
-    """The interactive report of one ReplayResult (with its summary and analysis)."""
+class _Fig:
+    """One figure of the plan: its options, glyphs (method, source, style, legend text, hover) and notes."""
+
+    def __init__(self, plan: "_Plan", title: str, ylabel: str, height: int, kind: str, opts: tuple) -> None:
+        self.plan, self.kind, self.height, self.opts = plan, kind, height, opts
+        self.title, self.ylabel = plan.text(title), plan.text(ylabel)
+        self.glyphs: list[tuple] = []
+        self.notes: list[int] = []
+
+    def add(self, method: str, data: Mapping[str, Any], legend: str | None = None, hover: tuple = (),
+            **style) -> None:
+        sid = self.plan.source(data)
+        self.glyphs.append((method, sid, tuple(sorted(style.items())),
+                            None if legend is None else self.plan.text(legend), hover))
+
+    def line(self, x, y, legend=None, **style) -> None:
+        self.add("line", {"x": x, "y": y}, legend, **style)
+
+    def note(self, text: str) -> None:
+        """A sentence drawn inside a plot that has nothing to show, saying why."""
+        self.notes.append(self.plan.text(text))
+
+    def key(self) -> tuple:
+        # an empty axis label is no label at all to bokeh (not a text to fill in): part of the structure
+        return (self.kind, self.height, self.opts, len(self.notes), self.plan.texts[self.ylabel] == "",
+                tuple((m, self.plan.source_key(sid), st, lg is not None, hv) for m, sid, st, lg, hv in self.glyphs))
+
+
+class _Plan:
+    """The report of one log: the figures, and the texts and data each log fills in."""
+
+    def __init__(self) -> None:
+        self.figs: list[_Fig] = []
+        self.texts: list[str] = []
+        self.data: list[dict[str, Any]] = []
+        self.t_end = 1.0
+
+    def text(self, s: str) -> int:
+        self.texts.append(str(s))
+        return len(self.texts) - 1
+
+    def source(self, data: Mapping[str, Any]) -> int:
+        self.data.append(dict(data))
+        return len(self.data) - 1
+
+    def source_key(self, sid: int) -> tuple:
+        return tuple(sorted(self.data[sid]))
+
+    def figure(self, title: str, ylabel: str, height: int = 260, kind: str = "time", **opts) -> _Fig:
+        f = _Fig(self, title, ylabel, height, kind, tuple(sorted(opts.items())))
+        self.figs.append(f)
+        return f
+
+    def key(self) -> tuple:
+        return tuple(f.key() for f in self.figs)
+
+
+def _numeric(v) -> bool:
+    """A numeric column (an array, or a list of numbers), not a list of strings."""
+    return isinstance(v, np.ndarray) or (isinstance(v, (list, tuple)) and bool(v) and not isinstance(v[0], str))
+
+
+def _encode_column(v) -> str:
+    """One column as BokehJS reads it in a page: a float64 ndarray (base64, as bokeh itself writes it) or a
+    list of strings."""
+    import json
+
+    if _numeric(v):
+        from bokeh.core.serialization import Buffer
+
+        a = np.ascontiguousarray(np.asarray(v, dtype="<f8"))
+        b64 = Buffer("0", a.tobytes()).to_base64()
+        return ('{"type":"ndarray","array":{"type":"bytes","data":"%s"},"shape":[%d],"dtype":"float64",'
+                '"order":"little"}' % (b64, a.size))
+    return json.dumps([str(x) for x in v])
+
+
+def _build_page(plan: _Plan, title: str, parts: Mapping[str, str] | None = None):
+    """Bokeh's page for ``plan``'s structure with tokens where the texts, data and time end go: the page as
+    literal pieces and the holes between them (kind, index, in the embedded JSON or not).  With ``parts``
+    (title, header, footer) the page of this one plan, everything filled by bokeh itself (the reference the
+    tests hold the filled pages to)."""
+    import re
+
     from bokeh.core.templates import FILE
     from bokeh.embed import file_html
     from bokeh.layouts import column
-    from bokeh.models import DataRange1d, HoverTool, Range1d
+    from bokeh.models import ColumnDataSource, DataRange1d, HoverTool, Label, LabelSet, Range1d
     from bokeh.plotting import figure
     from bokeh.resources import INLINE
 
+    if parts is None:
+        T = lambda k: _TOKEN.format(f"T{k}")  # noqa: E731
+        sources = [ColumnDataSource({c: [_TOKEN.format(f"D{sid}_{c}")] for c in d}) for sid, d in enumerate(plan.data)]
+        x_range = Range1d(0.0, _T_END)
+        page_parts = {k: _TOKEN.format(k.upper()) for k in ("title", "header", "footer")}
+    else:
+        T = lambda k: plan.texts[k]  # noqa: E731
+        sources = [ColumnDataSource({c: (np.asarray(v, dtype=float) if _numeric(v) else [str(x) for x in v])
+                                     for c, v in d.items()}) for d in plan.data]
+        x_range = Range1d(0.0, float(plan.t_end))
+        page_parts = dict(parts)
+    items = []
+    for pf in plan.figs:
+        ylabel = T(pf.ylabel) if plan.texts[pf.ylabel] else ""
+        opts = dict(pf.opts)
+        yr = opts.pop("y_range", None)
+        kw = {}
+        if yr == "start0":
+            kw["y_range"] = DataRange1d(start=0)
+        elif yr is not None:
+            kw["y_range"] = Range1d(*yr)
+        if opts.pop("y_log", False):
+            kw["y_axis_type"] = "log"
+        y_visible = opts.pop("y_visible", True)
+        if pf.kind == "time":
+            f = figure(title=T(pf.title), x_range=x_range, height=pf.height, sizing_mode="stretch_width",
+                       tools="xpan,xwheel_zoom,box_zoom,reset,save", x_axis_label="time since the start of the log [s]",
+                       y_axis_label=ylabel, **kw)
+            f.add_tools(HoverTool(tooltips=[("time [s]", "$x{0.0}"), (ylabel, "$y{0.000}")]))
+        else:  # the track: its own axes, equal scales
+            f = figure(title=T(pf.title), height=pf.height, sizing_mode="stretch_width", match_aspect=True,
+                       tools="pan,wheel_zoom,box_zoom,reset,save", x_axis_label=opts.pop("x_label", ""),
+                       y_axis_label=ylabel, **kw)
+        if not y_visible:
+            f.yaxis.visible = False
+        legends = False
+        for method, sid, style, legend, hover in pf.glyphs:
+            st = dict(style)
+            src = sources[sid]
+            if method == "labels":
+                f.add_layout(LabelSet(x="x", y="y", text="text", source=src, **st))
+                continue
+            if legend is not None:
+                st["legend_label"] = T(legend)
+                legends = True
+            if method == "line":
+                r = f.line("x", "y", source=src, **st)
+            elif method == "varea":
+                r = f.varea("x", "y1", "y2", source=src, **st)
+            elif method == "vstrip":
+                r = f.vstrip(x0="x0", x1="x1", source=src, fill_color="color", **st)
+            elif method == "vspan":
+                r = f.vspan(x="x", source=src, line_color="color", **st)
+            elif method == "quad":
+                r = f.quad(left="a", right="b", source=src, fill_color="color", **st)
+            elif method == "scatter":
+                r = f.scatter("x", "y", source=src, **({"color": "color"} if "color" in plan.data[sid] else {}), **st)
+            else:
+                raise ValueError(method)
+            if hover:
+                f.add_tools(HoverTool(renderers=[r], tooltips=list(hover)))
+        for k in pf.notes:
+            f.add_layout(Label(x=12, y=12, x_units="screen", y_units="screen", text=T(k), text_font_size="13px",
+                               text_color="#a00", background_fill_color="white", background_fill_alpha=0.85))
+        if pf.kind == "time":
+            if not legends:  # an empty legend still takes its width: every plot's time axis lines up
+                f.line([], [], legend_label="(nothing drawn)")
+            f.legend.click_policy = "hide"
+            f.legend.label_width = 190  # one legend width on every plot: the linked time axes line up
+            f.legend.label_text_font_size = "12px"
+            f.add_layout(f.legend[0], "right")
+        items.append(f)
+    page = file_html(column(*items, sizing_mode="stretch_width"), resources=INLINE, title=page_parts["title"],
+                     template=_page_template(),
+                     template_variables={"base": FILE, "probe": _PROBE, "header": page_parts["header"],
+                                         "footer": page_parts["footer"]})
+    if parts is not None:
+        return page
+    js = re.search(r'<script type="application/json"[^>]*>', page)
+    js_a = js.end() if js else -1
+    js_b = page.find("</script>", js_a) if js else -1
+    hole = re.compile(r'\["@@FSWD(\d+)_(\w+)@@"\]|@@FSW(T\d+|TITLE|HEADER|FOOTER)@@|' + re.escape(repr(_T_END)))
+    pieces: list = []
+    last = 0
+    for m in hole.finditer(page):
+        pieces.append(page[last:m.start()])
+        in_json = js_a <= m.start() < js_b
+        if m.group(1) is not None:
+            pieces.append(("D", (int(m.group(1)), m.group(2)), in_json))
+        elif m.group(3) is not None:
+            g = m.group(3)
+            pieces.append(("T", int(g[1:]), in_json) if g[0] == "T" and g[1:].isdigit() else (g, None, in_json))
+        else:
+            pieces.append(("N", None, in_json))
+        last = m.end()
+    pieces.append(page[last:])
+    return pieces
+
+
+#: built pages by plan structure (a season of logs has a handful of structures)
+_PAGES: dict[tuple, list] = {}
+_PAGES_MAX = 32
+
+
+def _fill(pieces: list, plan: _Plan, title: str, header: str, footer: str) -> str:
+    import json
+
+    def jtext(s: str) -> str:
+        return html.escape(json.dumps(s)[1:-1], quote=False)
+
+    out = []
+    for p in pieces:
+        if isinstance(p, str):
+            out.append(p)
+            continue
+        kind, idx, in_json = p
+        if kind == "D":
+            enc = _encode_column(plan.data[idx[0]][idx[1]])
+            out.append(html.escape(enc, quote=False) if in_json else enc)
+        elif kind == "T":
+            out.append(jtext(plan.texts[idx]) if in_json else html.escape(plan.texts[idx]))
+        elif kind == "N":
+            out.append(repr(float(plan.t_end)))
+        elif kind == "TITLE":
+            out.append(jtext(title) if in_json else html.escape(title))
+        elif kind == "HEADER":
+            out.append(header)
+        else:
+            out.append(footer)
+    return "".join(out)
+
+
+def _decoration(plan: _Plan, modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float):
+    """The flight-mode bands and the event lines, one data source each shared by every time plot."""
+    color = _mode_colors(modes)
+    spans = _mode_spans(modes, t0, t_end)
+    bands = plan.source({"x0": [a for a, _, _ in spans], "x1": [b for _, b, _ in spans],
+                         "color": [color[n] for _, _, n in spans]}) if spans else None
+    lines = plan.source({"x": [e["t_s"] - t0 for e in events],
+                         "color": [EVENT_COLORS.get(e["kind"], "#333") for e in events]}) if events else None
+    return bands, lines
+
+
+def _decorate(f: _Fig, deco) -> None:
+    bands, lines = deco
+    if bands is not None:
+        f.glyphs.append(("vstrip", bands, (("fill_alpha", 0.6), ("level", "underlay"), ("line_alpha", 0)), None, ()))
+    if lines is not None:
+        f.glyphs.append(("vspan", lines, (("line_dash", "dashed"), ("line_width", 1)), None, ()))
+
+
+def _timeline_strip(f: _Fig, modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float) -> None:
+    """The flight timeline plot: each mode named in its band, each event a hoverable marker with its text."""
+    spans = _mode_spans(modes, t0, t_end)
+    if spans:
+        color = _mode_colors(modes)
+        f.add("quad", {"a": [x for x, _, _ in spans], "b": [y for _, y, _ in spans], "mode": [n for _, _, n in spans],
+                       "color": [color[n] for _, _, n in spans]}, "flight mode (hover)",
+              hover=(("mode", "@mode"), ("from [s]", "@a{0.0}"), ("to [s]", "@b{0.0}")),
+              bottom=0.5, top=1.0, fill_alpha=0.9, line_color="#999")
+        # names only in bands wide enough to hold them (the rest: hover); two rows for neighbours
+        wide = [(x, n) for x, y, n in spans if (y - x) >= 0.04 * max(t_end, 1e-3)]
+        if wide:
+            f.add("labels", {"x": [x for x, _ in wide], "y": [0.8 if k % 2 == 0 else 0.58 for k in range(len(wide))],
+                             "text": [" " + n for _, n in wide]}, text_font_size="11px", text_color="#222")
+    if events:
+        kinds = [e["kind"] for e in events]
+        f.add("scatter", {"x": [e["t_s"] - t0 for e in events], "y": [0.2 + 0.1 * (k % 2) for k in range(len(events))],
+                          "kind": kinds, "text": [e["text"] for e in events],
+                          "color": [EVENT_COLORS.get(k, "#333") for k in kinds]}, "event (hover)",
+              hover=(("time [s]", "@x{0.0}"), ("event", "@kind: @text")), size=11, marker="inverted_triangle")
+    else:
+        f.note("no events in the log")
+
+
+def _track_plot(plan: _Plan, track: Mapping[str, Sequence[float]], t0: float) -> None:
+    """The GPS track in metres east / north of the first fix (flat earth: one Earth radius, the project's),
+    equal scales; latitude, longitude, altitude and time on hover.  No map tiles: they need the network."""
+    from flightsw.telemetry.conventions import EARTH_RADIUS_M
+
+    lat_all = np.asarray(track["lat_deg"], float)
+    lon_all = np.asarray(track["lon_deg"], float)
+    north_all = np.radians(lat_all - lat_all[0]) * EARTH_RADIUS_M
+    east_all = np.radians(lon_all - lon_all[0]) * EARTH_RADIUS_M * math.cos(math.radians(float(lat_all[0])))
+    # decimated by the distance from the first fix: the far turns of the track are kept
+    _, _, east, north, lat, lon, tt, alt = decimate(
+        np.arange(lat_all.size, dtype=float), np.hypot(east_all, north_all), east_all, north_all, lat_all, lon_all,
+        np.asarray(track["t_s"], float) - t0, np.asarray(track["alt_m"], float))
+    lat0, lon0 = float(lat_all[0]), float(lon_all[0])
+    where = f"{abs(lat0):.6f} deg {'N' if lat0 >= 0 else 'S'}, {abs(lon0):.6f} deg {'E' if lon0 >= 0 else 'W'}"
+    f = plan.figure(f"GPS track from the first fix ({where}; no map: the report needs no network)",
+                    "north of the first fix [m]", height=460, kind="track", x_label="east of the first fix [m]")
+    f.line(east, north, "track", color="#1f77b4")
+    f.add("scatter", {"x": east, "y": north, "lat": lat, "lon": lon, "t": tt, "alt": alt},
+          hover=(("time [s]", "@t{0.0}"), ("latitude [deg]", "@lat{0.000000}"), ("longitude [deg]", "@lon{0.000000}"),
+                 ("altitude [m]", "@alt{0.0}")), size=3, color="#1f77b4")
+    f.add("scatter", {"x": east[:1], "y": north[:1]}, "start", size=11, color="#2ca02c")
+    f.add("scatter", {"x": east[-1:], "y": north[-1:]}, "end", size=11, color="#d62728")
+
+
+def report_plan(res) -> tuple[_Plan, dict]:
+    """The report of one ReplayResult as a plan (figures, texts, decimated data), and the page's parts."""
     s = res.summary
     a = res.analysis or {}
     c = res.columns
@@ -206,134 +449,156 @@ def report_html(res) -> str:
     modes = a.get("modes") or []
     events = a.get("events") or []
     t = t_abs - t0
-    x_range = Range1d(0.0, max(t_end, 1e-3))
-    decoration = _decoration_sources(modes, events, t0, t_end)
-    figs = []
+    plan = _Plan()
+    plan.t_end = max(t_end, 1e-3)
+    deco = _decoration(plan, modes, events, t0, t_end)
 
-    def fig(title: str, ylabel: str, height: int = 260, **kw):
-        f = figure(title=title, x_range=x_range, height=height, sizing_mode="stretch_width",
-                   tools="xpan,xwheel_zoom,box_zoom,reset,save", x_axis_label="time since the start of the log [s]",
-                   y_axis_label=ylabel, **kw)
-        f.add_tools(HoverTool(tooltips=[("time [s]", "$x{0.0}"), (ylabel, "$y{0.000}")]))
-        _decorate(f, decoration)
-        figs.append(f)
+    def fig(title: str, ylabel: str, height: int = 260, **kw) -> _Fig:
+        f = plan.figure(title, ylabel, height, **kw)
+        _decorate(f, deco)
         return f
 
     # 0. the flight timeline: modes named, events hoverable
     f = fig("Flight timeline: flight modes (bands, on every plot) and events (dashed lines, on every plot; "
-            "hover the triangles)", "", height=130, y_range=Range1d(0, 1))
-    f.yaxis.visible = False
+            "hover the triangles)", "", height=130, y_range=(0, 1), y_visible=False)
     _timeline_strip(f, modes, events, t0, t_end)
     if not modes:
-        _note(f, "the log records no flight mode")
+        f.note("the log records no flight mode")
     # 1. battery voltage: measured, and sag-compensated (estimated)
     f = fig("Battery voltage: measured by the log, and sag-compensated V + R I (estimated)", "battery voltage [V]")
-    palette = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
     for k, b in enumerate(bats):
-        tb, vb = _thin(np.asarray(b.t_s, float) - t0, np.asarray(b.voltage_v, float))
-        f.line(tb, vb, color=palette[k % 4], legend_label=f"battery {b.instance} measured")
+        tb, vb = decimate(np.asarray(b.t_s, float) - t0, np.asarray(b.voltage_v, float))
+        f.line(tb, vb, f"{_bat_name(b)} measured", color=PALETTE[k % 4])
     for k, h in enumerate(health):
-        th, vc = _thin(np.asarray(h["t_s"], float) - t0, np.asarray(h["v_comp_v"], float))
-        f.line(th, vc, color=palette[k % 4], line_dash="dotted", legend_label=f"battery {h['instance']} sag-comp. (est.)")
+        th, vc = decimate(np.asarray(h["t_s"], float) - t0, np.asarray(h["v_comp_v"], float))
+        f.line(th, vc, f"battery {h['instance']} sag-comp. (est.)", color=PALETTE[k % 4], line_dash="dotted")
     if not bats:
-        _note(f, "the log has no battery voltage")
+        f.note("the log has no battery voltage")
     # 2. power: measured V I per battery; estimated consumed P_c
     f = fig("Power: V I per battery measured by the log, and consumed power P_c estimated by flightsw", "power [W]")
     for k, b in enumerate(bats):
-        tb, pb = _thin(np.asarray(b.t_s, float) - t0, np.asarray(b.voltage_v, float) * np.asarray(b.current_a, float))
-        f.line(tb, pb, color=palette[k % 4], legend_label=f"battery {b.instance} V I (measured)")
+        tb, pb = decimate(np.asarray(b.t_s, float) - t0, np.asarray(b.voltage_v, float) * np.asarray(b.current_a, float))
+        f.line(tb, pb, f"{_bat_name(b)} V I (measured)", color=PALETTE[k % 4])
     pc, pcs = _col(c, "pc_w"), _col(c, "pc_std_w")
     if t.size and np.isfinite(pc).any():
-        tt, y, sd = _thin(t, pc, pcs)
-        f.varea(tt, y - sd, y + sd, fill_color="#ff7f0e", fill_alpha=0.2, legend_label="P_c +- 1 sigma (est.)")
-        f.line(tt, y, color="#ff7f0e", legend_label="P_c (estimated)")
+        tt, y, sd = decimate(t, pc, pcs)
+        f.add("varea", {"x": tt, "y1": y - sd, "y2": y + sd}, "P_c +- 1 sigma (est.)", fill_color="#ff7f0e",
+              fill_alpha=0.2)
+        f.line(tt, y, "P_c (estimated)", color="#ff7f0e")
     if has_pv:
         pg, pgs = _col(c, "pg_w"), _col(c, "pg_std_w")
-        if np.isfinite(pg).any():
-            tt, y, sd = _thin(t, pg, pgs)
-            f.varea(tt, y - sd, y + sd, fill_color="#2ca02c", fill_alpha=0.2, legend_label="P_g +- 1 sigma (est.)")
-            f.line(tt, y, color="#2ca02c", legend_label="generated P_g (est.)")
+        if t.size and np.isfinite(pg).any():
+            tt, y, sd = decimate(t, pg, pgs)
+            f.add("varea", {"x": tt, "y1": y - sd, "y2": y + sd}, "P_g +- 1 sigma (est.)", fill_color="#2ca02c",
+                  fill_alpha=0.2)
+            f.line(tt, y, "generated P_g (est.)", color="#2ca02c")
     # 3. P_non on a log axis
     f = fig("Self-power ratio P_non = P_c / P_g (estimated by flightsw; above the red line at 1: not self-powered)",
-            "P_non [-] (log scale)", y_axis_type="log", y_range=Range1d(*PNON_RANGE))
+            "P_non [-] (log scale)", y_log=True, y_range=PNON_RANGE)
     pn = _col(c, "pnon")
-    f.line([0.0, t_end], [1.0, 1.0], color="#d62728", line_width=1.5, legend_label="P_non = 1 (break-even)")
+    f.line([0.0, t_end], [1.0, 1.0], "P_non = 1 (break-even)", color="#d62728", line_width=1.5)
     if has_pv and t.size and (~np.isnan(pn) & (pn > 0)).any():
         shown = np.where(~np.isnan(pn) & (pn > 0), np.clip(pn, PNON_RANGE[0], PNON_RANGE[1]), np.nan)  # inf: top
-        tt, y = _thin(t, shown)
-        f.line(tt, y, color="#1f77b4", legend_label="P_non (est., clipped to the axis)")
+        tt, y = decimate(t, shown)
+        f.line(tt, y, "P_non (est., clipped to the axis)", color="#1f77b4")
     elif not has_pv:
-        _note(f, "no PV on this vehicle: P_g = 0, so P_non = P_c / P_g is infinite throughout (nothing to draw)")
+        f.note("no PV on this vehicle: P_g = 0, so P_non = P_c / P_g is infinite throughout (nothing to draw)")
     else:
-        _note(f, "P_non was not estimated on this log")
+        f.note("P_non was not estimated on this log")
     # 4. OUQ band
     f = fig("OUQ bounds on P[P_non > 1] (estimated by flightsw): shaded band from the lower bound L to the upper "
-            "bound U; dotted red: epsilon", "probability [-]", y_range=Range1d(-0.02, 1.02))
+            "bound U; dotted red: epsilon", "probability [-]", y_range=(-0.02, 1.02))
     ub, lb = _col(c, "upper_bound"), _col(c, "lower_bound")
     if t.size and np.isfinite(ub).any() and has_pv:
-        tt, u, l = _thin(t, ub, lb)
-        f.varea(tt, np.where(np.isfinite(l), l, 0.0), u, fill_color="#9467bd", fill_alpha=0.35,
-                legend_label="[L, U] band")
-        f.line(tt, u, color="#6a3d9a", line_width=1.5, legend_label="U (upper bound)")
-        f.line(tt, l, color="#6a3d9a", line_dash="dashed", legend_label="L (lower bound)")
+        tt, u, lo = decimate(t, ub, lb)
+        f.add("varea", {"x": tt, "y1": np.where(np.isfinite(lo), lo, 0.0), "y2": u}, "[L, U] band",
+              fill_color="#9467bd", fill_alpha=0.35)
+        f.line(tt, u, "U (upper bound)", color="#6a3d9a", line_width=1.5)
+        f.line(tt, lo, "L (lower bound)", color="#6a3d9a", line_dash="dashed")
     elif not has_pv:
-        _note(f, "no PV on this vehicle: never self-powered, U = L = 1 by definition (nothing to bound)")
+        f.note("no PV on this vehicle: never self-powered, U = L = 1 by definition (nothing to bound)")
     else:
-        _note(f, "the OUQ bounds were not computed on this log")
+        f.note("the OUQ bounds were not computed on this log")
     eps = s.get("epsilon")
     if isinstance(eps, (int, float)) and math.isfinite(eps):
-        f.line([0.0, t_end], [eps, eps], color="#d62728", line_dash="dotted", line_width=1.5,
-               legend_label=f"epsilon = {eps:g}")
-    # 5. battery health
+        f.line([0.0, t_end], [eps, eps], f"epsilon = {eps:g}", color="#d62728", line_dash="dotted", line_width=1.5)
+    # 5. endurance (issue 18): the pipeline's excess time / charge margin and night certificate, when it gave them
+    endu = {k: _col(c, k) for k in ("excess_time_s", "charge_margin_s", "night_certificate_u")}
+    if t.size and any(v.size == t.size and np.isfinite(v).any() for k, v in endu.items() if k != "night_certificate_u"):
+        f = fig("Endurance margins (estimated by flightsw): excess time and charge margin from the present estimate "
+                "and state of charge", "margin [h]")
+        f.line([0.0, t_end], [0.0, 0.0], "0 (no margin)", color="#555", line_dash="dashed")
+        for key, label, color in ENDURANCE:
+            v = endu[key]
+            if v.size == t.size and np.isfinite(v).any():
+                tt, y = decimate(t, v / 3600.0, sparse=True)
+                f.line(tt, y, label, color=color, line_width=1.5)
+    nc = endu["night_certificate_u"]
+    if t.size and nc.size == t.size and np.isfinite(nc).any():
+        f = fig("Night certificate (estimated by flightsw): U = sup P[lowest state of charge < reserve] through the "
+                "coming night", "probability [-]", y_range=(-0.02, 1.02))
+        tt, y = decimate(t, nc, sparse=True)
+        f.line(tt, y, "night certificate U (est.)", color="#6a3d9a", line_width=1.5)
+    # 6. battery health
     if health:
         f = fig("Internal resistance per cell (estimated: recursive least squares on V and I, as PX4's battery library)",
                 "resistance [mOhm per cell]")
         for k, h in enumerate(health):
-            th, r = _thin(np.asarray(h["t_s"], float) - t0, np.asarray(h["r_cell_ohm"], float) * 1e3)
-            f.line(th, r, color=palette[k % 4], legend_label=f"battery {h['instance']} (est.)")
+            th, r = decimate(np.asarray(h["t_s"], float) - t0, np.asarray(h["r_cell_ohm"], float) * 1e3)
+            f.line(th, r, f"battery {h['instance']} (est.)", color=PALETTE[k % 4])
         f = fig("State of charge: flightsw's estimate (coulomb counted, leaning on the sag-compensated voltage) and "
-                "the autopilot's own", "state of charge [%]", y_range=Range1d(-2, 102))
+                "the autopilot's own", "state of charge [%]", y_range=(-2, 102))
         for k, h in enumerate(health):
-            th, soc, socv = _thin(np.asarray(h["t_s"], float) - t0, np.asarray(h["soc"], float) * 100,
-                                  np.asarray(h["soc_voltage"], float) * 100)
-            f.line(th, soc, color=palette[k % 4], line_width=2, legend_label=f"battery {h['instance']} SoC (est.)")
-            f.line(th, socv, color=palette[k % 4], line_dash="dotted",
-                   legend_label=f"battery {h['instance']} from voltage (est.)")
+            th, soc, socv = decimate(np.asarray(h["t_s"], float) - t0, np.asarray(h["soc"], float) * 100,
+                                     np.asarray(h["soc_voltage"], float) * 100)
+            f.line(th, soc, f"battery {h['instance']} SoC (est.)", color=PALETTE[k % 4], line_width=2)
+            f.line(th, socv, f"battery {h['instance']} from voltage (est.)", color=PALETTE[k % 4], line_dash="dotted")
         rep = _col(c, "battery_remaining_frac")
-        if t.size and np.isfinite(rep).any():
-            tt, y = _thin(t, rep * 100, sparse=True)
-            f.line(tt, y, color="#555", line_dash="dashdot", legend_label="autopilot's own (logged)")
+        if t.size and rep.size == t.size and np.isfinite(rep).any():
+            tt, y = decimate(t, rep * 100, sparse=True)
+            f.line(tt, y, "autopilot's own (logged)", color="#555", line_dash="dashdot")
         f = fig("Remaining flight time at the present load (estimated; given only while the pack carries a flight "
-                "load and its capacity is known)", "remaining time [min]", y_range=DataRange1d(start=0))
+                "load and its capacity is known)", "remaining time [min]", y_range="start0")
         any_rem = False
         for k, h in enumerate(health):
             rem = np.asarray(h["remaining_s"], float)
             if np.isfinite(rem).any():
                 any_rem = True
-                th, y = _thin(np.asarray(h["t_s"], float) - t0, rem / 60.0)
-                f.line(th, y, color=palette[k % 4], legend_label=f"battery {h['instance']} (est.)")
+                th, y = decimate(np.asarray(h["t_s"], float) - t0, rem / 60.0)
+                f.line(th, y, f"battery {h['instance']} (est.)", color=PALETTE[k % 4])
         if not any_rem:
-            f.line([], [], legend_label="(none)")
-            _note(f, "no remaining time: " + "; ".join(n for h in health for n in h.get("notes", [])
-                                                          if "remaining" in n or "capacity" in n)[:160])
-    for f in figs:
-        if not f.legend:  # an empty legend still takes its width: every plot's time axis lines up
-            f.line([], [], legend_label="(nothing drawn)")
-        if f.legend:
-            f.legend.click_policy = "hide"
-            f.legend.label_width = 190  # one legend width on every plot: the linked time axes line up
-            f.legend.label_text_font_size = "12px"
-            f.add_layout(f.legend[0], "right")
-        else:
-            f.min_border_right = 0
-    items = list(figs)
+            f.line([], [], "(none)")
+            f.note("no remaining time: " + "; ".join(n for h in health for n in h.get("notes", [])
+                                                      if "remaining" in n or "capacity" in n)[:160])
     track = a.get("track") or {}
     if track.get("t_s"):
-        items.append(_track_plot(track, t0))
-    return file_html(column(*items, sizing_mode="stretch_width"), resources=INLINE,
-                     title=f"Replay: {os.path.basename(str(s.get('log')))}", template=_page_template(),
-                     template_variables={"base": FILE, "probe": _PROBE, "header": _report_header(s, a, modes, t0),
-                                         "footer": _report_footer(s, track)})
+        _track_plot(plan, track, t0)
+    parts = {"title": f"Replay: {os.path.basename(str(s.get('log')))}", "header": _report_header(s, a, modes, t0),
+             "footer": _report_footer(s, track)}
+    return plan, parts
+
+
+def report_html_direct(res) -> str:
+    """The same report built by bokeh from scratch for this log alone (no page kept or filled): slower, the
+    reference :func:`report_html`'s filled pages are held to."""
+    plan, parts = report_plan(res)
+    return _build_page(plan, parts["title"], parts)
+
+
+def report_html(res) -> str:
+    """The interactive report of one ReplayResult (with its summary and analysis).
+
+    The page of a plan's structure is built by bokeh once per process and kept (``_PAGES``); a later log
+    of the same structure (the same figures and lines; its own texts, data and time axis) fills it in."""
+    plan, parts = report_plan(res)
+    key = plan.key()
+    pieces = _PAGES.get(key)
+    if pieces is None:
+        pieces = _build_page(plan, parts["title"])
+        if len(_PAGES) >= _PAGES_MAX:
+            _PAGES.pop(next(iter(_PAGES)))
+        _PAGES[key] = pieces
+    return _fill(pieces, plan, parts["title"], parts["header"], parts["footer"])
 
 
 def _page_template():
@@ -353,7 +618,9 @@ def _report_footer(s: Mapping[str, Any], track: Mapping[str, Any]) -> str:
     no_track = "" if track.get("t_s") else "<p><b>GPS track:</b> not drawn: the log has no position with a 3D fix.</p>"
     imgs = "".join(f'<figure><img src="{_esc(p)}" alt="{_esc(p)}" style="max-width:100%"><figcaption>{_esc(p)}'
                    f'</figcaption></figure>' for p in pngs)
-    return (no_track + (f"<h2>Static figures (PNG, for papers)</h2>{imgs}" if pngs else "")
+    return (no_track + (f"<h2>Static figures (PNG, for papers)</h2>{imgs}" if pngs else
+                        "<p><b>Static figures (PNG, for papers):</b> not written for this report; "
+                        "<code>flightsw replay --png</code> writes them beside it.</p>")
             + "<h2>Notes</h2><ul>" + "".join(f"<li>{_esc(n)}</li>" for n in s.get("notes") or []) + "</ul>")
 
 

@@ -24,7 +24,8 @@ class ReplayOptions:
     max_gap_s / min_interval_s: see :class:`~flightsw.adapters.logs.SampleMerger`.
     pv_battery_id: BATTERY_STATUS id of the PV/MPPT channel in a tlog.
     integration_gap_s: energy is not integrated across sample gaps longer than this.
-    plots: write PNG plots and report.html.
+    plots: write report.html.  png: also the static PNG figures (for papers; off by default: they cost
+        more than the rest of a short log's replay).
     apply_writes: the pipeline believes each decision's writes took effect as
         the live writer leaves them (planned values and the firmware's own side
         effects: ``PipelineConfig.assume_writes_applied``), as the service learns
@@ -40,6 +41,7 @@ class ReplayOptions:
     pv_battery_id: int = 1
     integration_gap_s: float = 5.0
     plots: bool = True
+    png: bool = False
     max_decisions_listed: int = 200
     apply_writes: bool = True
 
@@ -58,6 +60,8 @@ COLUMNS: tuple[str, ...] = (
     # the OUQ margin
     "upper_bound", "lower_bound", "epsilon", "pnon_sup", "margin_ok", "certified_speed_m_s", "certified",
     "margin_note",
+    # the endurance margins (Step.excess_time_s, charge_margin_s, night_certificate_u; NaN when not given)
+    "excess_time_s", "charge_margin_s", "night_certificate_u",
     # the policy
     "action", "reason", "writes",
 )
@@ -67,6 +71,8 @@ _BOOL_COLUMNS = {"degraded", "margin_ok", "certified"}
 
 def _f(x: Any) -> float:
     """float or NaN (None -> NaN) for numeric columns."""
+    if x.__class__ is float:
+        return x
     if x is None:
         return math.nan
     try:
@@ -102,6 +108,8 @@ def step_row(step: Step) -> tuple:
         bool(e.degraded), e.degraded_reason or "", ",".join(e.inputs_used),
         _f(m.upper_bound), _f(m.lower_bound), _f(m.epsilon), _f(m.pnon_sup), bool(m.ok),
         _f(m.certified_speed_m_s), bool(m.certified), m.note or "",
+        _f(getattr(step, "excess_time_s", math.nan)), _f(getattr(step, "charge_margin_s", math.nan)),
+        _f(getattr(step, "night_certificate_u", math.nan)),
         d.action.value if isinstance(d.action, Action) else str(d.action), d.reason or "", writes,
     )
 
@@ -132,23 +140,54 @@ class ReplayResult:
 # the pipeline
 
 
+#: service settings by config file (path, mtime, size): a season of logs replayed in one process loads
+#: its config once, not once per log (a changed file is loaded again)
+_SETTINGS: dict[tuple, Any] = {}
+
+
+def _settings(config_path):
+    from flightsw.adapters.config import load_settings
+
+    if config_path is None:
+        key: tuple = (None,)
+    else:
+        try:
+            st = os.stat(config_path)
+            key = (os.path.abspath(os.fspath(config_path)), st.st_mtime_ns, st.st_size)
+        except OSError:
+            return load_settings(config_path)  # its own error says why
+    s = _SETTINGS.get(key)
+    if s is None:
+        s = _SETTINGS[key] = load_settings(config_path)
+    return s
+
+
 def _resolve_vehicle(vehicle):
     from flightsw.vehicle import Vehicle, load_vehicle
 
     return vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
 
 
-def _log_info_and_vehicle(path: str, vehicle, opts: "ReplayOptions"):
+def _log_info_and_vehicle(path: str, vehicle, opts: "ReplayOptions", reader=None, read: bool = True):
     """(FlightInfo or None, Vehicle, vehicle note) for one log: the given vehicle, or the generic one
-    built from what the log says when ``vehicle`` is None (issue 18)."""
+    built from what the log says when ``vehicle`` is None (issue 18).  The flight information comes
+    from ``reader``'s own parse of the file when it shares one (the file is parsed once), else from a
+    pass of its own."""
     from flightsw.adapters.logs import detect_format
     from flightsw.adapters.logs.flightinfo import FlightInfo, read_flight_info
     from flightsw.replay.analysis import generic_vehicle
 
+    info = None
     try:
-        info = read_flight_info(path, opts.fmt or detect_format(path))
-    except (LogFormatError, OSError, ValueError):
-        info = None  # the reader says why the file cannot be read
+        info = reader.flight_info() if reader is not None else None
+    except Exception as exc:  # the replay goes on without it, as read_flight_info does
+        info = FlightInfo(format=reader.format)
+        info.notes.append(f"flight information not read: {type(exc).__name__}: {exc}")
+    if info is None and read and (reader is None or not _shares_parse(reader)):
+        try:
+            info = read_flight_info(path, opts.fmt or detect_format(path))
+        except (LogFormatError, OSError, ValueError):
+            info = None  # the reader says why the file cannot be read
     if vehicle is None:
         veh, why = generic_vehicle(info or FlightInfo())
         note = {"name": veh.name, "generic": True, "why": why}
@@ -157,6 +196,13 @@ def _log_info_and_vehicle(path: str, vehicle, opts: "ReplayOptions"):
         note = {"name": veh.name, "generic": False, "why": f"vehicle file {vehicle if isinstance(vehicle, str) else veh.name}"}
     note.update(has_pv=bool(veh.has_pv), rotor_count=veh.rotors.count, cells=veh.battery.cells_series)
     return info, veh, note
+
+
+def _shares_parse(reader) -> bool:
+    """True when ``reader`` gives the flight information from its own parse (its flight_info is its own)."""
+    from flightsw.adapters.logs import LogReader
+
+    return type(reader).flight_info is not LogReader.flight_info
 
 
 def _attach_analysis(res: "ReplayResult", info, veh_note: dict) -> None:
@@ -189,10 +235,9 @@ def replay_log(path: str | os.PathLike, vehicle, settings=None, *, options: Repl
     from flightsw.pipeline_factory import pipeline_from_settings
 
     opts = options or ReplayOptions()
-    info, veh, veh_note = _log_info_and_vehicle(os.fspath(path), vehicle, opts)  # issue 18: vehicle optional
+    path = os.fspath(path)
     if settings is None:
-        from flightsw.adapters.config import load_settings
-        settings = load_settings(config_path)
+        settings = _settings(config_path)
     t_wall = time.perf_counter()
     pending_params: dict[str, float] = {}
     state: dict[str, Any] = {"pipe": None}
@@ -204,14 +249,34 @@ def replay_log(path: str | os.PathLike, vehicle, settings=None, *, options: Repl
         else:
             pipe.note_params(dict(changed))
 
-    path = os.fspath(path)
+    def _open(motor_count):
+        return open_log(path, fmt=opts.fmt, motor_count=motor_count, stale_after_s=opts.stale_after_s,
+                        max_gap_s=opts.max_gap_s, min_interval_s=opts.min_interval_s, on_params=on_params,
+                        pv_battery_id=opts.pv_battery_id)
+
+    # a reader that parses the file once for the samples and the flight information is opened first (the
+    # rotor count it reads then sizes the generic vehicle: the reader reads motor outputs at iteration)
+    reader = None
+    error = None
     try:
-        reader = open_log(path, fmt=opts.fmt, motor_count=veh.rotors.count, stale_after_s=opts.stale_after_s,
-                          max_gap_s=opts.max_gap_s, min_interval_s=opts.min_interval_s, on_params=on_params,
-                          pv_battery_id=opts.pv_battery_id)
+        reader = _open(None)
     except (LogFormatError, OSError, ValueError) as exc:
+        error = exc
+    shared = reader is not None and _shares_parse(reader)
+    # a reader that collects the flight information in its own pass (tlog) does so when the vehicle is
+    # given: without one, the generic vehicle is built from that information before the pass
+    deferred = reader is not None and not shared and vehicle is not None and hasattr(reader, "collect_flight_info")
+    info, veh, veh_note = _log_info_and_vehicle(path, vehicle, opts, reader if shared else None, read=not deferred)
+    if reader is not None:
+        if shared:
+            reader.motor_count = veh.rotors.count
+        else:
+            reader = _open(veh.rotors.count)  # nothing parsed yet: opened again with the vehicle's rotors
+            if deferred:
+                reader.collect_flight_info()
+    if reader is None:
         rep = LogReport(path=path, format=opts.fmt or "unknown")
-        rep.stop_reason = f"cannot open: {exc}"
+        rep.stop_reason = f"cannot open: {error}"
         res = ReplayResult(path=path, report=rep, columns={c: [] for c in COLUMNS}, decisions=[])
         res.vehicle = veh_note
         res.wall_s = time.perf_counter() - t_wall
@@ -246,9 +311,11 @@ def replay_log(path: str | os.PathLike, vehicle, settings=None, *, options: Repl
                 "writes": [{"name": w.name, "value": w.value, "previous": w.previous, "unit": w.unit}
                            for w in d.writes],
             })
-    columns = {c: [r[k] for r in rows] for k, c in enumerate(COLUMNS)}
+    columns = dict(zip(COLUMNS, map(list, zip(*rows)))) if rows else {c: [] for c in COLUMNS}
     res = ReplayResult(path=path, report=reader.report, columns=columns, decisions=decisions,
                        step_errors=errors, step_error_samples=error_samples)
+    if deferred:
+        info = reader.collected_flight_info()
     _attach_analysis(res, info, veh_note)
     res.wall_s = time.perf_counter() - t_wall
     res.summary = summarize(res, opts)

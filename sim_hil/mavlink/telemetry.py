@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from flightsw.telemetry import conventions as cv
 from flightsw.telemetry import mavlink_codec
 from sim_hil.mavlink.identity import CAPABILITIES, FLIGHT_SW_VERSION, INT16_MAX, MSG_NAME_BY_ID, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, SENSORS, SIM_MODE_TO_PX4, UINT16_MAX, px4_custom_mode
-from sim_hil.mavlink.values import _clamp_int, _finite, euler_to_quaternion
+from sim_hil.mavlink.values import _clamp_int, _finite, current_battery_ca, euler_to_quaternion
 
 log = logging.getLogger(__name__)
 
@@ -70,20 +70,34 @@ class TelemetryStreams:
         consumed = s.battery_consumed_ah
         return m2.MAVLink_battery_status_message(
             0, m2.MAV_BATTERY_FUNCTION_ALL, m2.MAV_BATTERY_TYPE_LION, INT16_MAX, cv.cells_from_voltage(v),
-            cv.current_to_ca(i),
+            self._current_ca(i, "battery"),
             _clamp_int(consumed * 1000.0, 0, 2**31 - 1, -1) if consumed is not None else -1,
             -1, cv.remaining_to_pct(rem), 0, charge, [0, 0, 0, 0], 0, 0)
 
+    def _current_ca(self, current_a, what: str) -> int:
+        """``current_battery`` [cA] of a current; a current beyond int16 cA is clamped, counted and said once."""
+        ca, clamped = current_battery_ca(current_a)
+        if clamped:
+            self.stats[f"{what}_current_clamped"] += 1
+            if self.stats[f"{what}_current_clamped"] == 1:
+                log.warning("%s current %.1f A is beyond MAVLink's int16 centiampere current_battery "
+                            "(+-327.67 A): sent as %+.2f A (counted in stats['%s_current_clamped'])",
+                            what, float(current_a), ca / 100.0, what)
+        return ca
+
     def _battery_pv(self, s):
-        """PV/MPPT as BATTERY_STATUS id 1: voltages[0] = array voltage, current = -I_PV (into the bus)."""
-        v = _finite(s.pv_voltage_v)
-        i = _finite(s.pv_current_a)
+        """PV/MPPT as BATTERY_STATUS id 1: voltages[0] = array voltage, current = -I_PV (into the bus); a PV
+        voltage or current the simulation does not give is sent as unknown (UINT16_MAX cells, -1 cA), not 0."""
+        v = s.pv_voltage_v
+        i = s.pv_current_a
+        i = float(i) if i is not None and math.isfinite(float(i)) else None
         tc = getattr(s, "cell_temp_c", None)
         temp = _clamp_int(tc * 100.0, -32767, 32766, INT16_MAX) if tc is not None else INT16_MAX
-        charge = m2.MAV_BATTERY_CHARGE_STATE_CHARGING if i > 0 else m2.MAV_BATTERY_CHARGE_STATE_OK
+        charge = m2.MAV_BATTERY_CHARGE_STATE_CHARGING if i is not None and i > 0 else m2.MAV_BATTERY_CHARGE_STATE_OK
         return m2.MAVLink_battery_status_message(
             cv.PV_BATTERY_ID, m2.MAV_BATTERY_FUNCTION_UNKNOWN, m2.MAV_BATTERY_TYPE_UNKNOWN, temp, cv.cells_from_voltage(v),
-            cv.current_to_ca(cv.battery_current_from_pv(i)), -1, -1, -1, 0, charge, [0, 0, 0, 0], 0, 0)
+            self._current_ca(cv.battery_current_from_pv(i) if i is not None else None, "pv"), -1, -1, -1, 0, charge,
+            [0, 0, 0, 0], 0, 0)
 
     def _sys_status(self, s):
         v, i, rem = s.battery_voltage_v, s.battery_current_a, s.battery_remaining_frac
@@ -91,7 +105,7 @@ class TelemetryStreams:
         return m2.MAVLink_sys_status_message(
             SENSORS, SENSORS, SENSORS, 200,
             _clamp_int(v * 1000.0, 0, UINT16_MAX - 1, UINT16_MAX) if v is not None else UINT16_MAX,
-            cv.current_to_ca(i), cv.remaining_to_pct(rem),
+            current_battery_ca(i)[0], cv.remaining_to_pct(rem),
             0, min(rx_err, UINT16_MAX), 0, 0, 0, 0)
 
     def _attitude(self, s):

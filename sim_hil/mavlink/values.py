@@ -59,3 +59,26 @@ def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
     return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
+#: BATTERY_STATUS / SYS_STATUS ``current_battery`` is int16 centiamperes; -1 means "not measured"
+CURRENT_CA_LIMIT = 32767
+
+
+def current_battery_ca(current_a) -> tuple[int, bool]:
+    """(``current_battery`` [cA] for a current [A], whether it was clamped).
+
+    -1 when the current is not measured (None or not finite).  A measured current beyond what int16 cA
+    holds (+-327.67 A) is sent as +-INT16_MAX (as ArduPilot's GCS_MAVLink constrains it): MAVLink has
+    no way to say more; the caller says it was clamped.  A measured -0.01 A is sent as 0, never as -1
+    (which a receiver reads as "no current sensor")."""
+    try:
+        a = float(current_a)
+    except (TypeError, ValueError):
+        return -1, False
+    if not math.isfinite(a):
+        return -1, False
+    ca = int(round(a * 100.0))
+    if ca > CURRENT_CA_LIMIT or ca < -CURRENT_CA_LIMIT:
+        return (CURRENT_CA_LIMIT if ca > 0 else -CURRENT_CA_LIMIT), True
+    return (0 if ca == -1 else ca), False

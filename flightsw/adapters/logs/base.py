@@ -452,6 +452,13 @@ class LogReader:
     def _iterate(self) -> Iterator[Sample]:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def flight_info(self):
+        """What the log says about the flight (a :class:`~flightsw.adapters.logs.flightinfo.FlightInfo`) from
+        the reader's own parse of the file, before ``samples()`` (which then reads that same parse), or None
+        when this reader has none to share (:func:`~flightsw.adapters.logs.flightinfo.read_flight_info`
+        reads the file itself)."""
+        return None
+
     def _finish_fields(self) -> None:
         """Fill the report's fields_present / fields_missing (a reader with its own assembly overrides it)."""
         self.merger.finish()

@@ -54,7 +54,20 @@ class DataflashReader(LogReader):
         self.report.autopilot = "ardupilot"
         self.total_messages = 0
 
+    def flight_info(self):
+        """The flight information from the reader's own index of the file (indexed once for both)."""
+        from flightsw.adapters.logs.flightinfo import info_from_dataflash_index
+
+        return info_from_dataflash_index(self._open())
+
     def _open(self):
+        df = getattr(self, "_df", None)
+        if df is not None:
+            return df
+        self._df = df = self._index()
+        return df
+
+    def _index(self):
         with open(self.path, "rb") as fh:
             head = fh.read(3)
         if len(head) < 3 or head[0] != 0xA3 or head[1] != 0x95:
@@ -141,6 +154,7 @@ class DataflashReader(LogReader):
             if decoded and not rep.message_counts:
                 rep.notes.append(f"{decoded} messages decoded")
             rep.messages_read = self.total_messages or decoded
+            self._df = None
             try:
                 df.close()
             except Exception:

@@ -211,17 +211,31 @@ class DataflashTextReader(DataflashReader):
         self.report.clock = "see notes"
         self.text_log: TextLog | None = None
         self.row_times: list[float] = []
+        self._parsed: tuple | None = None
+
+    def _parse(self) -> tuple[TextLog, list[float], str, list[str]]:
+        """The parsed and timed rows (once: the flight information reads the same parse)."""
+        if self._parsed is None:
+            try:
+                log = parse_text_log(self.path)
+            except OSError as exc:
+                raise LogFormatError(f"{self.path}: cannot read: {exc.strerror}") from exc
+            if not log.formats:
+                raise LogFormatError(f"{self.path}: not a DataFlash text log (no FMT lines)")
+            self._parsed = (log, *row_times(log))
+        return self._parsed
+
+    def flight_info(self):
+        """The flight information from the reader's own parse of the file."""
+        from flightsw.adapters.logs.flightinfo import info_from_text_log
+
+        log, times, _, _ = self._parse()
+        return info_from_text_log(log, times)
 
     def _iterate(self) -> Iterator[Sample]:
         rep = self.report
-        try:
-            log = parse_text_log(self.path)
-        except OSError as exc:
-            raise LogFormatError(f"{self.path}: cannot read: {exc.strerror}") from exc
-        if not log.formats:
-            raise LogFormatError(f"{self.path}: not a DataFlash text log (no FMT lines)")
+        log, times, clock, notes = self._parse()
         self.text_log = log
-        times, clock, notes = row_times(log)
         self.row_times = times
         rep.clock = clock
         rep.notes.extend(notes)

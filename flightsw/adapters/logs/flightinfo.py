@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import asdict, dataclass, field
-from typing import Any, Iterable
+import copy
+from dataclasses import dataclass, field, fields
+from typing import Any, Iterable, Sequence
 
 from flightsw.adapters.logs.dataflash import _centi_scale
 
@@ -141,11 +142,14 @@ class FlightInfo:
                     self.sources.setdefault(f"cells[{b.instance}]",
                                             f"estimated: highest voltage {vmax:.2f} V / {CELL_FULL_MAX_V} V per cell")
         bus = [b for b in self.batteries if not b.charging]
-        if self.cells is None and bus and bus[0].cells:
-            self.cells = bus[0].cells
-            self.sources.setdefault("cells", self.sources.get(f"cells[{bus[0].instance}]", "battery instance 0"))
-        if self.capacity_mah is None and bus and bus[0].capacity_mah:
-            self.capacity_mah = bus[0].capacity_mah
+        main = self.main_battery()
+        if self.cells is None and main is not None and main.cells:
+            self.cells = main.cells
+            src = self.sources.get(f"cells[{main.instance}]", f"battery instance {main.instance}")
+            self.sources.setdefault("cells", src if len(bus) < 2 else
+                                    f"battery {main.instance}, the main bus battery ({self._main_why}): {src}")
+        if self.capacity_mah is None and main is not None and main.capacity_mah:
+            self.capacity_mah = main.capacity_mah
         if self.rotor_count is None:
             self.notes.append("rotor count: the log does not say")
         if not self.firmware:
@@ -154,13 +158,32 @@ class FlightInfo:
             self.notes.append("GPS track: no position with a 3D fix in the log")
         self.events.sort(key=lambda e: e["t_s"])
 
+    _main_why = "the lowest instance"
+
+    def main_battery(self) -> BatterySeries | None:
+        """The battery the Sample reader takes as the bus's: a ULog's bus instance with the largest mean V I
+        (the ULog reader's rule), else the lowest bus instance (DataFlash BAT instance 0, the tlog's main
+        BATTERY_STATUS id)."""
+        bus = sorted((b for b in self.batteries if not b.charging), key=lambda b: b.instance)
+        if not bus:
+            return None
+        if self.format != "ulog" or len(bus) == 1:
+            return bus[0]
+
+        def mean_power(b: BatterySeries) -> float:
+            p = [v * i for v, i in zip(b.voltage_v, b.current_a) if math.isfinite(v) and math.isfinite(i)]
+            return sum(p) / len(p) if p else 0.0
+
+        self._main_why = "the largest mean V I, as the ULog reader's battery_voltage_v"
+        return max(bus, key=lambda b: (mean_power(b), -b.instance))
+
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        for b in d["batteries"]:
-            for k in ("t_s", "voltage_v", "current_a", "remaining_frac"):
-                b.pop(k)
+        """JSON-ready, without the series (batteries' rows, the track): those are not copied at all."""
+        series = ("t_s", "voltage_v", "current_a", "remaining_frac")
+        d = {f.name: copy.deepcopy(getattr(self, f.name)) for f in fields(self) if f.name not in ("batteries", "track")}
+        d["batteries"] = [{f.name: copy.deepcopy(getattr(b, f.name)) for f in fields(b) if f.name not in series}
+                          for b in self.batteries]
         d["track_points"] = len(self.track["t_s"])
-        d.pop("track")
         return d
 
 
@@ -240,6 +263,14 @@ class ArduPilotInfo:
         self.info = FlightInfo(format=fmt)
         self._have_bat = False
         self._params: dict[str, float] = {}
+        #: motor columns of the log's MOT format (Mot1..MotN), 0 when it has none
+        self.motor_columns = 0
+
+    def formats(self, fmts: Iterable[tuple[str, Sequence[str]]]) -> None:
+        """The log's message formats (name, columns): the MOT format's MotN columns give the rotor count."""
+        for name, cols in fmts:
+            if name == "MOT":
+                self.motor_columns = sum(1 for c in cols if re.fullmatch(r"Mot\d+", str(c)))
 
     def observe(self, t: float, r) -> None:
         info = self.info
@@ -327,6 +358,10 @@ class ArduPilotInfo:
             for b in info.batteries:
                 if b.instance == 0:
                     b.capacity_mah = cap
+        if info.rotor_count is None and self.motor_columns:
+            info.rotor_count = self.motor_columns
+            info.sources["rotor_count"] = (f"the log's MOT format: {self.motor_columns} motor columns (old "
+                                           "ArduCopter logs one per motor of the frame it was built for)")
         fc = p.get("FRAME_CLASS")
         if info.rotor_count is None and fc is not None and int(fc) in _FRAME_CLASS_ROTORS:
             info.rotor_count = _FRAME_CLASS_ROTORS[int(fc)]
@@ -358,37 +393,45 @@ def info_dataflash(path: str) -> FlightInfo:
     import contextlib
     import io
 
-    from flightsw.adapters.logs.dataflash import _indexed_messages, _resync_reader_class
+    from flightsw.adapters.logs.dataflash import _resync_reader_class
 
-    col = ArduPilotInfo("dataflash")
     buf = io.StringIO()
     with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
         df = _resync_reader_class()(path, zero_time_base=False)
     try:
-        last = None
-        waiting = []  # old MODE / EV / MSG carry no time: they take the time of the next timed record
-        for r in _indexed_messages(df, set(ArduPilotInfo.TYPES)):
-            if r is None:
-                continue
-            t = _dataflash_time(r)
-            if t is None:
-                if last is None:
-                    waiting.append(r)
-                    continue
-                t = last
-            elif waiting:
-                for w in waiting:
-                    col.observe(t, w)
-                waiting.clear()
-            last = t
-            col.observe(t, r)
-        for w in waiting:
-            col.observe(0.0, w)
+        return info_from_dataflash_index(df)
     finally:
         try:
             df.close()
         except Exception:
             pass
+
+
+def info_from_dataflash_index(df) -> FlightInfo:
+    """FlightInfo from a DataFlash reader's index of the file (the wanted types decoded from it)."""
+    from flightsw.adapters.logs.dataflash import _indexed_messages
+
+    col = ArduPilotInfo("dataflash")
+    col.formats((f.name, f.columns) for f in df.formats.values())
+    last = None
+    waiting = []  # old MODE / EV / MSG carry no time: they take the time of the next timed record
+    for r in _indexed_messages(df, set(ArduPilotInfo.TYPES)):
+        if r is None:
+            continue
+        t = _dataflash_time(r)
+        if t is None:
+            if last is None:
+                waiting.append(r)
+                continue
+            t = last
+        elif waiting:
+            for w in waiting:
+                col.observe(t, w)
+            waiting.clear()
+        last = t
+        col.observe(t, r)
+    for w in waiting:
+        col.observe(0.0, w)
     return col.finish()
 
 
@@ -397,7 +440,13 @@ def info_dataflash_text(path: str) -> FlightInfo:
 
     log = parse_text_log(path)
     times, _, _ = row_times(log)
+    return info_from_text_log(log, times)
+
+
+def info_from_text_log(log, times) -> FlightInfo:
+    """FlightInfo from a parsed text log and its row times."""
     col = ArduPilotInfo("dataflash-text")
+    col.formats((f.name, f.columns) for f in log.formats.values())
     for line in log.header:
         _ap_text(col.info, 0.0, line)
     for t, r in zip(times, log.rows):
@@ -532,16 +581,26 @@ def info_ulog(path: str, ulog=None) -> FlightInfo:
     return info
 
 
+#: MAV_TYPE values MAVLink's common.xml has named since older pymavlink dialects called them reserved
+#: (pymavlink 2.4.50: 22 "VTOL_RESERVED2"); PX4 sets 22 on a standard VTOL (hover rotors + a pusher)
+MAV_TYPE_NAMES_NEWER = {22: "vtol fixedrotor", 23: "vtol tailsitter", 24: "vtol tiltwing"}
+
+
 def _mav_type_name(t: int) -> str:
+    """A MAV_TYPE in words: MAVLink's own enum name, lower case (common dialect of the installed pymavlink;
+    the names it still calls reserved from :data:`MAV_TYPE_NAMES_NEWER`)."""
+    name = None
     try:
         from pymavlink.dialects.v20 import common
 
         e = common.enums["MAV_TYPE"].get(t)
         if e is not None:
-            return e.name.replace("MAV_TYPE_", "").lower().replace("_", " ") + f" (MAV_TYPE {t})"
+            name = e.name.replace("MAV_TYPE_", "").lower().replace("_", " ")
     except Exception:
         pass
-    return f"MAV_TYPE {t}"
+    if (name is None or "reserved" in name) and t in MAV_TYPE_NAMES_NEWER:
+        name = MAV_TYPE_NAMES_NEWER[t]
+    return f"{name} (MAV_TYPE {t})" if name else f"MAV_TYPE {t}"
 
 
 # ---------------------------------------------------------------------------
@@ -576,51 +635,50 @@ def _tlog_records(data: bytes) -> Iterable[tuple[int, int, bytes]]:
         ofs = end
 
 
-def info_tlog(path: str) -> FlightInfo:
-    """FlightInfo of a .tlog: HEARTBEAT (autopilot, type, mode, armed), AUTOPILOT_VERSION, STATUSTEXT,
-    BATTERY_STATUS per id, GPS_RAW_INT / GLOBAL_POSITION_INT; t = 0 at the first record."""
-    from pymavlink.dialects.v20 import ardupilotmega as mav2
+class TlogInfo:
+    """Collects FlightInfo from a tlog's decoded messages in file order (``observe``), for
+    :func:`info_tlog`'s own pass or the tlog reader's (the file then read once for both)."""
 
-    info = FlightInfo(format="tlog")
-    with open(path, "rb") as fh:
-        data = fh.read()
-    parser = mav2.MAVLink(None)
-    parser.robust_parsing = True
-    t0 = int.from_bytes(data[:8], "big") if len(data) >= 8 else 0
-    armed_prev = None
-    mode_prev = None
-    vehicle_sysid = None
-    have_global = False
-    for ts, msgid, frame in _tlog_records(data):
-        try:
-            msg = parser.decode(bytearray(frame))
-        except Exception:
-            continue
-        t = (ts - t0) * 1e-6
+    #: the message ids it reads
+    IDS = _TLOG_INFO_IDS
+
+    def __init__(self) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+        self.mav2 = mav2
+        self.info = FlightInfo(format="tlog")
+        self.armed_prev = None
+        self.mode_prev = None
+        self.vehicle_sysid = None
+        self.have_global = False
+
+    def observe(self, t: float, msgid: int, msg) -> None:
+        """One decoded message at ``t`` [s since the first record]."""
+        info, mav2 = self.info, self.mav2
         src = msg.get_srcSystem()
         if msgid == 0:
             if msg.autopilot == mav2.MAV_AUTOPILOT_INVALID:
-                continue  # a GCS or companion
-            if vehicle_sysid is None:
-                vehicle_sysid = src
+                return  # a GCS or companion
+            if self.vehicle_sysid is None:
+                self.vehicle_sysid = src
                 info.autopilot = {3: "ardupilot", 12: "px4"}.get(int(msg.autopilot), "")
                 info.vehicle_type = _mav_type_name(int(msg.type))
                 info.sources["vehicle_type"] = f"HEARTBEAT type {int(msg.type)}"
                 if int(msg.type) in MAV_TYPE_ROTORS:
                     info.rotor_count = MAV_TYPE_ROTORS[int(msg.type)]
                     info.sources["rotor_count"] = f"HEARTBEAT type {int(msg.type)}"
-            if src != vehicle_sysid:
-                continue
+            if src != self.vehicle_sysid:
+                return
             armed = bool(msg.base_mode & mav2.MAV_MODE_FLAG_SAFETY_ARMED)
-            if armed != armed_prev and (armed_prev is not None or armed):
+            if armed != self.armed_prev and (self.armed_prev is not None or armed):
                 info.event(t, "arm" if armed else "disarm", "armed" if armed else "disarmed")
-            armed_prev = armed
+            self.armed_prev = armed
             mode = _tlog_mode_name(info.autopilot, int(msg.custom_mode))
-            if mode != mode_prev:
+            if mode != self.mode_prev:
                 info.mode(t, mode)
-                mode_prev = mode
-        elif vehicle_sysid is not None and src != vehicle_sysid:
-            continue
+                self.mode_prev = mode
+        elif self.vehicle_sysid is not None and src != self.vehicle_sysid:
+            return
         elif msgid == 148:
             v = int(msg.flight_sw_version)
             info.firmware_version = px4_version(v)
@@ -661,12 +719,32 @@ def info_tlog(path: str) -> FlightInfo:
                 fin = [x for x in b.current_a if math.isfinite(x)]
                 b.charging = bool(fin) and sorted(fin)[len(fin) // 2] < -0.05
         elif msgid == 33:
-            have_global = True
+            self.have_global = True
             info.fix(t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-        elif msgid == 24 and not have_global and msg.fix_type >= 3:
+        elif msgid == 24 and not self.have_global and msg.fix_type >= 3:
             info.fix(t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-    info.finish()
-    return info
+
+    def finish(self) -> FlightInfo:
+        self.info.finish()
+        return self.info
+
+
+def info_tlog(path: str) -> FlightInfo:
+    """FlightInfo of a .tlog: HEARTBEAT (autopilot, type, mode, armed), AUTOPILOT_VERSION, STATUSTEXT,
+    BATTERY_STATUS per id, GPS_RAW_INT / GLOBAL_POSITION_INT; t = 0 at the first record."""
+    col = TlogInfo()
+    with open(path, "rb") as fh:
+        data = fh.read()
+    parser = col.mav2.MAVLink(None)
+    parser.robust_parsing = True
+    t0 = int.from_bytes(data[:8], "big") if len(data) >= 8 else 0
+    for ts, msgid, frame in _tlog_records(data):
+        try:
+            msg = parser.decode(bytearray(frame))
+        except Exception:
+            continue
+        col.observe((ts - t0) * 1e-6, msgid, msg)
+    return col.finish()
 
 
 def _tlog_mode_name(autopilot: str, custom_mode: int) -> str:

@@ -32,6 +32,7 @@ from flightsw.records import Sample
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 TOPICS = ["battery_status", "vehicle_local_position", "vehicle_attitude", "actuator_motors",
           "actuator_outputs", "esc_status", "airspeed_validated"]
+_TOPIC_SET = frozenset(TOPICS)
 
 
 def _quat_to_rpy(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -52,28 +53,40 @@ class UlogReader(LogReader):
         self.report.autopilot = "px4"
 
     def _open(self):
-        """pyulog's parse of the file; on an exception, of the intact part before the damage."""
+        """pyulog's parse of the file (once: the flight information reads the same parse); on an exception,
+        of the intact part before the damage.
+
+        The reader's own walk over the message headers (needed anyway: where the file ends and why) drops the
+        data messages of the topics neither the reader nor the flight information read before pyulog parses
+        the rest: pyulog then decodes only what is read, with the same result (every other message kept, in
+        order).  A file whose walk finds damage, or with appended data, goes to pyulog whole, as it is."""
+        if getattr(self, "_ulog", None) is not None:
+            return self._ulog
         import contextlib
         import io
 
         from pyulog import ULog
 
+        from flightsw.adapters.logs.flightinfo import ULOG_TOPICS
+
         with open(self.path, "rb") as fh:
             data = fh.read()
         if data[:4] != b"ULog":
             raise LogFormatError(f"{self.path}: not a PX4 ULog file (no 'ULog' magic)")
+        topics = sorted(set(TOPICS) | set(ULOG_TOPICS))
+        end, why, kept = _message_walk(data, topics)
+        self._walk = (end, why)
         rep = self.report
         out = io.StringIO()  # pyulog prints its corruption warnings: keep them for the report
         try:
             with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
                 try:
-                    ulog = ULog(io.BytesIO(data), message_name_filter_list=TOPICS)
+                    ulog = ULog(io.BytesIO(kept if kept is not None else data), message_name_filter_list=topics)
                 except Exception as exc:
-                    end, why = _message_walk_end(data)
                     if end <= 16:
                         raise
                     try:
-                        ulog = ULog(io.BytesIO(data[:end]), message_name_filter_list=TOPICS)
+                        ulog = ULog(io.BytesIO(data[:end]), message_name_filter_list=topics)
                     except Exception:
                         raise exc from None
                     rep.notes.append(f"pyulog could not parse the whole file ({type(exc).__name__}: {exc}); "
@@ -88,7 +101,15 @@ class UlogReader(LogReader):
             rep.skip("ULog data messages of an unknown message id (corrupt header)", missing)
         if "corruption" in text.lower() and not getattr(ulog, "file_corruption", False):
             rep.notes.append("pyulog: " + text.strip().splitlines()[0][:200])
+        self._ulog = ulog
         return ulog
+
+    def flight_info(self):
+        """What the log says about the flight (:func:`~flightsw.adapters.logs.flightinfo.info_ulog`) from the
+        reader's own parse: the file is parsed once for both."""
+        from flightsw.adapters.logs.flightinfo import info_ulog
+
+        return info_ulog(self.path, self._open())
 
     def _iterate(self) -> Iterator[Sample]:
         rep = self.report
@@ -101,6 +122,8 @@ class UlogReader(LogReader):
         streams = []
         for d in ulog.data_list:
             name, inst = d.name, d.multi_id
+            if name not in _TOPIC_SET:  # parsed for the flight information only
+                continue
             if name in ("actuator_outputs", "esc_status") and inst != 0:
                 continue
             ts = np.asarray(d.data.get("timestamp", []), dtype=np.int64)
@@ -114,6 +137,9 @@ class UlogReader(LogReader):
             return
         has_motors = any(n == "actuator_motors" for n, _, _, _ in streams)
         main_bat, pv_insts = _battery_roles(streams, rep)
+        ts_last = max(int(s[2].max()) for s in streams)
+        if has_motors:  # actuator_outputs is then not read (counted above): its rows are no events
+            streams = [x for x in streams if x[0] != "actuator_outputs"]
         all_ts = np.concatenate([s[2] for s in streams])
         which = np.concatenate([np.full(s[2].size, i, dtype=np.int32) for i, s in enumerate(streams)])
         rows = np.concatenate([np.arange(s[2].size, dtype=np.int64) for s in streams])
@@ -158,13 +184,24 @@ class UlogReader(LogReader):
             elif name == "airspeed_validated":
                 c = {"tas": data.get("true_airspeed_m_s")}
             cols.append((name, c))
+        # per-row access on Python lists (numpy scalar indexing costs several times a list's, per row)
+        for name, c in cols:
+            if name != "esc_status":
+                for key, v in c.items():
+                    if isinstance(v, np.ndarray):
+                        c[key] = v.tolist()
+        ts_l = all_ts.tolist()
+        which = which.tolist()
+        rows = rows.tolist()
+
         def events():
+            push = clock.push
             for k in order.tolist():
-                yield from clock.push(int(all_ts[k]), k)
+                yield from push(ts_l[k], k)
             yield from clock.flush()
 
         for t, k in events():
-            ts = int(all_ts[k])
+            ts = ts_l[k]
             while ci < len(changes) and changes[ci][0] <= ts:
                 self._params({changes[ci][1]: changes[ci][2]})
                 ci += 1
@@ -224,7 +261,7 @@ class UlogReader(LogReader):
                     vals = [float(x) for x in out[r]]
                     n = motors or sum(1 for x in vals if math.isfinite(x))
                     upd(t, "motor_duty", duty_from_outputs(vals, n), name)
-            elif name == "actuator_outputs" and not has_motors:
+            elif name == "actuator_outputs":
                 out = c["out"]
                 if out is not None:
                     n = motors or (int(c["n"][r]) if c["n"] is not None else None)
@@ -244,8 +281,8 @@ class UlogReader(LogReader):
         s = merger.flush()
         if s is not None:
             yield s
-        with open(self.path, "rb") as fh:
-            end, why = _message_walk_end(fh.read())
+        end, why = self._walk
+        self._ulog = None  # the reader iterates once: the parse is not kept past it
         cut = getattr(self, "_cut_at", None)
         rep.bytes_read = cut if cut is not None else end
         corrupt = getattr(ulog, "file_corruption", False)
@@ -260,7 +297,7 @@ class UlogReader(LogReader):
             rep.complete = True
         if corrupt:
             rep.notes.append("pyulog detected file corruption: the damaged messages were skipped")
-        rep.stopped_at = f"timestamp {int(all_ts.max())} us"
+        rep.stopped_at = f"timestamp {ts_last} us"
 
 
 def _battery_roles(streams: list, rep) -> tuple[int | None, set[int]]:
@@ -303,21 +340,48 @@ def _battery_roles(streams: list, rep) -> tuple[int | None, set[int]]:
 _ULOG_TYPES = frozenset(b"BFIMPQALRDCSO")
 
 
-def _message_walk_end(data: bytes) -> tuple[int, str]:
-    """Walk the ULog message headers: (end of the last whole message, why it is not the file end or "")."""
-    import struct
-
+def _message_walk(data: bytes, topics) -> tuple[int, str, bytes | None]:
+    """Walk the ULog message headers: (end of the last whole message, why it is not the file end or "",
+    the file without the data messages of topics not in ``topics``, or None when it cannot be cut: damage
+    found, data appended at offsets, or ``topics`` None).  One pass in plain byte indexing (the walk is
+    most of a short log's read: a few hundred ns per message)."""
     size = len(data)
     ofs = 16  # file header
-    unpack = struct.Struct("<HB").unpack_from
-    while ofs + 3 <= size:
-        msg_size, mtype = unpack(data, ofs)
-        if mtype not in _ULOG_TYPES:
-            return ofs, f"corrupt message header (type 0x{mtype:02x}) at byte {ofs} of {size}"
-        nxt = ofs + 3 + msg_size
+    types = _TYPE_TABLE
+    drop = bytearray(65536)  # msg_id -> 1 when its topic is not read
+    wanted = frozenset(topics) if topics is not None else None
+    cut = wanted is not None
+    pieces = []
+    run = 0  # start of the run of kept messages
+    last = size - 3
+    while ofs <= last:
+        mtype = data[ofs + 2]
+        nxt = ofs + 3 + (data[ofs] | (data[ofs + 1] << 8))
+        if not types[mtype]:
+            return ofs, f"corrupt message header (type 0x{mtype:02x}) at byte {ofs} of {size}", None
         if nxt > size:
-            return ofs, f"truncated message at byte {ofs} of {size} (file ends mid-message)"
+            return ofs, f"truncated message at byte {ofs} of {size} (file ends mid-message)", None
+        if mtype == 68:  # 'D': uint16 msg_id first
+            if drop[data[ofs + 3] | (data[ofs + 4] << 8)] and nxt >= ofs + 5:
+                if ofs > run:
+                    pieces.append(data[run:ofs])
+                run = nxt
+        elif mtype == 65 and nxt >= ofs + 6:  # 'A': uint8 multi_id, uint16 msg_id, name
+            if cut:
+                name = data[ofs + 6:nxt].decode("utf-8", "replace")
+                drop[data[ofs + 4] | (data[ofs + 5] << 8)] = name not in wanted
+        elif mtype == 66 and nxt - ofs >= 43 and any(data[ofs + 19:ofs + 43]):  # 'B': appended data offsets
+            cut = False
         ofs = nxt
     if ofs < size:
-        return ofs, f"truncated message header at byte {ofs} of {size}"
-    return size, ""
+        return ofs, f"truncated message header at byte {ofs} of {size}", None
+    if not cut:
+        return size, "", None
+    pieces.append(data[run:size])
+    return size, "", b"".join(pieces)
+
+
+_TYPE_TABLE = bytearray(256)
+for _c in _ULOG_TYPES:
+    _TYPE_TABLE[_c] = 1
+del _c
