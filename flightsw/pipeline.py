@@ -190,6 +190,7 @@ class Pipeline:
         le = self.endurance
         if le is None:
             return None
+        le.advance()
         soc = sample.battery_remaining_frac
         if soc is not None:
             self._soc = float(soc) if is_finite(soc) else self._soc
@@ -197,8 +198,9 @@ class Pipeline:
         if not is_finite(t):
             return self._night
         last = self._night
-        # a report that could not even start (no SoC or P_c yet: cheap) is retried at the next sample
-        retry = last is not None and not is_finite(last.night_u) and last.note.startswith("no ")
+        # a report that could not even start (no SoC or P_c yet, or its sky is still being computed:
+        # cheap) is retried at the next sample
+        retry = last is not None and not is_finite(last.night_u) and last.note.startswith(("no ", "sky:"))
         if last is None or retry or t - self._night_t_s >= le.params.period_s or t < self._night_t_s:
             self._night = le.evaluate(estimate, sample, soc=self._soc, speed_m_s=_speed_m_s(sample),
                                       ask_speed=self.config.policy.night_speed_limit)

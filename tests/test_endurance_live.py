@@ -38,7 +38,7 @@ def _estimate(pc: float, t: float = 3600.0) -> Estimate:
 def test_live_equals_the_framework_certificate_and_margins(pc, soc):
     """Same problem through certificate.certify / model.simulate: U on the safe side within 1e-4, margins equal."""
     p = LiveEnduranceParams()
-    r = LiveEndurance(SPHERE, p).evaluate(_estimate(pc), Sample(t_s=3600.0), soc=soc, speed_m_s=1.0)
+    r = LiveEndurance(SPHERE, p).evaluate_now(_estimate(pc), Sample(t_s=3600.0), soc=soc, speed_m_s=1.0)
     utc = parse_utc(p.utc_at_t0) + 3600.0
     k = int(((utc - 0.47 / 15 * 3600) % 86400) // 600)
     spec = spec_from_vehicle(SPHERE, lat_deg=51.5, lon_deg=-0.47, date=dt.date(2025, 6, 21), days=1.5, step_s=600,
@@ -82,14 +82,17 @@ def test_pipeline_fields_at_the_period_carried_and_identical_across_runs():
     s = _samples(400, dt_s=0.5)      # 200 s
     _, a = _run(SPHERE, cfg, s)
     _, b = _run(SPHERE, cfg, s)
+    # the sphere's sky is computed 64 facets per step: 27 steps (13.5 s here) of NaN, then values
+    ready = 1728 // 64
     for f in ("excess_time_s", "charge_margin_s", "night_certificate_u"):
         va, vb = [getattr(x, f) for x in a], [getattr(x, f) for x in b]
         assert np.array_equal(va, vb, equal_nan=True), f
-        assert all(math.isfinite(v) for v in va), f
-    # fresh at t = 0, 60, 120, 180: the estimate moves, so the value changes only there
+        assert all(math.isnan(v) for v in va[:ready]) and all(math.isfinite(v) for v in va[ready:]), f
+    # fresh at the first step with the sky, then once per 60 s: the estimate moves, so the value changes there
+    t0 = a[ready].sample.t_s
     ex = [x.excess_time_s for x in a]
-    changes = {a[i].sample.t_s for i in range(1, len(a)) if ex[i] != ex[i - 1]}
-    assert changes <= {60.0, 120.0, 180.0} and changes
+    changes = {a[i].sample.t_s for i in range(ready + 1, len(a)) if ex[i] != ex[i - 1]}
+    assert changes and changes <= {t0 + 60.0, t0 + 120.0, t0 + 180.0}
 
 
 def test_no_pv_vehicle_and_disabled_give_nan():
@@ -104,10 +107,10 @@ def test_no_pv_vehicle_and_disabled_give_nan():
 def test_gps_fix_and_time_override_the_config():
     le = LiveEndurance(SPHERE, LiveEnduranceParams())
     est = _estimate(40.0)
-    cfg_r = le.evaluate(est, Sample(t_s=3600.0), soc=0.8, speed_m_s=1.0)
+    cfg_r = le.evaluate_now(est, Sample(t_s=3600.0), soc=0.8, speed_m_s=1.0)
     dec = parse_utc("2025-12-21T13:00:00Z")
-    gps_r = le.evaluate(est, Sample(t_s=3600.0, time_utc_s=dec, lat_deg=51.5, lon_deg=-0.47), soc=0.8, speed_m_s=1.0)
-    far = le.evaluate(est, Sample(t_s=3600.0, lat_deg=-40.0, lon_deg=-0.47), soc=0.8, speed_m_s=1.0)
+    gps_r = le.evaluate_now(est, Sample(t_s=3600.0, time_utc_s=dec, lat_deg=51.5, lon_deg=-0.47), soc=0.8, speed_m_s=1.0)
+    far = le.evaluate_now(est, Sample(t_s=3600.0, lat_deg=-40.0, lon_deg=-0.47), soc=0.8, speed_m_s=1.0)
     assert "config time, config place" in cfg_r.note and "GPS time, GPS fix" in gps_r.note
     assert gps_r.excess_time_s < cfg_r.excess_time_s - 3600     # December nights are longer
     assert far.excess_time_s != cfg_r.excess_time_s
@@ -179,7 +182,7 @@ def test_pipeline_scenario_night_limit_lowers_speed_inside_bounds_only_when_enab
                              assume_writes_applied=True, margin_period_s=1.0)
         p, st = _run(SPHERE, cfg, samples)
         writes = [w for x in st for w in x.decision.writes]
-        assert all(x.night_certificate_u > 0.01 for x in st)           # the night fails at 4 m/s
+        assert all(x.night_certificate_u > 0.01 for x in st[27:])      # the night fails at 4 m/s (sky: 27 steps)
         if not enabled:
             assert not writes
             continue
@@ -201,6 +204,7 @@ def test_ground_names_and_nan_not_sent():
     from flightsw.service.loops import ENDURANCE_NAMES, endurance_values
     assert all(len(n) <= 10 for n, _, _ in ENDURANCE_NAMES)
     _, st = _run(SPHERE, PipelineConfig(), _samples(3))
+    _, st = _run(SPHERE, PipelineConfig(), _samples(40))
     vals = dict(endurance_values(st[-1]))
     assert set(vals) == {"EXCESS_H", "CHG_MRG_H", "NIGHT_U"}
     assert vals["EXCESS_H"] == pytest.approx(st[-1].excess_time_s / 3600)
@@ -210,7 +214,8 @@ def test_ground_names_and_nan_not_sent():
 
 def test_journal_keeps_the_endurance_fields(tmp_path):
     from flightsw.adapters.journal import Journal, JournalReader
-    _, st = _run(SPHERE, PipelineConfig(), _samples(5))
+    _, st = _run(SPHERE, PipelineConfig(), _samples(40))
+    st = st[-5:]
     st[1] = dataclasses.replace(st[1], night_certificate_u=math.nan)
     with Journal(tmp_path / "j.sqlite") as j:
         for x in st:
@@ -236,3 +241,35 @@ def test_replay_summary_reports_worst_and_last():
 def test_step_defaults_are_nan():
     s = Step(Sample(t_s=0.0), _estimate(1.0), _ok_margin(0.0), None)  # type: ignore[arg-type]
     assert math.isnan(s.excess_time_s) and math.isnan(s.charge_margin_s) and math.isnan(s.night_certificate_u)
+
+
+# --- live vs replay: the audit's recorded flight ----------------------------------------------------
+
+from test_audit import flight  # noqa: E402,F401  (the module-scoped recorded live run)
+
+
+@pytest.mark.e2e
+def test_audit_replay_reproduces_the_journaled_endurance_fields(flight, monkeypatch):  # noqa: F811
+    """The live service journaled the Step's endurance fields; the audit's replay of the recording
+    computes the same numbers step by step (audit.py compares the four records; this the three fields)."""
+    from flightsw.adapters.journal import JournalReader
+    from flightsw.replay.audit import audit_flight
+    settings, _cfg, journal, tlog, vehicle, _summary = flight
+    seen = []
+    orig = Pipeline.step
+
+    def step(self, sample):
+        st = orig(self, sample)
+        seen.append(st)
+        return st
+    monkeypatch.setattr(Pipeline, "step", step)
+    rep = audit_flight(tlog, journal, settings, vehicle)
+    assert rep.first_difference is None, str(rep.first_difference)
+    first = int(JournalReader(journal).meta().get("record_first_step", "1"))
+    rows = [r for r in JournalReader(journal).steps() if r["step_id"] >= first]
+    assert len(rows) == len(seen) > 100
+    for f in ("excess_time_s", "charge_margin_s", "night_certificate_u"):
+        live = np.array([math.nan if r[f] is None else r[f] for r in rows])
+        replay = np.array([getattr(s, f) for s in seen])
+        assert np.isfinite(live).sum() > 100, f
+        assert np.array_equal(live, replay, equal_nan=True), f

@@ -11,9 +11,12 @@ a whole night and the evening of a day):
 * now: UTC from the sample's GPS time (``Sample.time_utc_s``) when present, else the config's
   ``utc_at_t0`` + ``t_s``; latitude and longitude from the sample's GPS fix (``Sample.lat_deg`` /
   ``lon_deg``) when present, else the config's.  The horizon starts at the step (``step_s``) boundary at
-  or before now in local solar time, so a whole solar day of sky is computed once and sliced (one pvlib
-  evaluation per place, day and speed bucket instead of one per call; the start is off by less than
-  one step, which the model's step already is);
+  or before now in local solar time, so the sky of a whole solar day is computed once per place (to
+  0.01 deg) and day and sliced; it is computed in still air (the cells' Faiman cooling at the airspeed
+  flown is an exact scaling of it) and :data:`FACETS_PER_STEP` facets per pipeline step
+  (:meth:`LiveEndurance.advance`), so no step stalls the live link (the sphere's 1728 facets take
+  0.15-0.2 s in one go); until it is ready the report says so and the fields stay NaN.  The start is
+  off by less than one step, which the model's step already is;
 * the state of charge: the sample's ``battery_remaining_frac`` (the last one seen when a sample lacks it);
 * **the consumption is the present estimate P_c, not the vehicle model at a profile.**  The estimate is
   what the vehicle draws now: rotor power against residual buoyancy, propulsive and motor losses and the
@@ -40,15 +43,19 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import inspect
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+# imported with the pipeline, not at its first evaluation: the import takes 0.5-2 s, which inside a
+# live step would overflow the link's sample queue (the service imports the pipeline before it connects)
+import pvlib
 
-from flightsw.endurance import battery
+from flightsw.endurance import battery, geometry, sun
 from flightsw.endurance import margins as _margins
-from flightsw.endurance.model import Profile, irradiance_profile, powers, spec_from_vehicle
+from flightsw.endurance.model import Profile, powers, spec_from_vehicle
 from flightsw.endurance.sun import SunProfile
 from flightsw.records import Estimate, Sample, finite_number, is_finite
 
@@ -57,8 +64,14 @@ __all__ = ["LiveEnduranceParams", "LiveEndurance", "NightReport", "closed_form_u
 _EPOCH = _dt.datetime(1970, 1, 1, tzinfo=_dt.timezone.utc)
 #: the speed grid of the inverse question [m/s]
 SPEED_GRID_M_S = 0.1
-#: the airspeed bucket of the sky's cell-temperature cooling [m/s] (the consumption uses the exact speed)
-SKY_SPEED_BUCKET_M_S = 0.5
+#: PV facets of a pending sky computed per pipeline step (the sphere has 1728: 27 steps of ~5 ms)
+FACETS_PER_STEP = 64
+#: skies (place, solar day) kept
+MAX_SKIES = 4
+# pvlib's Faiman model: T_cell - T_air = E / (u0 + u1 wind), so the temperature-weighted sum of a sky
+# computed in still air scales exactly to any wind by u0 / (u0 + u1 wind)
+_FAIMAN = inspect.signature(pvlib.temperature.faiman).parameters
+FAIMAN_U0, FAIMAN_U1 = float(_FAIMAN["u0"].default), float(_FAIMAN["u1"].default)
 
 
 def parse_utc(text: str) -> float:
@@ -192,6 +205,39 @@ def _slice_profile(base: Profile, k: int, n: int, step_s: float) -> Profile:
     return Profile(sun, sums, base.airspeed_m_s[sl], np.floor(t_mid / 86400.0).astype(int))
 
 
+@dataclass
+class _SkyJob:
+    """A sky (sun and facet sums in still air) computed a few facets per step."""
+
+    key: tuple                  # (lat, lon, date, days, step)
+    sun: SunProfile             # pvlib's sun and clear sky, computed when the job starts
+    facets: geometry.Facets
+    albedo: float
+    temp_air_c: float
+    done: int = 0               # facets summed so far
+    s1: Any = 0.0               # the running IrradianceSums (arrays once a facet is in)
+    s1d: Any = 0.0
+    s2: Any = 0.0               # in still air
+
+    def advance(self, n: int) -> bool:
+        """Sum the next ``n`` facets; True when every facet is in."""
+        f = self.facets
+        sl = slice(self.done, self.done + n)
+        part = geometry.Facets(f.area_m2[sl], f.tilt_deg[sl], f.azimuth_deg[sl])
+        if part.area_m2.size:
+            sums = geometry.irradiance_sums(part, self.sun, albedo=self.albedo, temp_air_c=self.temp_air_c,
+                                            wind_m_s=0.0)
+            self.s1, self.s1d, self.s2 = self.s1 + sums.s1_w, self.s1d + sums.s1_direct_w, self.s2 + sums.s2_w_k
+        self.done += part.area_m2.size
+        return self.done >= f.area_m2.size
+
+    def profile(self) -> Profile:
+        n = self.sun.t_mid_s.size
+        z = np.zeros(n)
+        sums = geometry.IrradianceSums(self.s1 + z, self.s1d + z, self.s2 + z)
+        return Profile(self.sun, sums, z, np.floor(self.sun.t_mid_s / 86400.0).astype(int))
+
+
 class LiveEndurance:
     """Evaluates the margins and the night certificate for one vehicle (see the module docstring)."""
 
@@ -200,6 +246,46 @@ class LiveEndurance:
         self.params = params
         self._t0_utc = parse_utc(params.utc_at_t0)
         self._drag = 0.5 * vehicle.air_density_kg_m3 * vehicle.hull.drag_coefficient * vehicle.hull.frontal_area_m2
+        self._skies: dict[tuple, Profile] = {}
+        self._job: _SkyJob | None = None
+
+    def advance(self) -> None:
+        """Compute FACETS_PER_STEP more facets of a pending sky (the pipeline calls it every step, so a
+        sky costs a few ms per step instead of 0.1-0.2 s in one; by step count, so replay does the same)."""
+        job = self._job
+        if job is not None and job.advance(FACETS_PER_STEP):
+            self._skies[job.key] = job.profile()
+            while len(self._skies) > MAX_SKIES:
+                del self._skies[next(iter(self._skies))]
+            self._job = None
+
+    def finish_sky(self) -> None:
+        """Complete a pending sky at once (tools and tests that evaluate outside the pipeline)."""
+        while self._job is not None:
+            self.advance()
+
+    def evaluate_now(self, estimate: Estimate, sample: Sample, **kw: Any) -> NightReport:
+        """:meth:`evaluate`, computing a missing sky at once (not for the live step: it may take 0.2 s)."""
+        r = self.evaluate(estimate, sample, **kw)
+        if r.note.startswith("sky:"):
+            self.finish_sky()
+            r = self.evaluate(estimate, sample, **kw)
+        return r
+
+    def _sky(self, base) -> Profile | None:
+        """The still-air sky of ``base`` (solar day from 0 h), or None while it is being computed."""
+        key = (base.lat_deg, base.lon_deg, base.date, base.days, base.step_s)
+        if key in self._skies:
+            return self._skies[key]
+        if self._job is None or self._job.key != key:
+            sp = sun.sun_profile(lat_deg=base.lat_deg, lon_deg=base.lon_deg, date=base.date, days=base.days,
+                                 step_s=base.step_s, start_solar_hour=0.0, altitude_m=base.altitude_m,
+                                 linke_turbidity=base.linke_turbidity)
+            fac = geometry.facets_for(base.pv_geometry, base.pv_area_m2, length_m=base.hull_length_m,
+                                      width_m=base.hull_width_m, height_m=base.hull_height_m,
+                                      heading_deg=base.heading_deg)
+            self._job = _SkyJob(key, sp, fac, base.albedo, base.temp_air_c)
+        return None
 
     def _drag_w(self, v: float) -> float:
         return self._drag * abs(v) ** 3 / self.params.propulsive_efficiency
@@ -224,21 +310,23 @@ class LiveEndurance:
         k = int(sec // p.step_s)
         n = int(round(p.horizon_days * 86400.0 / p.step_s))
         v_night = speed if night_speed is None else night_speed
-        bucket = SKY_SPEED_BUCKET_M_S
-        vq, vq_night = round(speed / bucket) * bucket, round(v_night / bucket) * bucket
         # the consumption at the present speed is P_c,est: what the estimate holds beyond the drag
         base_w = max(pc_w - self._drag_w(speed), 0.0)
         cf = pc_w / (base_w + self._drag_w(speed)) if base_w + self._drag_w(speed) > 0 else 1.0
-        # the sky: a whole solar day from 0 h plus the horizon, memoized by the model, then sliced
+        # the sky: a whole solar day from 0 h plus the horizon, in still air, then sliced
         base = spec_from_vehicle(self.vehicle, lat_deg=round(lat, 2), lon_deg=round(lon, 2), date=date,
                                  days=p.horizon_days + 1.0, step_s=p.step_s, start_solar_hour=0.0,
                                  linke_turbidity=p.linke_turbidity, temp_air_c=p.temp_air_c, profile="cruise",
-                                 airspeed_m_s=vq, night_airspeed_m_s=vq_night,
-                                 propulsive_efficiency=p.propulsive_efficiency)
-        prof = _slice_profile(irradiance_profile(base), k, n, p.step_s)
-        # the consumption per step at the exact speeds (the sky's buckets only set the cells' cooling)
+                                 airspeed_m_s=0.0, propulsive_efficiency=p.propulsive_efficiency)
+        sky = self._sky(base)
+        if sky is None:
+            return None
+        prof = _slice_profile(sky, k, n, p.step_s)
         night = prof.sun.elevation_deg <= 0.0
         v = np.where(night, v_night, speed)
+        # the cells' cooling at the airspeed flown (Faiman: exact scaling from still air)
+        prof = dataclasses.replace(prof, sums=dataclasses.replace(
+            prof.sums, s2_w_k=prof.sums.s2_w_k * FAIMAN_U0 / (FAIMAN_U0 + FAIMAN_U1 * v)), airspeed_m_s=v)
         pc0 = base_w + self._drag * np.abs(v) ** 3 / p.propulsive_efficiency
         spec = base.replace(days=p.horizon_days, start_solar_hour=k * p.step_s / 3600.0, initial_soc=soc,
                             reserve_soc=p.reserve_soc, clearness=p.clearness_mean).validated()
@@ -283,7 +371,12 @@ class LiveEndurance:
         try:
             utc, lat, lon, src = self.now(sample)
             v_night = None if p.night_airspeed_m_s < 0 else p.night_airspeed_m_s
-            spec, prof, pc_w = self._setup(utc, lat, lon, float(soc), float(pc), v, v_night)
+            setup = self._setup(utc, lat, lon, float(soc), float(pc), v, v_night)
+            if setup is None:
+                job = self._job
+                return NightReport(t, epsilon=p.epsilon, note=f"sky: computing ({job.done if job else 0} of "
+                                   f"{job.facets.area_m2.size if job else 0} facets)")
+            spec, prof, pc_w = setup
             e, cap, pg, pcs = self._trajectory(spec, prof, pc_w, clearness=p.clearness_mean, cf=1.0)
             e, pg, pcs, cap = e.reshape(-1), pg.reshape(-1), pcs.reshape(-1), float(np.asarray(cap).reshape(-1)[0])
             mg = _margins.compute_margins(t_mid_s=prof.sun.t_mid_s, step_s=spec.step_s, energy_j=e,
@@ -311,8 +404,9 @@ class LiveEndurance:
 
         def ok(v: float) -> bool:
             pc_v = base_w + self._drag_w(v)
-            spec, prof, pc_w = self._setup(utc, lat, lon, soc, pc_v, v, v)
-            return self._u(spec, prof, pc_w, cf_hi) <= p.epsilon
+            setup = self._setup(utc, lat, lon, soc, pc_v, v, v)   # the same sky: computed already
+            assert setup is not None
+            return self._u(*setup, cf_hi) <= p.epsilon
         grid = SPEED_GRID_M_S
         lo, hi = 0, int(math.floor(v_now / grid + 1e-9))   # indices on the grid
         if not ok(0.0):
