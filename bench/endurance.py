@@ -16,6 +16,12 @@ value check is |U_ours - U_mystic| and |L_ours - L_mystic| <= 1e-3, and mystic's
 measure, up to its 1e-5 mass tolerance) never above our rigorous upper end.
 
     .venv/bin/python bench/endurance.py [--json] [--repeats N] [--no-mystic] [--step 3600|600]
+
+``--pipeline N``: instead, the live / replay cost of the endurance stage in the pipeline (issue 17): the
+pipeline's CPU time per step over N samples at 10 Hz of the test stream (tests/test_pipeline.py: the
+sphere cruising at 4 m/s in sun), ``[endurance]`` off and on (the config's defaults, one evaluation per
+600 s), best of ``--repeats``, each on a new pipeline (so each pays its own sky: 1728 facets for the
+sphere, 64 per step); and one evaluation on a computed sky.
 """
 from __future__ import annotations
 
@@ -83,6 +89,48 @@ def _cpu_ms(fn):
     return (time.process_time() - t0) * 1e3, r
 
 
+def pipeline_cost(n: int, repeats: int, as_json: bool) -> int:
+    """Per-step pipeline CPU time with [endurance] off and on (see the module docstring)."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_pipeline import PARAMS, VEHICLE, _samples
+
+    from flightsw.adapters.config import load_settings
+    from flightsw.endurance.live import LiveEndurance
+    from flightsw.pipeline_factory import pipeline_from_settings
+    from flightsw.records import Sample
+    samples = _samples(n, dt_s=0.1)
+    out: dict = {"samples": n, "log_s": n * 0.1, "vehicle": VEHICLE.name}
+    for label, over in (("off", {"enabled": False}), ("on", {})):
+        settings = load_settings().with_overrides(endurance=over)
+        per = []
+        for _ in range(repeats):
+            p = pipeline_from_settings(settings, VEHICLE)
+            p.note_params(PARAMS)
+            t = time.process_time()
+            steps = [p.step(x) for x in samples]
+            per.append((time.process_time() - t) / n * 1e6)
+        out[f"us_per_step_{label}"] = min(per)
+        out[f"us_per_step_{label}_all"] = per
+        if label == "on":
+            out["evaluated_steps"] = sum(1 for x in steps if x.night_certificate_u == x.night_certificate_u)
+    out["growth_pct"] = 100.0 * (out["us_per_step_on"] / out["us_per_step_off"] - 1.0)
+    pipe = pipeline_from_settings(load_settings(), VEHICLE)
+    le = LiveEndurance(VEHICLE, pipe.config.endurance)
+    est = pipe.step(samples[0]).estimate
+    t = time.process_time()
+    le.evaluate_now(est, Sample(t_s=0.0), soc=0.8, speed_m_s=4.0)
+    out["ms_sky_and_evaluation"] = (time.process_time() - t) * 1e3
+    out["ms_evaluation_on_computed_sky"] = _cpu_ms(lambda: le.evaluate(est, Sample(t_s=0.0), soc=0.8, speed_m_s=4.0))[0]
+    if as_json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"{n} samples at 10 Hz ({out['log_s']:.0f} s of log), {VEHICLE.name}: pipeline "
+              f"{out['us_per_step_off']:.1f} us/step with [endurance] off, {out['us_per_step_on']:.1f} on "
+              f"({out['growth_pct']:+.1f} %); one sky + evaluation {out['ms_sky_and_evaluation']:.0f} ms, "
+              f"an evaluation on a computed sky {out['ms_evaluation_on_computed_sky']:.2f} ms")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -92,7 +140,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maxiter", type=int, default=600)
     ap.add_argument("--step", type=float, default=3600.0,
                     help="time step [s] (default 3600, the issue's hourly; 600 is what certifies, see certificate.py)")
+    ap.add_argument("--pipeline", type=int, default=0, metavar="N",
+                    help="time the pipeline's endurance stage over N samples instead (see the docstring)")
     args = ap.parse_args(argv)
+    if args.pipeline:
+        return pipeline_cost(args.pipeline, args.repeats, args.json)
     mystic_bound = None
     if not args.no_mystic:
         try:
