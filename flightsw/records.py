@@ -206,7 +206,9 @@ class Step:
 
     excess_time_s, charge_margin_s: the AtlantikSolar margins from the present estimate and state of
         charge [s]; night_certificate_u: U = sup P[min SoC < reserve] through the coming night
-        (:mod:`flightsw.endurance.live`).  Evaluated at most once per ``[endurance] period_s`` of sample
+        (:mod:`flightsw.endurance.live`).  A negative excess time is the energy the battery lacks at the
+        morning in hours of P_c (the vehicle would run flat that long before sunrise); inf: no night
+        consumption.  Evaluated at most once per ``[endurance] period_s`` of sample
         time and carried between evaluations; NaN before the first one, when it cannot be computed
         (no state of charge, no P_c) and on a vehicle without PV.
     """
