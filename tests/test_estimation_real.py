@@ -195,6 +195,44 @@ def test_mismatched_plant_transients_battery_current_not_rejected():
     assert r["pc_rmse_pct"] <= 6.0, r["pc_rmse_pct"]  # 4.7 % measured (was 37 % over 240 s)
 
 
+
+def test_mismatched_plant_load_steps_accepted_and_glitches_still_rejected():
+    """Passing clouds on mismatch plant 17, PV sensor, no ESC current (the bench's worst run: P_c RMSE 5.6 %).
+
+    The sphere's rotors reverse through zero and the battery current steps by 8-19 A within one
+    sample while the modelled motor current lags (the model row's RMS innovation is ~8 A on this
+    plant); each step's first sample was rejected (9 in 240 s, 400-700 W of P_c error each).  A
+    step within the model's demonstrated error, or one agreeing with the model's own level, is the
+    model's fault: accepted.  A 40 A single-sample glitch on a quiet stretch is still rejected."""
+    import dataclasses
+
+    from flightsw.estimation import EstimatorParams
+    from sim_hil.scenario import load_scenario
+
+    bench = _bench()
+    plant, _ = bench.mismatched_vehicle(load_vehicle(load_scenario("passing-clouds").vehicle), 17)
+    gen = bench._sim_stream("passing-clouds", 200.0, 0.05, None, plant=plant)
+    veh, _, _ = next(gen)
+    est = PowerEstimator(veh, EstimatorParams(prior_ipv_a=0.0))
+    glitch_at = (30.0, 40.0, 70.0)  # quiet stretches (P_c 30-100 W; at 50 s, mid-manoeuvre, the trend test lets it in)
+    err, pcs, glitch_err = [], [], []
+    for m, tr in gen:
+        m = dataclasses.replace(m, esc_current_a=None)
+        glitch = any(abs(m.t_s - tg) < 0.026 for tg in glitch_at)
+        if glitch:
+            m = dataclasses.replace(m, battery_current_a=m.battery_current_a + 40.0)
+        e = est.update(m)
+        pc_t = tr.battery_voltage_v * (tr.battery_current_a + tr.pv_current_a)
+        if glitch:
+            glitch_err.append(abs(e.pc_w - pc_t))
+        elif m.t_s > 10.0:
+            err.append(e.pc_w - pc_t)
+            pcs.append(pc_t)
+    assert est.stats["battery_current_a.rejected"] == len(glitch_at), est.stats  # the glitches, nothing else
+    assert max(glitch_err) < 0.2 * 40.0 * veh.battery_nominal_v, glitch_err
+    assert float(np.sqrt(np.mean(np.square(err)))) <= 0.03 * float(np.mean(pcs))
+
+
 #: Plausible present PX4 values, so the policy has something it could write.
 _PX4_PARAMS = {"MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 8.0, "MPC_XY_VEL_I_ACC": 0.8, "MPC_XY_VEL_D_ACC": 0.0,
                "MPC_XY_VEL_MAX": 6.0, "MPC_XY_CRUISE": 5.0, "MPC_ACC_HOR": 1.0, "MPC_ACC_HOR_MAX": 2.0}

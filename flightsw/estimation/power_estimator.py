@@ -720,11 +720,15 @@ class PowerEstimator:
         return (P + (alpha / hph) * np.outer(ph, ph)).ravel().tolist()
 
     def _measured_consistent(self, row: tuple, rows: list[tuple], xl: list[float], Pl: list[float],
-                             i_m: float | None) -> str:
+                             i_m: float | None, y: float, hph: float) -> str:
         """Why a gated-out measured row is a model bias and not a sensor glitch ("" = no reason).
 
-        Three tests, each against the measurement's own kind of evidence rather
-        than the (model-driven) state: (1) it agrees with another measured
+        Four tests, each against the measurement's own kind of evidence rather
+        than the (model-driven) state: (0) for a load channel, its innovation is
+        within the motor model's demonstrated error (the running mean squared
+        model-row innovation while the load was measured: a model that has been
+        off by that much moves the predicted load by as much) or, for the battery
+        current, the load it implies agrees with the motor model's own level, (1) it agrees with another measured
         channel (battery current vs the ESC currents: z_b - z_esc = a - I_PV + b),
         (2) for a load channel, it continues the trend of the channel's last two
         readings (accepted or not), up to the sensor noise and the curvature the
@@ -744,6 +748,23 @@ class PowerEstimator:
             return f"{name} is the only load information (no motor input)"
         if name not in self._last_acc and name in ("battery_current_a", "esc_current_a"):
             return f"first reading of {name}: only the model's guess contradicts it"
+        if i_m is not None and self._model_y2 > 0.0 and name in ("battery_current_a", "esc_current_a") and (
+                y * y <= gate * (hph + row[3] + self._model_y2)):
+            # (0) the state's load followed the motor model (s dI_m) since the last reading:
+            # a disagreement within the model's own demonstrated error (the mean squared
+            # model-row innovation while the load was measured) is the model's, not a glitch
+            # (a rotor reversing, a duty step faster than the modelled rotor)
+            return f"{name} within the motor model's demonstrated error ({math.sqrt(self._model_y2):.2g} A)"
+        if i_m is not None and name == "battery_current_a":
+            # (0b) the load it implies (z_b + I_PV - b) agrees with the motor model's own level
+            # I_av + a + s I_m (the state carried the model's last error forward; a glitch
+            # disagrees with both)
+            for r in rows:
+                if r[6] == 2:
+                    d = row[1] + xl[0] - xl[2] - (r[1] + xl[4] + xl[3] * i_m)
+                    var = (row[3] + r[3] + self._model_y2 + Pl[0] + Pl[12] + Pl[24] + i_m * i_m * Pl[18])
+                    if d * d <= gate * var:
+                        return f"{name} agrees with the motor model's level (the predicted load carried its last error)"
         if name in ("battery_current_a", "esc_current_a"):
             other = "esc_current_a" if name == "battery_current_a" else "battery_current_a"
             for r in rows:
@@ -850,7 +871,7 @@ class PowerEstimator:
                 got |= bit
                 continue
             if bit != 2:
-                why = self._measured_consistent(row, rows, xl, Pl, i_m)
+                why = self._measured_consistent(row, rows, xl, Pl, i_m, yk, hph)
                 if why and hph > 0.0:
                     Pl = self._open_along(row, Pl, yk, hph)
                     c.reject_run = 0
