@@ -34,7 +34,7 @@ def _estimate(pc: float, t: float = 3600.0) -> Estimate:
                     pg_bounds_w=(90.0, 110.0), pc_bounds_w=(0.95 * pc, 1.05 * pc), converged=True)
 
 
-@pytest.mark.parametrize("pc,soc", [(40.0, 0.8), (44.0, 0.8), (60.0, 0.5), (25.0, 0.3)])
+@pytest.mark.parametrize("pc,soc", [(40.0, 0.8), (40.8, 0.8), (41.6, 0.8), (44.0, 0.8), (60.0, 0.5), (25.0, 0.3)])
 def test_live_equals_the_framework_certificate_and_margins(pc, soc):
     """Same problem through certificate.certify / model.simulate: U on the safe side within 1e-4, margins equal."""
     p = LiveEnduranceParams()
@@ -44,8 +44,9 @@ def test_live_equals_the_framework_certificate_and_margins(pc, soc):
     spec = spec_from_vehicle(SPHERE, lat_deg=51.5, lon_deg=-0.47, date=dt.date(2025, 6, 21), days=1.5, step_s=600,
                              start_solar_hour=k / 6, initial_soc=soc, profile="cruise", airspeed_m_s=1.0,
                              avionics_w=pc - DRAG, reserve_soc=0.1, clearness=0.7)
-    c = certify(spec, {"clearness": Uncertainty(0.3, 1.0, 0.7), "consumption_factor": Uncertainty(0.95, 1.05)},
-                epsilon=0.01)
+    c = certify(spec, {"clearness": Uncertainty(0.3, 1.0, 0.7), "consumption_factor": Uncertainty(0.95, 1.05),
+                       "eta": Uncertainty(0.9 * spec.eta, 1.1 * spec.eta),
+                       "battery_wh": Uncertainty(0.95 * spec.battery_wh, spec.battery_wh)}, epsilon=0.01)
     m = simulate(spec).margins
     assert c.result.upper_bound_max - 1e-9 <= r.night_u <= c.result.upper_bound_max + 1e-4
     assert r.excess_time_s == pytest.approx(m.excess_time_s, rel=1e-9, abs=1e-6)

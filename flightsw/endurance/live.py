@@ -29,8 +29,10 @@ a whole night and the evening of a day):
   definitions) of the nominal trajectory: clearness at its configured mean, consumption P_c,est;
 * the night certificate U = sup P[min SoC over the horizon < reserve] (Eq. 21-23) over the admissible
   measures: clearness in [lower, upper] with its mean (one mean constraint), the consumption factor in
-  the estimate's own bounds (``Estimate.pc_bounds_w`` / P_c, bounds only).  The response is monotone in
-  both (battery.py), so the bounds-only input sits at its worst corner and U is the closed form of one
+  the estimate's own bounds (``Estimate.pc_bounds_w`` / P_c, bounds only), the PV efficiency in
+  [eta_lower_frac, 1 + (1 - eta_lower_frac)] x the vehicle's and the battery energy in
+  [battery_lower_frac, 1] x its nominal (bounds only; ``flightsw endurance``'s defaults: -10 %, -5 %).
+  The response is monotone in all (battery.py), so the bounds-only inputs sit at their worst corner and U is the closed form of one
   mean-constrained input: with k* the clearness at which the minimum SoC reaches the reserve,
   U = 0 (k* <= lower), (upper - mean) / (upper - k*) (lower < k* <= mean), 1 (k* > mean); k* is
   bracketed by a vectorized bisection to 1e-5 of the clearness range and U is taken at the bracket's
@@ -96,6 +98,7 @@ class LiveEnduranceParams:
     clearness_lower, clearness_upper, clearness_mean: the clearness (cloud attenuation) input.
     night_airspeed_m_s: the airspeed flown at night; < 0 = the present airspeed.
     propulsive_efficiency: divides the drag power when the speed changes (Section VI: 1).
+    eta_lower_frac, battery_lower_frac: the worst corners of the PV efficiency and the battery energy.
     linke_turbidity, temp_air_c: the clear sky and the air temperature.
     """
 
@@ -113,6 +116,8 @@ class LiveEnduranceParams:
     clearness_mean: float = 0.7
     night_airspeed_m_s: float = -1.0                   # < 0: the present airspeed
     propulsive_efficiency: float = 1.0                 # (0, 1]
+    eta_lower_frac: float = 0.9                        # worst PV efficiency / the vehicle's
+    battery_lower_frac: float = 0.95                   # worst battery energy / nominal
     linke_turbidity: float = 3.0                       # the clear sky's
     temp_air_c: float = 15.0                           # [C]
 
@@ -127,6 +132,7 @@ class LiveEnduranceParams:
                                       ("clearness_upper", 0.0, 1.5, True), ("clearness_mean", 0.0, 1.5, False),
                                       ("night_airspeed_m_s", -1.0, 100.0, False),
                                       ("propulsive_efficiency", 0.0, 1.0, True),
+                                      ("eta_lower_frac", 0.0, 1.0, True), ("battery_lower_frac", 0.0, 1.0, True),
                                       ("linke_turbidity", 1.0, 10.0, False), ("temp_air_c", -90.0, 60.0, False)):
             v = getattr(self, name)
             if not finite_number(v) or v > hi or v < lo or (lo_open and v == lo):
@@ -346,6 +352,7 @@ class LiveEndurance:
 
     def _u(self, spec, prof, pc_w, cf_hi: float) -> float:
         p = self.params
+        spec = spec.replace(eta=spec.eta * p.eta_lower_frac, battery_wh=spec.battery_wh * p.battery_lower_frac)
 
         def min_soc_at(k):
             e, cap, _, _ = self._trajectory(spec, prof, pc_w, clearness=np.asarray(k, dtype=float), cf=cf_hi)
