@@ -239,6 +239,14 @@ def test_replay_summary_reports_worst_and_last():
     assert any("excess time" in ln for ln in _endurance_lines(e))
 
 
+def test_certificate_says_when_its_step_is_too_coarse():
+    spec = spec_from_vehicle(SPHERE, lat_deg=51.5, lon_deg=-0.47, date=dt.date(2025, 6, 21), days=1.0)
+    unc = {"clearness": Uncertainty(0.3, 1.0, 0.7)}
+    assert not any("optimistic" in n for n in certify(spec, unc).result.notes)
+    coarse = certify(spec.replace(step_s=3600.0), unc).result.notes
+    assert any("step 3600 s > 600 s" in n for n in coarse), coarse
+
+
 def test_step_defaults_are_nan():
     s = Step(Sample(t_s=0.0), _estimate(1.0), _ok_margin(0.0), None)  # type: ignore[arg-type]
     assert math.isnan(s.excess_time_s) and math.isnan(s.charge_margin_s) and math.isnan(s.night_certificate_u)

@@ -173,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"U = sup P[min SoC < reserve] = {r.upper_bound:.6f} (rigorous <= {r.upper_bound_max:.6f}); "
           f"L = {r.lower_bound:.6f} (rigorous >= {r.lower_bound_min:.6f}); bracket width {r.tolerance:.2g}")
     for note in r.notes:
-        if "budget" in note:
+        if "budget" in note or "optimistic" in note:
             print(f"  note: {note}")
     print(f"certificate (U <= {args.epsilon:g}): {'HOLDS' if cert.holds else 'fails'}")
     for name, pts in r.upper_scenario.points.items():

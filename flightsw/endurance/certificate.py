@@ -47,6 +47,11 @@ BRACKET_WIDTH = 5e-4
 #: a 600 s step can need more than 200k (measured: width 0.016-0.04 after 130-170 s), so the budget
 #: stops at ~15 s of CPU (measured: width 0.04 at 2 m/s) and says so in ``notes``
 BRACKET_MAX_BOXES = 50_000
+#: the coarsest step the certificate is trusted at [s]; coarser ones say how optimistic they were measured
+COARSEST_TRUSTED_STEP_S = 600.0
+COARSE_STEP_NOTE = ("step {step:g} s > 600 s: the model is optimistic at coarse steps (minimum SoC up to 0.05 "
+                    "(June) and 0.08 (December) high at 3600 s against sim_hil/days.py's 60 s loop at Brunel): "
+                    "certify at 600 s or finer")
 
 
 @dataclass(frozen=True)
@@ -128,7 +133,10 @@ def certify(spec: EnduranceSpec, uncertain: Mapping[str, Uncertainty], *, epsilo
     r = solve(p, thorough=False)          # exact per-input steps: certified with one mean constraint
     if thorough and not r.certified and sum(i.mean is not None for i in p.inputs) <= 1:
         r = solve(p, warm_start=r, thorough=True)
-    return Certificate(bracketed(p, r), epsilon)
+    r = bracketed(p, r)
+    if spec.step_s > COARSEST_TRUSTED_STEP_S:
+        r = dataclasses.replace(r, notes=tuple(r.notes) + (COARSE_STEP_NOTE.format(step=spec.step_s),))
+    return Certificate(r, epsilon)
 
 
 def bracketed(problem: OUQProblem, result: OUQResult, *, width: float = BRACKET_WIDTH,
