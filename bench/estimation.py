@@ -36,7 +36,11 @@ is given the scenario's own vehicle file (the plant is not the model).
 in two configurations, as flown (ESC current reported) and ``no-esc`` (ESC
 current withheld); under ``mismatch`` per configuration: the figures of every
 seed, and ``worst`` over seeds (max P_c / I_PV RMSE, min NEES in-band fraction).
-``--jobs`` runs them in parallel processes.
+``--jobs`` runs them in parallel processes.  Where I_PV is unobservable (no working PV
+sensor, no ESC current) I_PV is also scored after the online calibration has converged,
+by the estimator's own learned-parameter uncertainty (:func:`calibration_converged`), in
+that flight (``online_cal_*``) and on a second flight with the vehicle file calibrated on
+a first :data:`CALIBRATION_SCENARIO` flight of the same plant (``calibrated_*``).
 
 ``--logs [DIR]`` replays every real log in DIR (default ``../shared/data``; ArduPilot
 .bin / .log, PX4 .ulg) through the estimator with the vehicle built from the log
@@ -134,9 +138,26 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
         yield state_to_sample(sim.measure(), source="sim"), state_to_sample(sim.truth(), source="truth")
 
 
+#: The online calibration has converged (``cal_converged``) at a sample when the load one-sigma its learned
+#: parameters leave at that sample's motor current, sqrt((sigma_s I_m)^2 + sigma_a^2) (the estimator's own
+#: ``learned()`` uncertainties, never the truth), is at most this fraction of I_SC (a third of the 5 % I_PV target)
+#: after the load was measured for ``converge_min_time_s`` (or the vehicle file is calibrated).
+CAL_CONVERGED_FRAC_ISC = 0.05 / 3.0
+
+
+def calibration_converged(est, isc_a: float) -> bool:
+    """The estimator's learned motor-model scale and offset pin the load within CAL_CONVERGED_FRAC_ISC I_SC."""
+    got = est.learned()
+    if got["learned_s"] < est.params.converge_min_time_s:
+        return False
+    i_m = est._i_m_prev if est._i_m_prev is not None else 0.0
+    sd = math.hypot(got["motor_current_scale_std"] * i_m, got["load_offset_std_a"])
+    return sd <= CAL_CONVERGED_FRAC_ISC * isc_a
+
+
 def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int | None = None,
           warmup_s: float = 10.0, keep_samples: list | None = None, drop: tuple[str, ...] = (),
-          plant=None, mismatch_seed: int | None = None) -> dict:
+          plant=None, mismatch_seed: int | None = None, estimator_vehicle=None) -> dict:
     """Figures of one scenario run (``seed`` None = the scenario's own seed).
 
     ``drop``: Sample fields withheld from the estimator (e.g. ``esc_current_a``:
@@ -144,7 +165,14 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
     ``plant``: a Vehicle (or a vehicle file) the simulator flies instead of the
     scenario's; ``mismatch_seed``: draw the plant within the scenario vehicle's
     ``[uncertainty]`` (:func:`mismatched_vehicle`).  The estimator is always
-    given the scenario's vehicle file: the plant is not its model.
+    given the scenario's vehicle file: the plant is not its model (``estimator_vehicle``: that file
+    calibrated, e.g. by :func:`calibrated_from_flight`).
+
+    ``ipv_cal_rmse_pct_isc``: where I_PV is unobservable (ESC current withheld and no working PV
+    sensor: absent, or from the time it sticks or drops out), the I_PV RMSE over the samples after
+    the warm-up where the online calibration has converged by the estimator's own uncertainty
+    (:func:`calibration_converged`; NaN when it never did or I_PV is observable throughout),
+    ``cal_converged_frac`` the fraction of those unobservable samples.
     """
     drawn = None
     if plant is not None and not hasattr(plant, "motor"):
@@ -156,7 +184,8 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
     gen = _sim_stream(name, duration_s, sample_dt_s, seed, plant=plant)
     vehicle, sc, used_seed = next(gen)
     isc = vehicle.pv_isc_array_a
-    est = PowerEstimator(vehicle, EstimatorParams(prior_ipv_a=0.0))
+    est = PowerEstimator(vehicle if estimator_vehicle is None else estimator_vehicle,
+                         EstimatorParams(prior_ipv_a=0.0))
     rows = []
     for meas, truth in gen:
         if drop:
@@ -174,15 +203,24 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
         except np.linalg.LinAlgError:
             nees = math.inf
         nis_p = chi2.cdf(est.last_nis, est.last_nis_dof) if est.last_nis_dof else math.nan
-        rows.append((meas.t_s, e.ipv_a, ipv_t, e.pc_w, v_t * load_t, nees, nis_p, e.degraded))
+        rows.append((meas.t_s, e.ipv_a, ipv_t, e.pc_w, v_t * load_t, nees, nis_p, e.degraded,
+                     calibration_converged(est, isc)))
     a = np.array(rows, dtype=float)
-    t, ipv_e, ipv_t, pc_e, pc_t, nees, nis_p, degr = a.T
+    t, ipv_e, ipv_t, pc_e, pc_t, nees, nis_p, degr, cal = a.T
     within = np.abs(ipv_e - ipv_t) <= 0.05 * isc
     bad = np.flatnonzero(~within)
     converge_s = float(t[bad[-1] + 1] - t[0]) if bad.size and bad[-1] + 1 < t.size else (
         0.0 if not bad.size else math.inf)
     late = t >= t[0] + warmup_s
     nis_ok = ~np.isnan(nis_p[late])
+    # I_PV unobservable: no ESC current and no working PV sensor (absent, or after it sticks / drops out)
+    pv_fails = min((f.t_start_s for f in sc.faults if getattr(f, "field", None) == "pv_current_a"
+                    and f.kind in ("sensor_stuck", "sensor_dropout")), default=None)
+    if "esc_current_a" not in drop or sc.sensors.pv and pv_fails is None:
+        unobs = np.zeros_like(late)
+    else:
+        unobs = t >= (pv_fails if sc.sensors.pv else -math.inf)
+    cal_ok = late & unobs & (cal > 0.5)
     out = {
         "vehicle": vehicle.name,
         "seed": used_seed,
@@ -197,11 +235,15 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
         "nees_below_upper_frac": float(np.mean(nees[late] <= NEES_BAND[1])),
         "nis_in_band_frac": float(np.mean((nis_p[late][nis_ok] >= 0.025) & (nis_p[late][nis_ok] <= 0.975))),
         "converge_s": converge_s,
+        # over the unobservable samples after the warm-up (NaN where there are none)
+        "cal_converged_frac": float(np.sum(cal_ok) / np.sum(late & unobs)) if np.any(late & unobs) else math.nan,
+        "ipv_cal_rmse_pct_isc": float(np.sqrt(np.mean((ipv_e[cal_ok] - ipv_t[cal_ok]) ** 2)) / isc * 100)
+        if cal_ok.any() else math.nan,
+        "cal_converged_at_s": float(t[np.argmax(cal_ok)] - t[0]) if cal_ok.any() else math.nan,
         "degraded_frac": float(np.mean(degr[late])),
         "pv_sensor": bool(sc.sensors.pv),
         # a PV sensor that sticks or drops out (a scenario fault) informs I_PV only until then
-        "pv_sensor_fails_at_s": min((f.t_start_s for f in sc.faults if getattr(f, "field", None) == "pv_current_a"
-                                     and f.kind in ("sensor_stuck", "sensor_dropout")), default=None),
+        "pv_sensor_fails_at_s": pv_fails,
         "pv_sensor_noise_pct_isc": float(sc.sensors.noise.get("pv_current_a", 0.0)) / isc * 100,
         "stats": {k: v for k, v in est.stats.items() if v},
         "withheld": list(drop),
@@ -275,7 +317,32 @@ def time_updates(vehicle, samples: list[Sample], repeat: int = 15) -> dict:
 
 #: Figures kept per mismatch seed (see ``--mismatch-seeds``).
 _MISMATCH_KEYS = ("pc_rmse_pct", "ipv_rmse_pct_isc", "nees_in_band_frac", "nees_below_upper_frac",
-                  "nis_in_band_frac", "converge_s", "mean_pc_w", "mean_ipv_a", "degraded_frac")
+                  "nis_in_band_frac", "converge_s", "mean_pc_w", "mean_ipv_a", "degraded_frac",
+                  "cal_converged_frac", "ipv_cal_rmse_pct_isc", "cal_converged_at_s")
+
+#: Where I_PV is unobservable (no working PV sensor, no ESC current) the same plant first flies this
+#: scenario (PV sensor, same fields withheld), ``flightsw calibrate``'s learning is run on that flight,
+#: and the configuration is flown again with the calibrated vehicle file (``calibrated`` per run).
+CALIBRATION_SCENARIO = "clear-sky"
+
+
+def calibrated_from_flight(name: str, seed: int, drop: tuple[str, ...], duration_s: float,
+                           sample_dt_s: float) -> tuple[object, dict]:
+    """(calibrated Vehicle or None, calibration result): mismatch plant ``seed`` flies CALIBRATION_SCENARIO.
+
+    The calibration is :func:`flightsw.commands.calibrate.calibrate_flights` on the measured samples of
+    that flight (the fields ``drop`` withheld), from the scenario ``name``'s vehicle file.
+    """
+    from flightsw.commands.calibrate import calibrate_flights
+    from sim_hil.scenario import load_scenario
+
+    base = load_vehicle(load_scenario(name).vehicle)
+    if load_scenario(CALIBRATION_SCENARIO).vehicle != load_scenario(name).vehicle:
+        raise ValueError(f"{CALIBRATION_SCENARIO} flies another vehicle than {name}")
+    kept: list = []
+    score(CALIBRATION_SCENARIO, duration_s=duration_s, sample_dt_s=sample_dt_s, mismatch_seed=seed, drop=drop,
+          keep_samples=kept)
+    return calibrate_flights([(f"{CALIBRATION_SCENARIO} plant {seed}", kept, "bench")], base)
 
 
 def _mismatch_run(job: tuple) -> tuple:
@@ -288,6 +355,16 @@ def _mismatch_run(job: tuple) -> tuple:
         out["samples"] = r["samples"]
         out["pv_sensor"] = r["pv_sensor"]
         out["pv_sensor_fails_at_s"] = r["pv_sensor_fails_at_s"]
+        if "esc_current_a" in drop and not (r["pv_sensor"] and r["pv_sensor_fails_at_s"] is None):
+            cal, res = calibrated_from_flight(name, seed, drop, duration_s, sample_dt_s)
+            c = {"calibrated": res["calibrated"]}
+            if cal is not None:
+                rc = score(name, duration_s=duration_s, sample_dt_s=sample_dt_s, mismatch_seed=seed, drop=drop,
+                           estimator_vehicle=cal)
+                c.update({k: rc[k] for k in _MISMATCH_KEYS})
+                c.update({k: res[k] for k in ("motor_current_scale", "motor_current_scale_std", "load_offset_w",
+                                              "load_offset_std_w", "model_residual_a")})
+            out["calibrated"] = c
     except Exception as exc:  # one failing plant must not hide the others
         out = {"error": f"{type(exc).__name__}: {exc}"}
     return name, drop, seed, out
@@ -330,6 +407,20 @@ def mismatch_table(names, n_seeds: int, *, duration_s: float, sample_dt_s: float
         w["worst_seed_pc"] = max(cfg["seeds"], key=lambda k: cfg["seeds"][k].get("pc_rmse_pct", -1.0))
         w["worst_seed_nees"] = min(cfg["seeds"], key=lambda k: cfg["seeds"][k].get("nees_in_band_frac", 2.0))
         w["nees_runs_ge_0.8"] = sum(r["nees_in_band_frac"] >= 0.8 for r in runs)
+        w["pc_runs_le_3"] = sum(r["pc_rmse_pct"] <= 3.0 for r in runs)
+        if not cfg["observable"]:
+            # I_PV where the calibration has converged (by the estimator's own learned-parameter
+            # uncertainty): online in this flight, and carried from a calibration flight
+            conv = [r for r in runs if r["cal_converged_frac"] > 0.0]
+            w["online_cal_converged_runs"] = len(conv)
+            w["online_cal_ipv_rmse_pct_isc"] = max((r["ipv_cal_rmse_pct_isc"] for r in conv), default=math.nan)
+            cr = [r["calibrated"] for r in runs if r.get("calibrated", {}).get("calibrated")]
+            w["calibrated_runs"] = len(cr)
+            w["calibrated_converged_runs"] = sum(c["cal_converged_frac"] > 0.0 for c in cr)
+            for k in ("ipv_rmse_pct_isc", "ipv_cal_rmse_pct_isc", "pc_rmse_pct"):
+                vals = [c[k] for c in cr if not math.isnan(c[k])]
+                w[f"calibrated_{k}"] = max(vals, default=math.nan)
+            w["calibrated_nees_in_band_frac"] = min((c["nees_in_band_frac"] for c in cr), default=math.nan)
         w["runs"] = len(runs)
         cfg["worst"] = w
         cfg["median"] = {k: float(np.median([r[k] for r in runs]))
@@ -507,6 +598,13 @@ def main(argv: list[str] | None = None) -> int:
                   f" (median {med['nees_in_band_frac']:.2f}, {w['nees_runs_ge_0.8']}/{w['runs']} runs >= 0.8)"
                   f"  I_b rejected max {w['battery_current_rejected']}"
                   f"  {'observable' if cfg.get('observable') else 'I_PV unobservable'}")
+            if not cfg.get("observable"):
+                print(f"{'':28s} online calibration converged in {w['online_cal_converged_runs']}/{w['runs']} runs:"
+                      f" I_PV RMSE after it {w['online_cal_ipv_rmse_pct_isc']:5.2f} % Isc (worst);"
+                      f" calibrated on {CALIBRATION_SCENARIO} first ({w['calibrated_runs']} runs,"
+                      f" {w['calibrated_converged_runs']} converged): I_PV RMSE {w['calibrated_ipv_rmse_pct_isc']:5.2f}"
+                      f" % Isc, after convergence {w['calibrated_ipv_cal_rmse_pct_isc']:5.2f} % Isc, P_c RMSE"
+                      f" {w['calibrated_pc_rmse_pct']:5.2f} %, NEES in band min {w['calibrated_nees_in_band_frac']:.2f}")
         for name, r in result.get("logs", {}).items():
             if "error" in r:
                 print(f"{name:40s} ERROR {r['error']}")
