@@ -20,9 +20,13 @@ Two figures per log, both in process CPU time (wall time on a shared 2-core mach
   same log: imports done, and the report page of this log's structure built by bokeh once in the warm-up
   and filled in each timed run.  ``report_new_structure_cpu_s`` is the report of a structure the process
   has not built yet (imports done): the first log of each structure pays it once;
-* **cold** (one log, one process): a fresh interpreter per run doing only that (the replay with its
-  report, or the raw parse), its whole CPU time from interpreter start: imports (pymavlink, pyulog, numpy,
-  bokeh...) and the first page build included; best of ``--cold-repeat``.
+* **cold** (one log, one process, as ``flightsw replay one.ulg``): a fresh interpreter per run doing only
+  that (the replay with its report, or the raw parse), its whole CPU time from interpreter start, imports
+  (pymavlink, pyulog, numpy, the pipeline's...) included; best of ``--cold-repeat``.  Twice: with the report
+  page of the log's structure in the on-disk page cache (any earlier run of that structure wrote it:
+  ``report.page_cache_dir``) and with an empty cache (the very first run: bokeh imported and the page built).
+
+The bench keeps its pages in a temporary cache directory (FLIGHTSW_CACHE_DIR), not the user's.
 
 Target: replay with report <= 2x the raw parse.
 
@@ -166,13 +170,18 @@ print(time.process_time())
 """
 
 
-def cold_cpu_s(path: Path, fmt: str, vehicle, raw: bool, repeat: int) -> float:
-    """Best CPU time [s] of a fresh interpreter doing only the raw parse or only the replay with its report."""
+def cold_cpu_s(path: Path, fmt: str, vehicle, raw: bool, repeat: int, cache_dir: str | None = None) -> float:
+    """Best CPU time [s] of a fresh interpreter doing only the raw parse or only the replay with its report
+    (report pages cached in ``cache_dir``; None: an empty cache directory per run)."""
+    import os
+
     code = _COLD.format(repo=str(REPO), bench=str(Path(__file__).resolve().parent), raw=raw, path=str(path),
                         fmt=fmt, vehicle=vehicle)
     best = None
     for _ in range(repeat):
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        with tempfile.TemporaryDirectory() as empty:
+            env = dict(os.environ, FLIGHTSW_CACHE_DIR=cache_dir if cache_dir is not None else empty)
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
         c = float(out.stdout.strip().splitlines()[-1])
         best = c if best is None else min(best, c)
     return best
@@ -203,9 +212,16 @@ def bench_log(path: Path, vehicle, repeat: int, notes: list, cold_repeat: int = 
     out_c, out_w, _ = _timed(outputs, repeat)
     html_c, _, _ = _timed(report, repeat)
 
-    def new_structure():
+    def new_structure():  # a structure neither this process nor the disk cache has: bokeh builds the page
+        import os
+
+        saved = os.environ.get("FLIGHTSW_CACHE_DIR")
+        os.environ["FLIGHTSW_CACHE_DIR"] = ""
         report_mod._PAGES.clear()
-        report()
+        try:
+            report()
+        finally:
+            os.environ["FLIGHTSW_CACHE_DIR"] = saved if saved is not None else ""
 
     new_c, _, _ = _timed(new_structure, 1)
 
@@ -214,10 +230,14 @@ def bench_log(path: Path, vehicle, repeat: int, notes: list, cold_repeat: int = 
             plots.write_plots(res, Path(d))
 
     png_c, _, _ = _timed(png, 1)
-    cold_raw = cold_rep = None
+    cold_raw = cold_rep = cold_rep_empty = None
     if cold_repeat > 0:
+        import os
+
+        report()  # this log's page into the bench's disk cache
         cold_raw = cold_cpu_s(path, fmt, vehicle, True, cold_repeat)
-        cold_rep = cold_cpu_s(path, fmt, vehicle, False, cold_repeat)
+        cold_rep = cold_cpu_s(path, fmt, vehicle, False, cold_repeat, os.environ["FLIGHTSW_CACHE_DIR"])
+        cold_rep_empty = cold_cpu_s(path, fmt, vehicle, False, cold_repeat, None)
     s = res.summary
     return {
         "log": path.name, "format": fmt, "log_s": s["duration_s"], "types_decoded": len(wanted_types(fmt)),
@@ -233,6 +253,8 @@ def bench_log(path: Path, vehicle, repeat: int, notes: list, cold_repeat: int = 
         "report_new_structure_cpu_s": new_c, "png_cpu_s": png_c,
         "cold_raw_parse_cpu_s": cold_raw, "cold_replay_with_report_cpu_s": cold_rep,
         "cold_cost_vs_raw_parse": (cold_rep / cold_raw) if cold_rep is not None else None,
+        "cold_empty_cache_replay_with_report_cpu_s": cold_rep_empty,
+        "cold_empty_cache_cost_vs_raw_parse": (cold_rep_empty / cold_raw) if cold_rep_empty is not None else None,
     }
 
 
@@ -242,11 +264,17 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds in the generated tlog")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cold-repeat", type=int, default=2, help="fresh-interpreter runs per log and side (0: none)")
-    ap.add_argument("--vehicle", default="brunel-quadrotor", help="sim_hil's vehicle for the generated tlog")
+    ap.add_argument("--vehicle", default="section7-sphere",
+                    help="sim_hil's vehicle for the generated tlog (brunel-quadrotor tumbles in sim_hil's "
+                         "demo-clouds: its tlog is of a vehicle out of control)")
     ap.add_argument("--scenario", default="demo-clouds")
     ap.add_argument("--data", type=Path, default=DATA, help="folder of real logs (default ../shared/data)")
     args = ap.parse_args(argv)
+    import os
+
     notes = []
+    cache = tempfile.TemporaryDirectory(prefix="flightsw-bench-pages-")
+    os.environ["FLIGHTSW_CACHE_DIR"] = cache.name  # the bench's own page cache, not the user's
     real = sorted(p for p in args.data.iterdir() if p.suffix.lower() in SUFFIXES) if args.data.is_dir() else []
     if not real:
         notes.append(f"no real logs in {args.data}: the generated tlog only")
@@ -262,9 +290,12 @@ def main(argv=None) -> int:
     tot_raw = sum(r["raw_parse_cpu_s"] for r in rows)
     tot = sum(r["replay_with_report_cpu_s"] for r in rows)
     colds = [r["cold_cost_vs_raw_parse"] for r in rows if r["cold_cost_vs_raw_parse"] is not None]
+    colds_empty = [r["cold_empty_cache_cost_vs_raw_parse"] for r in rows
+                   if r["cold_empty_cache_cost_vs_raw_parse"] is not None]
     out = {
         "cost_vs_raw_parse": worst,
         "cold_cost_vs_raw_parse": max(colds) if colds else None,
+        "cold_empty_cache_cost_vs_raw_parse": max(colds_empty) if colds_empty else None,
         "cost_vs_raw_parse_total": tot / tot_raw,
         "cost_measure": "process CPU time, best of --repeat (wall time is noisy on a shared machine); warm: "
                         "imports done and the log's report page structure built in a warm-up; cold: a fresh "
@@ -276,13 +307,16 @@ def main(argv=None) -> int:
         "repeat": args.repeat,
         "notes": notes,
     }
+    cache.cleanup()
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         for r in rows:
             cold = (f"; COLD (fresh process, imports included): raw parse {r['cold_raw_parse_cpu_s'] * 1e3:.0f} ms, "
                     f"replay + report {r['cold_replay_with_report_cpu_s'] * 1e3:.0f} ms -> "
-                    f"{r['cold_cost_vs_raw_parse']:.2f}x" if r["cold_cost_vs_raw_parse"] is not None else "")
+                    f"{r['cold_cost_vs_raw_parse']:.2f}x (empty page cache: "
+                    f"{r['cold_empty_cache_replay_with_report_cpu_s'] * 1e3:.0f} ms -> "
+                    f"{r['cold_empty_cache_cost_vs_raw_parse']:.2f}x)" if r["cold_cost_vs_raw_parse"] is not None else "")
             print(f"{r['log']:38s} {r['format']:14s} {r['log_s']:6.1f} log s, {r['raw_messages']:6d} msgs of "
                   f"{r['types_decoded']:2d} types: WARM raw parse {r['raw_parse_cpu_s'] * 1e3:6.1f} ms; replay "
                   f"{r['replay_cpu_s'] * 1e3:6.1f} ms ({r['replay_vs_raw_parse']:.2f}x), + outputs "
@@ -292,7 +326,8 @@ def main(argv=None) -> int:
         print(f"WARM: worst {worst:.2f}x, all logs {out['cost_vs_raw_parse_total']:.2f}x raw parse "
               f"(target <= {TARGET}x): {'met' if out['target_met'] else 'NOT met'}")
         if colds:
-            print(f"COLD: worst {max(colds):.2f}x raw parse (each side in a fresh interpreter, its imports included)")
+            print(f"COLD: worst {max(colds):.2f}x raw parse with the page cache on disk, {max(colds_empty):.2f}x "
+                  "with an empty one (each side in a fresh interpreter, its imports included)")
         for n in notes:
             print("note:", n)
     return 0

@@ -11,11 +11,19 @@ import math
 import re
 
 import numpy as np
+import pytest
 
 from flightsw.replay import replay_log, write_outputs
 from flightsw.replay import report as rp
 
 from test_logs_text import BIN, TEXT, ULG2, ULG8, needs_data  # the real logs in ../shared/data
+
+
+@pytest.fixture(autouse=True)
+def _page_cache(tmp_path, monkeypatch):
+    """Each test its own report page cache on disk (none shared with the user's ~/.cache)."""
+    monkeypatch.setenv("FLIGHTSW_CACHE_DIR", str(tmp_path / "cache"))
+    rp._PAGES.clear()
 
 
 def test_decimation_keeps_every_spike_dip_and_gap():
@@ -185,3 +193,56 @@ def test_report_plots_the_endurance_fields_when_the_steps_carry_them():
     res.columns["night_certificate_u"] = [0.25] * n
     page = rp.report_html(res)
     assert "Endurance margins" in page and "Night certificate" in page
+
+
+@needs_data
+def test_a_new_process_reads_the_built_page_from_disk(tmp_path, monkeypatch):
+    res = replay_log(ULG2, None)
+    first = rp.report_html(res)
+    files = list((tmp_path / "cache" / "report-pages").glob("*.pickle"))
+    assert len(files) == 1
+    rp._PAGES.clear()  # as a new process
+
+    def no_bokeh(*a, **k):
+        raise AssertionError("the page should come from the disk cache")
+
+    monkeypatch.setattr(rp, "_build_page", no_bokeh)
+    assert rp.report_html(res) == first
+    files[0].write_bytes(b"not a pickle")  # a damaged cache file is built again, not an error
+    rp._PAGES.clear()
+    monkeypatch.undo()
+    monkeypatch.setenv("FLIGHTSW_CACHE_DIR", str(tmp_path / "cache"))
+    assert _doc(rp.report_html(res)) == _doc(first)  # built again (new model ids), the same document
+    monkeypatch.setenv("FLIGHTSW_CACHE_DIR", "")  # empty: no disk cache
+    assert rp.page_cache_dir() is None
+
+
+@needs_data
+@pytest.mark.parametrize("damage", ["truncated", "corrupt header", "appended data flag"])
+def test_a_damaged_ulog_goes_to_pyulog_whole_as_before(tmp_path, monkeypatch, damage):
+    """The reader cuts a ULog to its read topics only when its walk finds the file whole: a truncated or
+    corrupt file, or one with data appended at offsets, is parsed whole (as before the cut existed)."""
+    from flightsw.adapters.logs import ulog as U
+
+    data = bytearray(ULG8.read_bytes())
+    if damage == "truncated":
+        data = data[: len(data) * 2 // 3]
+    elif damage == "corrupt header":
+        ofs = 16
+        while ofs < len(data) // 2:  # the header of a message half-way in
+            ofs += 3 + (data[ofs] | (data[ofs + 1] << 8))
+        data[ofs + 2] = 0xEE  # not a ULog message type
+    else:
+        assert data[16 + 2] == ord("B")  # the flag bits message comes first
+        data[16 + 3 + 16] = 1  # appended_offsets[0] = 1: not a real offset
+    path = tmp_path / "damaged.ulg"
+    path.write_bytes(bytes(data))
+    walk = U._message_walk(bytes(data), U.TOPICS)
+    assert walk[2] is None  # not cut
+    assert (damage == "truncated") == ("truncated" in walk[1]) and (damage == "corrupt header") == ("corrupt" in walk[1])
+    r = U.UlogReader(path, motor_count=4)
+    got = list(r.samples())
+    monkeypatch.setattr(U, "_message_walk", lambda d, topics, _w=U._message_walk: _w(d, None))
+    r0 = U.UlogReader(path, motor_count=4)
+    assert repr(got) == repr(list(r0.samples())) and r.report == r0.report
+    assert got and r.report.samples == len(got)

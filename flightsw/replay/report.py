@@ -198,6 +198,14 @@ class _Plan:
         return tuple(f.key() for f in self.figs)
 
 
+def _compression_level() -> int:
+    """bokeh's array compression level (``BOKEH_COMPRESSION_LEVEL``, 0-9, default 2), without importing bokeh."""
+    try:
+        return min(9, max(0, int(os.environ.get("BOKEH_COMPRESSION_LEVEL", "2"))))
+    except ValueError:
+        return 2
+
+
 def _numeric(v) -> bool:
     """A numeric column (an array, or a list of numbers), not a list of strings."""
     return isinstance(v, np.ndarray) or (isinstance(v, (list, tuple)) and bool(v) and not isinstance(v[0], str))
@@ -209,10 +217,12 @@ def _encode_column(v) -> str:
     import json
 
     if _numeric(v):
-        from bokeh.core.serialization import Buffer
+        import base64
+        import gzip
 
         a = np.ascontiguousarray(np.asarray(v, dtype="<f8"))
-        b64 = Buffer("0", a.tobytes()).to_base64()
+        # as bokeh's Buffer.to_base64: gzip at BOKEH_COMPRESSION_LEVEL (default 2), mtime 1
+        b64 = base64.b64encode(gzip.compress(a.tobytes(), mtime=1, compresslevel=_compression_level())).decode()
         return ('{"type":"ndarray","array":{"type":"bytes","data":"%s"},"shape":[%d],"dtype":"float64",'
                 '"order":"little"}' % (b64, a.size))
     return json.dumps([str(x) for x in v])
@@ -304,10 +314,22 @@ def _build_page(plan: _Plan, title: str, parts: Mapping[str, str] | None = None)
             f.legend.label_text_font_size = "12px"
             f.add_layout(f.legend[0], "right")
         items.append(f)
-    page = file_html(column(*items, sizing_mode="stretch_width"), resources=INLINE, title=page_parts["title"],
-                     template=_page_template(),
-                     template_variables={"base": FILE, "probe": _PROBE, "header": page_parts["header"],
-                                         "footer": page_parts["footer"]})
+    # bokeh's document validation (a tenth of the build) only for the reference page: the kept pages are
+    # held to it by the tests and checked in a real browser
+    saved = os.environ.get("BOKEH_VALIDATE_DOC")
+    if parts is None:
+        os.environ["BOKEH_VALIDATE_DOC"] = "false"
+    try:
+        page = file_html(column(*items, sizing_mode="stretch_width"), resources=INLINE, title=page_parts["title"],
+                         template=_page_template(),
+                         template_variables={"base": FILE, "probe": _PROBE, "header": page_parts["header"],
+                                             "footer": page_parts["footer"]})
+    finally:
+        if parts is None:
+            if saved is None:
+                os.environ.pop("BOKEH_VALIDATE_DOC", None)
+            else:
+                os.environ["BOKEH_VALIDATE_DOC"] = saved
     if parts is not None:
         return page
     js = re.search(r'<script type="application/json"[^>]*>', page)
@@ -317,7 +339,7 @@ def _build_page(plan: _Plan, title: str, parts: Mapping[str, str] | None = None)
     pieces: list = []
     last = 0
     for m in hole.finditer(page):
-        pieces.append(page[last:m.start()])
+        pieces.append(page[last:m.start()].encode("utf-8"))
         in_json = js_a <= m.start() < js_b
         if m.group(1) is not None:
             pieces.append(("D", (int(m.group(1)), m.group(2)), in_json))
@@ -327,16 +349,19 @@ def _build_page(plan: _Plan, title: str, parts: Mapping[str, str] | None = None)
         else:
             pieces.append(("N", None, in_json))
         last = m.end()
-    pieces.append(page[last:])
+    pieces.append(page[last:].encode("utf-8"))
     return pieces
 
 
-#: built pages by plan structure (a season of logs has a handful of structures)
+#: built pages by plan structure (a season of logs has a handful of structures); also kept on disk
+#: (:func:`page_cache_dir`) so that a new process does not build them again
 _PAGES: dict[tuple, list] = {}
 _PAGES_MAX = 32
 
 
-def _fill(pieces: list, plan: _Plan, title: str, header: str, footer: str) -> str:
+def _fill(pieces: list, plan: _Plan, title: str, header: str, footer: str) -> bytes:
+    """The page's UTF-8 bytes: the literal pieces (kept encoded: BokehJS is most of the page) and each hole
+    filled with this log's own text, data or time end."""
     import json
 
     def jtext(s: str) -> str:
@@ -344,7 +369,7 @@ def _fill(pieces: list, plan: _Plan, title: str, header: str, footer: str) -> st
 
     out = []
     for p in pieces:
-        if isinstance(p, str):
+        if isinstance(p, bytes):
             out.append(p)
             continue
         kind, idx, in_json = p
@@ -361,7 +386,8 @@ def _fill(pieces: list, plan: _Plan, title: str, header: str, footer: str) -> st
             out.append(header)
         else:
             out.append(footer)
-    return "".join(out)
+        out[-1] = out[-1].encode("utf-8")
+    return b"".join(out)
 
 
 def _decoration(plan: _Plan, modes: Sequence[Mapping], events: Sequence[Mapping], t0: float, t_end: float):
@@ -585,20 +611,83 @@ def report_html_direct(res) -> str:
     return _build_page(plan, parts["title"], parts)
 
 
+def page_cache_dir() -> Path | None:
+    """Where built pages are kept between processes: ``$FLIGHTSW_CACHE_DIR/report-pages`` (an empty
+    FLIGHTSW_CACHE_DIR: no disk cache), else ``$XDG_CACHE_HOME`` or ``~/.cache`` / flightsw/report-pages."""
+    env = os.environ.get("FLIGHTSW_CACHE_DIR")
+    if env is not None:
+        return Path(env) / "report-pages" if env else None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "flightsw" / "report-pages"
+
+
+_CODE_TAG: list[str] = []
+
+
+def _page_file(key: tuple) -> Path | None:
+    """The disk cache file of a page structure: named by the structure, this module's source and bokeh's
+    version (a changed report or bokeh builds its pages again)."""
+    import hashlib
+    from importlib.metadata import PackageNotFoundError, version
+
+    d = page_cache_dir()
+    if d is None:
+        return None
+    if not _CODE_TAG:
+        try:
+            bk = version("bokeh")
+        except PackageNotFoundError:
+            bk = "?"
+        _CODE_TAG.append(hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16] + "-bokeh" + bk)
+    h = hashlib.sha256(repr((key, _CODE_TAG[0], _compression_level())).encode()).hexdigest()[:32]
+    return d / f"{h}.pickle"
+
+
+def _page_pieces(plan: _Plan, title: str) -> list:
+    """The built page of ``plan``'s structure: from this process' pages, the disk cache, or bokeh (kept in both)."""
+    import pickle
+
+    key = plan.key()
+    pieces = _PAGES.get(key)
+    if pieces is not None:
+        return pieces
+    f = _page_file(key)
+    if f is not None:
+        try:
+            with open(f, "rb") as fh:
+                pieces = pickle.load(fh)
+        except Exception:  # missing, unreadable or from another version: built again
+            pieces = None
+    if pieces is None:
+        pieces = _build_page(plan, title)
+        if f is not None:
+            try:
+                f.parent.mkdir(parents=True, exist_ok=True)
+                tmp = f.with_suffix(f".{os.getpid()}.tmp")
+                with open(tmp, "wb") as fh:
+                    pickle.dump(pieces, fh, protocol=pickle.HIGHEST_PROTOCOL)
+                os.replace(tmp, f)
+            except OSError:
+                pass  # a read-only home: the page is built in each process
+    if len(_PAGES) >= _PAGES_MAX:
+        _PAGES.pop(next(iter(_PAGES)))
+    _PAGES[key] = pieces
+    return pieces
+
+
+def report_bytes(res) -> bytes:
+    """:func:`report_html` as the page's UTF-8 bytes (what :func:`write_report` writes)."""
+    plan, parts = report_plan(res)
+    return _fill(_page_pieces(plan, parts["title"]), plan, parts["title"], parts["header"], parts["footer"])
+
+
 def report_html(res) -> str:
     """The interactive report of one ReplayResult (with its summary and analysis).
 
-    The page of a plan's structure is built by bokeh once per process and kept (``_PAGES``); a later log
-    of the same structure (the same figures and lines; its own texts, data and time axis) fills it in."""
-    plan, parts = report_plan(res)
-    key = plan.key()
-    pieces = _PAGES.get(key)
-    if pieces is None:
-        pieces = _build_page(plan, parts["title"])
-        if len(_PAGES) >= _PAGES_MAX:
-            _PAGES.pop(next(iter(_PAGES)))
-        _PAGES[key] = pieces
-    return _fill(pieces, plan, parts["title"], parts["header"], parts["footer"])
+    The page of a plan's structure is built by bokeh once and kept (``_PAGES``, and on disk in
+    :func:`page_cache_dir`); a later log of the same structure (the same figures and lines; its own texts,
+    data and time axis) fills it in."""
+    return report_bytes(res).decode("utf-8")
 
 
 def _page_template():
@@ -671,7 +760,7 @@ Events (dashed lines on every time plot; hover the triangles on the timeline): {
 
 
 def write_report(res, path: Path) -> Path:
-    path.write_text(report_html(res), encoding="utf-8")
+    path.write_bytes(report_bytes(res))
     return path
 
 

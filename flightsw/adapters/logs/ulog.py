@@ -357,16 +357,20 @@ def _message_walk(data: bytes, topics) -> tuple[int, str, bytes | None]:
     while ofs <= last:
         mtype = data[ofs + 2]
         nxt = ofs + 3 + (data[ofs] | (data[ofs + 1] << 8))
-        if not types[mtype]:
-            return ofs, f"corrupt message header (type 0x{mtype:02x}) at byte {ofs} of {size}", None
-        if nxt > size:
-            return ofs, f"truncated message at byte {ofs} of {size} (file ends mid-message)", None
-        if mtype == 68:  # 'D': uint16 msg_id first
+        if mtype == 68:  # 'D' (most messages): uint16 msg_id first
+            if nxt > size:
+                return ofs, f"truncated message at byte {ofs} of {size} (file ends mid-message)", None
             if drop[data[ofs + 3] | (data[ofs + 4] << 8)] and nxt >= ofs + 5:
                 if ofs > run:
                     pieces.append(data[run:ofs])
                 run = nxt
-        elif mtype == 65 and nxt >= ofs + 6:  # 'A': uint8 multi_id, uint16 msg_id, name
+            ofs = nxt
+            continue
+        if not types[mtype]:
+            return ofs, f"corrupt message header (type 0x{mtype:02x}) at byte {ofs} of {size}", None
+        if nxt > size:
+            return ofs, f"truncated message at byte {ofs} of {size} (file ends mid-message)", None
+        if mtype == 65 and nxt >= ofs + 6:  # 'A': uint8 multi_id, uint16 msg_id, name
             if cut:
                 name = data[ofs + 6:nxt].decode("utf-8", "replace")
                 drop[data[ofs + 4] | (data[ofs + 5] << 8)] = name not in wanted
