@@ -150,6 +150,8 @@ class FlightInfo:
                                     f"battery {main.instance}, the main bus battery ({self._main_why}): {src}")
         if self.capacity_mah is None and main is not None and main.capacity_mah:
             self.capacity_mah = main.capacity_mah
+            self.sources.setdefault("capacity_mah", self.sources.get(f"capacity_mah[{main.instance}]",
+                                                                     f"battery instance {main.instance}"))
         if self.rotor_count is None:
             self.notes.append("rotor count: the log does not say")
         if not self.firmware:
@@ -524,6 +526,7 @@ def info_ulog(path: str, ulog=None) -> FlightInfo:
             cap = params.get(f"BAT{d.multi_id + 1}_CAPACITY")
             if cap is not None and cap > 0:
                 b.capacity_mah = float(cap)
+                info.sources[f"capacity_mah[{d.multi_id}]"] = f"parameter BAT{d.multi_id + 1}_CAPACITY"
             dis = data.get("discharged_mah")
             if dis is not None and len(dis):
                 b.reported_mah = (float(dis[0]), float(dis[-1]))
