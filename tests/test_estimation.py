@@ -447,6 +447,9 @@ def test_sphere_transients_pc_within_five_percent():
 
     Sharper duty moves than the sim's ESC makes (0.05 in 0.2 s): the random-walk
     load model without the rotor filter scored 19 % of mean P_c here, now ~5.2 %.
+    No PV sensor: with one the battery and PV currents measure the load and the
+    motor model only learns its scale and offset (a consider update of I_L), so
+    this would test the sensors' noise, not the model's transients.
     """
     m = SPHERE.motor
     rng = np.random.default_rng(22)
@@ -459,7 +462,6 @@ def test_sphere_transients_pc_within_five_percent():
         ib = pc_true / 47.0 - ipv
         e = est.update(Sample(t_s=t, battery_voltage_v=47.0 + rng.normal(0, 0.02),
                               battery_current_a=ib + rng.normal(0, 0.1),
-                              pv_current_a=ipv + rng.normal(0, 0.05),
                               motor_duty=(d, 0.0), rotor_speed_rad_s=(w_meas, rng.normal(0, 2.0))))
         assert_finite(e)
         if t > 10.0:
@@ -573,9 +575,9 @@ def _recording_update(monkeypatch):
     real = pe.kalman_update
 
     def rec(xl, Pl, rows):
-        xo, Po = real(xl, Pl, rows)
+        xo, Po, nis = real(xl, Pl, rows)
         calls.append((list(xl), list(Pl), list(rows), list(xo), list(Po)))  # copies: the caller edits them
-        return xo, Po
+        return xo, Po, nis
 
     monkeypatch.setattr(pe, "kalman_update", rec)
     return calls
@@ -601,7 +603,7 @@ def test_the_plain_float_update_is_filterpys_batch_update(monkeypatch):
     e = PowerEstimator(VEH)
     for s, _, _ in stream(300, seed=9, pv_sensor=True, esc=True):
         e.update(s)
-    assert len(calls) > 250 and max(len(c[2]) for c in calls) >= 4
+    assert len(calls) > 250 and max(len(c[2]) for c in calls) >= 3
     for xl, Pl, rows, xo, Po in calls:
         xr, Pr = filterpy_update(xl, Pl, rows)
         scale = max(1.0, float(np.max(np.abs(Pr))))
@@ -614,22 +616,29 @@ def test_the_plain_float_update_is_filterpys_batch_update(monkeypatch):
         rows = [("r", float(rng.normal()), tuple(rng.normal(size=5)), float(rng.uniform(0.01, 2.0)))
                 for _ in range(int(rng.integers(1, 6)))]
         xl = rng.normal(size=5).tolist()
-        xo, Po = kalman_update(xl, P.ravel().tolist(), rows)
+        xo, Po, nis = kalman_update(xl, P.ravel().tolist(), rows)
         xr, Pr = filterpy_update(xl, P.ravel().tolist(), rows)
+        H = np.array([r[2] for r in rows])
+        y = np.array([r[1] for r in rows]) - H @ np.array(xl)
+        assert nis == pytest.approx(float(y @ np.linalg.solve(H @ P @ H.T + np.diag([r[3] for r in rows]), y)), rel=1e-9)
         assert np.allclose(xo, xr, rtol=1e-9, atol=1e-12) and np.allclose(np.array(Po).reshape(5, 5), Pr, atol=1e-10)
         assert Po == np.array(Po).reshape(5, 5).T.ravel().tolist()  # exactly symmetric
 
 
-def test_nis_is_computed_on_demand_and_matches_the_update(monkeypatch):
-    """last_nis (lazy) equals y' S^-1 y of the fused rows, S = H P H' + R (numpy, from the update's inputs)."""
+def test_nis_matches_the_update(monkeypatch):
+    """last_nis equals y' S^-1 y of all fused rows from the prior, S = H P H' + R (numpy), also when the
+    motor-model row is fused after the measured rows as a consider update (a second call)."""
     calls = _recording_update(monkeypatch)
     e = PowerEstimator(VEH)
-    seen = 0
+    seen = split = 0
     for s, _, _ in stream(300, seed=9, pv_sensor=True, esc=True):
         n0 = len(calls)
         e.update(s)
-        if e.last_nis_dof and len(calls) == n0 + 1:
-            xl, Pl, rows, _, _ = calls[-1]
+        if e.last_nis_dof and len(calls) in (n0 + 1, n0 + 2):
+            xl, Pl, rows, _, _ = calls[n0]
+            if len(calls) == n0 + 2:
+                rows = rows + calls[n0 + 1][2]
+                split += 1
             H = np.array([r[2] for r in rows])
             y = np.array([r[1] for r in rows]) - H @ np.array(xl)
             S = H @ np.array(Pl).reshape(5, 5) @ H.T + np.diag([r[3] for r in rows])
@@ -637,7 +646,7 @@ def test_nis_is_computed_on_demand_and_matches_the_update(monkeypatch):
             assert e.last_nis_dof == len(rows)
             assert e.last_nis == pytest.approx(direct, rel=1e-6, abs=1e-9)
             seen += 1
-    assert seen > 250
+    assert seen > 250 and split > 200
 
 
 def test_a_failing_update_is_skipped_without_raising(monkeypatch):

@@ -262,8 +262,8 @@ class PowerEstimator:
         self._sys_battery = False  # ... added along I_L + I_PV (battery measured), else along I_L
         self._learn_rows = 0  # motor-model rows fused while the load was measured (calibration evidence)
         self._last: Estimate | None = None
-        self._nis_src: tuple | None = None
         self._nis = 0.0
+        self._model_consider = False  # the motor-model row is a consider update this sample (_gate)
         self.last_nis_dof = 0
         self._counts = {"samples": 0, "duplicate": 0, "out_of_order": 0, "bad_time": 0,
                         "numeric_reset": 0, "gap": 0, "model_disagrees": 0, "measured_agree": 0,
@@ -289,24 +289,11 @@ class PowerEstimator:
 
     @property
     def last_nis(self) -> float:
-        """Normalized innovation squared y' S^-1 y of the last update (0 if none) [-].
+        """Normalized innovation squared y' S^-1 y of the last update's fused rows (0 if none) [-].
 
-        Computed on demand (a diagnostic: the estimate does not need it)
-        without a second solve: the optimal update's posterior residual is
-        z - H x+ = R S^-1 y with R diagonal, so NIS = sum_k y_k (z - H x+)_k / R_kk.
+        From :func:`kalman_update` (the sum of its scalar updates' y_k^2 / S_k); the
+        motor-model row fused as a consider update (below) has the same y and S.
         """
-        src = self._nis_src
-        if src is not None:
-            acc, ys, xo = src
-            nis = 0.0
-            for k in range(len(acc)):
-                row = acc[k]
-                zk, h, rk, nzi = row[1], row[2], row[3], row[4]
-                res = zk
-                for i in nzi:
-                    res -= h[i] * xo[i]
-                nis += ys[k] * res / rk
-            self._nis, self._nis_src = nis, None
         return self._nis
 
     def learned(self) -> dict[str, float]:
@@ -553,7 +540,7 @@ class PowerEstimator:
 
         # --- gate each scalar innovation (plain floats: numpy is slower at 5x5),
         # then one update with the accepted rows.
-        self._nis_src, self._nis, self.last_nis_dof = None, 0.0, 0
+        self._nis, self.last_nis_dof = 0.0, 0
         updated = False
         mask = 0
         if rows:
@@ -575,10 +562,25 @@ class PowerEstimator:
                             nu.append(r[0])
                     names_used = self._h_cache[key] = tuple(nu)
                 try:
-                    xo, Pn = kalman_update(xl, Pl, acc)
+                    if mask & 2 and self._model_consider and nacc > 1:
+                        # Measured beats modelled: while measured rows carry the load (ESC
+                        # current, or battery current with I_PV known), the motor-model row
+                        # teaches only its own parameters (s, a): it is fused after the
+                        # measured rows as a consider update of I_PV, I_L and b (their means
+                        # and block put back), so a model off by a persistent bias (its error
+                        # is not white: covariance matching cannot weigh it) does not pull a
+                        # measured load.
+                        meas = [r for r in acc if r[6] != 2]
+                        xm, Pm, nis = kalman_update(xl, Pl, meas)
+                        xn, Pn, nis_m = kalman_update(xm, Pm, [r for r in acc if r[6] == 2])
+                        nis += nis_m
+                        xn[0], xn[1], xn[2] = xm[0], xm[1], xm[2]
+                        for i in (0, 1, 2):
+                            Pn[5 * i: 5 * i + 3] = Pm[5 * i: 5 * i + 3]
+                    else:
+                        xn, Pn, nis = kalman_update(xl, Pl, acc)
                 except (ZeroDivisionError, OverflowError):  # S = 0 (cannot happen with R > 0): skip, below
-                    xo, Pn = [math.nan] * NX, list(Pl)
-                xn = list(xo)
+                    xn, Pn, nis = [math.nan] * NX, list(Pl), 0.0
                 held = self._held[(est_bias, est_scale, est_offset)]
                 if held:
                     # Schmidt "consider" states (unobservable now): the optimal update
@@ -590,9 +592,7 @@ class PowerEstimator:
                         for j in held:
                             Pn[NX * i + j] = Pl[NX * i + j]
                 if math.isfinite(sum(xn) + sum(Pn)):
-                    # NIS from the optimal update (before the consider reset),
-                    # computed only when asked for (see last_nis).
-                    self._nis_src = (acc, ys, xo)
+                    self._nis = nis
                     self.last_nis_dof = nacc
                     xl, Pl = xn, Pn
                     used.extend(names_used)
@@ -861,6 +861,9 @@ class PowerEstimator:
                 if ref:
                     a_ = p.model_match_gain
                     self._model_y2 = (1.0 - a_) * self._model_y2 + a_ * min(y2, gate * (hph + row[3]) * 4.0)
+                # measured beats modelled: while the load is measured the model row only
+                # teaches its own parameters (see update)
+                self._model_consider = ref
                 r_eff = self._model_y2 - hph
                 if r_eff > row[3]:
                     row = rows[k] = row[:3] + (r_eff,) + row[4:]
@@ -1147,7 +1150,7 @@ def model_scale_tolerance(vehicle: Vehicle, model: MotorLoadModel) -> tuple[floa
     return math.sqrt(var_s), math.sqrt(var_spread)
 
 
-def kalman_update(xl: list[float], Pl: list[float], rows: list[tuple]) -> tuple[list[float], list[float]]:
+def kalman_update(xl: list[float], Pl: list[float], rows: list[tuple]) -> tuple[list[float], list[float], float]:
     """Kalman measurement update of the 5-state filter with ``rows``, in plain floats.
 
     ``xl`` the state, ``Pl`` its covariance (flat, row-major 5 x 5, symmetric),
@@ -1159,9 +1162,12 @@ def kalman_update(xl: list[float], Pl: list[float], rows: list[tuple]) -> tuple[
     triangle computed and mirrored (P stays exactly symmetric).  The same
     result as filterpy's ``KalmanFilter.update`` to rounding (test), at about a
     third of its cost at this size (numpy calls on 5 x 5 arrays cost more than
-    the arithmetic).  Returns new lists; the inputs are not changed.
-    Raises ZeroDivisionError when some S is 0 (not with r > 0 and P PSD).
+    the arithmetic).  Returns (x+, P+, NIS) as new lists and a float; the inputs are
+    not changed.  NIS = y' S^-1 y of the batch update = the sum of the scalar
+    updates' y_k^2 / S_k.  Raises ZeroDivisionError when some S is 0 (not with
+    r > 0 and P PSD).
     """
+    nis = 0.0
     x0, x1, x2, x3, x4 = xl
     (p00, p01, p02, p03, p04, _, p11, p12, p13, p14, _, _, p22, p23, p24, _, _, _, p33, p34,
      _, _, _, _, p44) = Pl
@@ -1174,7 +1180,9 @@ def kalman_update(xl: list[float], Pl: list[float], rows: list[tuple]) -> tuple[
         a3 = h0 * p03 + h1 * p13 + h2 * p23 + h3 * p33 + h4 * p34
         a4 = h0 * p04 + h1 * p14 + h2 * p24 + h3 * p34 + h4 * p44
         si = 1.0 / (h0 * a0 + h1 * a1 + h2 * a2 + h3 * a3 + h4 * a4 + r)
-        g = (z - h0 * x0 - h1 * x1 - h2 * x2 - h3 * x3 - h4 * x4) * si
+        y = z - h0 * x0 - h1 * x1 - h2 * x2 - h3 * x3 - h4 * x4
+        g = y * si
+        nis += y * g
         x0 += a0 * g
         x1 += a1 * g
         x2 += a2 * g
@@ -1197,7 +1205,7 @@ def kalman_update(xl: list[float], Pl: list[float], rows: list[tuple]) -> tuple[
         p34 -= a3 * b4
         p44 -= a4 * b4
     return [x0, x1, x2, x3, x4], [p00, p01, p02, p03, p04, p01, p11, p12, p13, p14, p02, p12, p22, p23, p24,
-                                  p03, p13, p23, p33, p34, p04, p14, p24, p34, p44]
+                                  p03, p13, p23, p33, p34, p04, p14, p24, p34, p44], nis
 
 
 def _cap_variance(P: np.ndarray, cap: np.ndarray) -> np.ndarray:
