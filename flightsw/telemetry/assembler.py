@@ -23,6 +23,13 @@ The policy (:class:`TelemetryPolicy`), in one place:
   (:mod:`flightsw.telemetry.conventions`); SYS_STATUS gives the flight battery's voltage and
   current too, its state of charge only while no BATTERY_STATUS of it was seen;
 * duty: :func:`~flightsw.telemetry.conventions.duty_from_outputs` (one PWM threshold);
+* place and date: ``lat_deg`` / ``lon_deg`` from GLOBAL_POSITION_INT (degE7; 0/0 is ArduPilot's
+  "no position yet": unknown), else from a GPS_RAW_INT with a 3D fix (``fix_type >= 3``) while no
+  GLOBAL_POSITION_INT position is fresh; ``time_utc_s`` from SYSTEM_TIME ``time_unix_usec`` (0:
+  unknown, the autopilot has no UTC yet) carried forward on the sample clock: at a Sample at ``t``
+  it is ``time_unix + (t - t_of_that_SYSTEM_TIME)``.  Each is stale like every other field.  A UTC
+  that jumps (GPS time arriving after a boot without a real-time clock) is simply the new value;
+  a latitude outside +-90, a longitude outside +-180 or a UTC before 2000 or after 2100 is masked;
 * impossible values (:data:`PLAUSIBLE_RANGE`) are masked to NaN and counted, never passed on.
 """
 from __future__ import annotations
@@ -52,6 +59,9 @@ PLAUSIBLE_RANGE: dict[str, tuple[float, float]] = {
     "attitude_rpy_rad": (-7.0, 7.0),            # rad (Euler angles lie in [-pi, 2 pi])
     "airspeed_m_s": (-1000.0, 1000.0),          # m/s
     "irradiance_w_m2": (-100.0, 10000.0),       # W/m^2 (the solar constant is 1361)
+    "lat_deg": (-90.0, 90.0),                   # deg
+    "lon_deg": (-180.0, 180.0),                 # deg
+    "time_utc_s": (946684800.0, 4133980799.999999),  # s since 1970: years 2000 to 2100
 }
 
 
@@ -212,6 +222,8 @@ class TelemetryAssembler:
         self.no_current_ids: set[int] = set()  # battery ids seen without a current sensor
         self._can: dict[str, tuple[Any, float]] = {}   # "pv" / "battery" -> (fields, t)
         self.first_t_s: float | None = None    # time of the first value (gap Samples count from it)
+        self._gpi_t: float | None = None       # last GLOBAL_POSITION_INT with a position
+        self._pos_src = ""                     # message type of the lat/lon held
 
     # ------------------------------------------------------------ state
     def set(self, t_s: float, name: str, value: Any, msg_type: str) -> None:
@@ -254,6 +266,7 @@ class TelemetryAssembler:
         self._esc_w.clear()
         self._esc_i.clear()
         self._can.clear()
+        self._gpi_t, self._pos_src = None, ""
         self.pending_t_s = None
         self.last_emit_t_s = None
 
@@ -374,6 +387,43 @@ class TelemetryAssembler:
         if hit is not None and v is not None and math.isfinite(v):
             self._set(t, hit[0], v * hit[1], f"NAMED_VALUE_FLOAT[{name}]")
 
+    def _position(self, t: float, lat_e7: Any, lon_e7: Any, src: str) -> bool:
+        """lat/lon [degE7] from ``src``; False (nothing set) when unknown (missing, or 0/0)."""
+        lat, lon = cv._num(lat_e7), cv._num(lon_e7)
+        if lat is None or lon is None or (lat == 0 and lon == 0):
+            return False
+        self._set(t, "lat_deg", lat * 1e-7, src)
+        self._set(t, "lon_deg", lon * 1e-7, src)
+        self._pos_src = src
+        return True
+
+    def _forget_position(self, src: str) -> None:
+        if self._pos_src == src:
+            self.forget("lat_deg")
+            self.forget("lon_deg")
+            self._pos_src = ""
+
+    def _global_position_int(self, t: float, f: Any) -> None:
+        if self._position(t, _get(f, "lat"), _get(f, "lon"), "GLOBAL_POSITION_INT"):
+            self._gpi_t = t
+        else:
+            self._gpi_t = None
+            self._forget_position("GLOBAL_POSITION_INT")
+
+    def _gps_raw_int(self, t: float, f: Any) -> None:
+        gpi = self._gpi_t
+        if gpi is not None and t - gpi <= self.policy.stale_after_s:
+            return                      # the estimator's position is the better one while fresh
+        if _i(_get(f, "fix_type")) < 3 or not self._position(t, _get(f, "lat"), _get(f, "lon"), "GPS_RAW_INT"):
+            self._forget_position("GPS_RAW_INT")
+
+    def _system_time(self, t: float, f: Any) -> None:
+        us = cv._num(_get(f, "time_unix_usec"))
+        if us is None or us == 0:
+            self.forget("time_utc_s")   # no UTC on the autopilot (yet)
+            return
+        self._set(t, "time_utc_s", us * 1e-6, "SYSTEM_TIME")
+
     # ------------------------------------------------------------ samples
     def _trigger(self, t_s: float) -> None:
         """A flight-battery report at ``t_s``: ask for a Sample there, if the rate allows."""
@@ -427,8 +477,10 @@ class TelemetryAssembler:
         kw: dict[str, Any] = {}
         stale = self.policy.stale_after_s
         for name, value in self._values.items():
-            if t_s - self._times[name] <= stale:
-                kw[name] = value
+            age = t_s - self._times[name]
+            if age <= stale:
+                # the UTC of the sample, not of its message: carried forward on the sample clock
+                kw[name] = value + age if name == "time_utc_s" else value
             else:
                 self.stale_drops[name] = self.stale_drops.get(name, 0) + 1
         w = self._esc_tuple(self._esc_w, t_s)
@@ -497,6 +549,9 @@ _HANDLERS = {
     "ACTUATOR_OUTPUT_STATUS": TelemetryAssembler._actuator_output_status,
     "ESC_STATUS": TelemetryAssembler._esc_status,
     "NAMED_VALUE_FLOAT": TelemetryAssembler._named_value_float,
+    "GLOBAL_POSITION_INT": TelemetryAssembler._global_position_int,
+    "GPS_RAW_INT": TelemetryAssembler._gps_raw_int,
+    "SYSTEM_TIME": TelemetryAssembler._system_time,
     # not MAVLink: the CAN power readings, fed by the live link and the audit replay at their arrival
     "CAN_MPPT": TelemetryAssembler._can_mppt,
     "CAN_BATTERY": TelemetryAssembler._can_battery,
