@@ -275,3 +275,22 @@ def test_prior_only_estimate_never_leads_to_a_write():
             assert all("prior only" in st.estimate.convergence_reason and not st.estimate.converged for st in steps)
             assert all("not converged (prior only" in st.decision.reason for st in steps[100:])
             assert steps[-1].margin.upper_bound == 1.0  # the margin it computed would have acted
+
+
+def test_bench_scores_ipv_after_calibration_only_where_the_estimator_says_it_converged():
+    """bench/estimation's I_PV-after-calibration figure (no PV sensor, no ESC current, a plant off the
+    model): convergence is the estimator's own learned-parameter uncertainty, never the truth.  Without
+    anything that measures the load nothing is learned, so nothing is scored; with the vehicle file
+    calibrated on a first flight of the same plant with the PV sensor it has converged."""
+    bench = _bench()
+    drop = ("esc_current_a",)
+    r = bench.score("pv-sensor-absent", duration_s=40.0, mismatch_seed=1, drop=drop)
+    assert r["cal_converged_frac"] == 0.0 and math.isnan(r["ipv_cal_rmse_pct_isc"]), r
+    cal, res = bench.calibrated_from_flight("pv-sensor-absent", 1, drop, 60.0, 0.05)
+    assert res["calibrated"] and cal.uncertainty.calibrated, res
+    rc = bench.score("pv-sensor-absent", duration_s=40.0, mismatch_seed=1, drop=drop, estimator_vehicle=cal)
+    assert rc["cal_converged_frac"] >= 0.9 and math.isfinite(rc["ipv_cal_rmse_pct_isc"]), rc
+    assert rc["nees_in_band_frac"] >= 0.8, rc
+    # I_PV observable (ESC current): not an unobservable sample, not scored
+    ro = bench.score("pv-sensor-absent", duration_s=20.0, mismatch_seed=1)
+    assert math.isnan(ro["cal_converged_frac"]), ro
