@@ -125,3 +125,28 @@ def test_the_probe_reports_a_script_error_and_an_undrawn_plot(fleet):
     a = html_attrs(fleet[2]["broken"])
     assert a.get("data-js-errors") == "1" and "boom in the report" in a.get("data-js-error-text", "")
     assert int(a["data-bokeh-plots-drawn"]) < int(a["data-bokeh-plots"])
+
+
+def test_report_with_the_endurance_plots_renders(tmp_path):
+    """The endurance figures (the Step records' excess time, charge margin and night certificate) drawn by
+    BokehJS with no script error, on a real log with those columns filled in."""
+    import math
+
+    from flightsw.replay import replay_log
+    from flightsw.replay.report import write_report
+
+    if not DATA.is_dir():
+        pytest.skip(f"real logs folder {DATA} is missing")
+    _chromium()
+    res = replay_log(DATA / "px4-quadrotor-fmuv6c-8s-lowbatt.ulg", None)
+    n = len(res.columns["t_s"])
+    res.columns["excess_time_s"] = [7200.0 - 10 * k for k in range(n)]
+    res.columns["charge_margin_s"] = [math.nan if k < 10 else 1800.0 for k in range(n)]
+    res.columns["night_certificate_u"] = [0.02 + k / (10 * n) for k in range(n)]
+    path = write_report(res, tmp_path / "report.html")
+    html = path.read_text(encoding="utf-8")
+    assert "Endurance margins" in html and "Night certificate" in html
+    a = html_attrs(dump_dom(page_url(path)))
+    assert a.get("data-js-errors") == "0", a.get("data-js-error-text")
+    figures = html.count('"type":"object","name":"Figure"')
+    assert int(a["data-bokeh-plots"]) == figures == int(a["data-bokeh-plots-drawn"])
