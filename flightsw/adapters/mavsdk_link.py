@@ -11,7 +11,8 @@ What it does:
   ArduPilot sends nothing but HEARTBEAT until asked;
 * subscribes the raw telemetry messages through mavlink_direct (BATTERY_STATUS,
   SYS_STATUS, LOCAL_POSITION_NED, ATTITUDE, ACTUATOR_OUTPUT_STATUS, SERVO_OUTPUT_RAW,
-  ESC_STATUS, NAMED_VALUE_FLOAT, HEARTBEAT, EXTENDED_SYS_STATE) and hands their fields to
+  ESC_STATUS, NAMED_VALUE_FLOAT, GLOBAL_POSITION_INT, GPS_RAW_INT, SYSTEM_TIME, HEARTBEAT,
+  EXTENDED_SYS_STATE) and hands their fields to
   :class:`flightsw.telemetry.assembler.TelemetryAssembler`, the one MAVLink-to-Sample
   path (the tlog reader uses it too), at vehicle time: a Sample per flight-battery report,
   at most ``telemetry_rate_hz`` a second (``samples()`` yields ``(sample, arrival_ns)`` with
@@ -69,7 +70,10 @@ MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 #: MAVLink message ids asked for with SET_MESSAGE_INTERVAL beyond the telemetry plugin's set_rate_*
 MSG_ID = {"ATTITUDE": 30, "LOCAL_POSITION_NED": 32, "SERVO_OUTPUT_RAW": 36, "SYS_STATUS": 1,
           "BATTERY_STATUS": 147, "ESC_STATUS": 291, "ESC_INFO": 290, "ESC_TELEMETRY_1_TO_4": 11030,
-          "ESC_TELEMETRY_5_TO_8": 11031, "ACTUATOR_OUTPUT_STATUS": 375}
+          "ESC_TELEMETRY_5_TO_8": 11031, "ACTUATOR_OUTPUT_STATUS": 375, "GLOBAL_POSITION_INT": 33,
+          "GPS_RAW_INT": 24, "SYSTEM_TIME": 2}
+#: the place and date of the live night certificate (issue 17) need no more than this [Hz]
+PLACE_TIME_RATE_HZ = 2.0
 #: MAV_SEVERITY
 SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5, "info": 6,
             "debug": 7}
@@ -394,7 +398,9 @@ class MavsdkLink:
         subs: list[tuple[str, AsyncIterator, Callable]] = [
             (name.lower(), direct.subscribe_message(name), self._on_telemetry)
             for name in ("BATTERY_STATUS", "SYS_STATUS", "LOCAL_POSITION_NED", "ATTITUDE", "ACTUATOR_OUTPUT_STATUS",
-                         "SERVO_OUTPUT_RAW", "ESC_STATUS", "NAMED_VALUE_FLOAT")
+                         "SERVO_OUTPUT_RAW", "ESC_STATUS", "NAMED_VALUE_FLOAT",
+                         # the GPS fix and UTC: the place and date of the live night certificate
+                         "GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME")
         ] + [
             ("heartbeat", direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
             ("mission-current", direct.subscribe_message("MISSION_CURRENT"), self._on_mission_current),
@@ -434,6 +440,11 @@ class MavsdkLink:
             calls.append(("actuator_output_status", tel.set_rate_actuator_output_status, (rate_hz,)))
         for m in extra:
             calls.append((m, self._set_message_interval_blocking, (MSG_ID[m], rate_hz)))
+        if self.autopilot == "ardupilot":
+            # the GPS fix and UTC (PX4 streams both by default: GLOBAL_POSITION_INT, SYSTEM_TIME)
+            slow = min(rate_hz, PLACE_TIME_RATE_HZ)
+            for m in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):
+                calls.append((m, self._set_message_interval_blocking, (MSG_ID[m], slow)))
 
         async def one(name, fn, args):
             try:

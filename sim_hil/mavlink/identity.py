@@ -68,6 +68,7 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "ESC_STATUS": 1.0,
     "MISSION_CURRENT": 1.0,
     "TIMESYNC": 1.0,  # PX4 uses 10 Hz; 1 Hz keeps the shared test machines quiet
+    "SYSTEM_TIME": 1.0,
 }
 
 MSG_ID_BY_NAME: dict[str, int] = {
@@ -87,6 +88,7 @@ MSG_ID_BY_NAME: dict[str, int] = {
     "ESC_STATUS": mavlink_codec.MAVLINK_MSG_ID_ESC_STATUS,
     "MISSION_CURRENT": m2.MAVLINK_MSG_ID_MISSION_CURRENT,
     "TIMESYNC": m2.MAVLINK_MSG_ID_TIMESYNC,
+    "SYSTEM_TIME": m2.MAVLINK_MSG_ID_SYSTEM_TIME,
     "AUTOPILOT_VERSION": m2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
 }
 MSG_NAME_BY_ID = {v: k for k, v in MSG_ID_BY_NAME.items()}

@@ -211,6 +211,16 @@ class TelemetryStreams:
     def _timesync_request(self):
         return m2.MAVLink_timesync_message(0, int(self.t_s * 1e9))
 
+    def _system_time(self):
+        """UTC only where the scenario has a date (sun mode "solar": day_of_year and solar_time_h at
+        t = 0, in 2025, at the home longitude); else 0, as an autopilot without GPS time or RTC."""
+        sun = getattr(getattr(getattr(self.sim, "env", None), "cfg", None), "sun", None)
+        us = 0
+        if sun is not None and sun.mode == "solar":
+            t0 = 1735689600.0 + (sun.day_of_year - 1) * 86400.0 + (sun.solar_time_h - self.home_lon_deg / 15.0) * 3600.0
+            us = int(round((t0 + self.t_s) * 1e6))
+        return m2.MAVLink_system_time_message(us, self._boot_ms())
+
     def _autopilot_version(self):
         return m2.MAVLink_autopilot_version_message(
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011,
@@ -240,6 +250,8 @@ class TelemetryStreams:
             return [self._timesync_request()]
         if name == "AUTOPILOT_VERSION":
             return [self._autopilot_version()]
+        if name == "SYSTEM_TIME":
+            return [self._system_time()]
         s = self.state()
         if any(getattr(s, f, None) is None for f in self._NEEDS[name]):
             self.stats["tx_skipped_no_sensor"] += 1
