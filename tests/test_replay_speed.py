@@ -246,3 +246,25 @@ def test_a_damaged_ulog_goes_to_pyulog_whole_as_before(tmp_path, monkeypatch, da
     r0 = U.UlogReader(path, motor_count=4)
     assert repr(got) == repr(list(r0.samples())) and r.report == r0.report
     assert got and r.report.samples == len(got)
+
+
+def test_a_tlog_with_its_vehicle_is_read_once_for_samples_and_flight_info(tmp_path, monkeypatch):
+    """With a vehicle given, the tlog reader collects the flight information in its own pass: the same
+    information as the flight-info reader's own pass over the file, which is not run."""
+    from replay_fixtures import sim_flight_logs
+
+    from flightsw.adapters.logs import flightinfo
+
+    tlog, _ = sim_flight_logs(tmp_path / "sim", duration_s=10.0)
+    alone = flightinfo.info_tlog(str(tlog))
+    calls = []
+    monkeypatch.setattr(flightinfo, "info_tlog", lambda *a, **k: calls.append(a) or alone)
+    res = replay_log(tlog, "section7-sphere")
+    assert not calls and res.readable
+    assert res.info.to_dict() == alone.to_dict() and res.info.track == alone.track
+    for a, b in zip(alone.batteries, res.info.batteries):
+        assert (a.t_s, a.voltage_v, a.current_a) == (b.t_s, b.voltage_v, b.current_a)
+    assert len(alone.batteries) == 2 and alone.modes and alone.events
+    # the PV channel (the sim's BATTERY_STATUS id 1) is a charging source, labelled so in the report
+    assert [b.charging for b in sorted(alone.batteries, key=lambda b: b.instance)] == [False, True]
+    assert "PV/MPPT channel 1 (array) measured" in rp.report_html(res)

@@ -185,7 +185,7 @@ def _log_info_and_vehicle(path: str, vehicle, opts: "ReplayOptions", reader=None
         info.notes.append(f"flight information not read: {type(exc).__name__}: {exc}")
     if info is None and read and (reader is None or not _shares_parse(reader)):
         try:
-            info = read_flight_info(path, opts.fmt or detect_format(path))
+            info = read_flight_info(path, opts.fmt or detect_format(path), pv_battery_id=opts.pv_battery_id)
         except (LogFormatError, OSError, ValueError):
             info = None  # the reader says why the file cannot be read
     if vehicle is None:

@@ -645,10 +645,12 @@ class TlogInfo:
     #: the message ids it reads
     IDS = _TLOG_INFO_IDS
 
-    def __init__(self) -> None:
+    def __init__(self, pv_battery_id: int | None = 1) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mav2
 
         self.mav2 = mav2
+        #: BATTERY_STATUS id of the PV / MPPT channel (the tlog reader's ``pv_battery_id``); None: none
+        self.pv_battery_id = pv_battery_id
         self.info = FlightInfo(format="tlog")
         self.armed_prev = None
         self.mode_prev = None
@@ -718,7 +720,9 @@ class TlogInfo:
                 label = {2: "low", 3: "critical", 4: "emergency", 5: "failed"}[cs]
                 if not info.events or info.events[-1]["text"] != f"battery {msg.id}: {label}":
                     info.event(t, "battery", f"battery {msg.id}: {label}")
-            if i < 0 and len(b.current_a) > 10:
+            if i < 0 and len(b.current_a) > 10 and int(msg.id) == self.pv_battery_id:
+                # only the PV / MPPT channel (the reader's pv_battery_id) is a source: a bus battery that
+                # PV charges on net (a solar vehicle in sun) is still the bus battery
                 fin = [x for x in b.current_a if math.isfinite(x)]
                 b.charging = bool(fin) and sorted(fin)[len(fin) // 2] < -0.05
         elif msgid == 33:
@@ -732,10 +736,11 @@ class TlogInfo:
         return self.info
 
 
-def info_tlog(path: str) -> FlightInfo:
+def info_tlog(path: str, pv_battery_id: int | None = 1) -> FlightInfo:
     """FlightInfo of a .tlog: HEARTBEAT (autopilot, type, mode, armed), AUTOPILOT_VERSION, STATUSTEXT,
-    BATTERY_STATUS per id, GPS_RAW_INT / GLOBAL_POSITION_INT; t = 0 at the first record."""
-    col = TlogInfo()
+    BATTERY_STATUS per id (``pv_battery_id``'s a PV / MPPT source when it charges), GPS_RAW_INT /
+    GLOBAL_POSITION_INT; t = 0 at the first record."""
+    col = TlogInfo(pv_battery_id)
     with open(path, "rb") as fh:
         data = fh.read()
     parser = col.mav2.MAVLink(None)
@@ -766,7 +771,7 @@ def _tlog_mode_name(autopilot: str, custom_mode: int) -> str:
 # ---------------------------------------------------------------------------
 
 
-def read_flight_info(path: str, fmt: str, *, ulog=None) -> FlightInfo:
+def read_flight_info(path: str, fmt: str, *, ulog=None, pv_battery_id: int | None = 1) -> FlightInfo:
     """FlightInfo for ``path`` in reader format ``fmt``; never raises (a failure is a note)."""
     try:
         if fmt == "dataflash":
@@ -776,7 +781,7 @@ def read_flight_info(path: str, fmt: str, *, ulog=None) -> FlightInfo:
         if fmt == "ulog":
             return info_ulog(path, ulog)
         if fmt == "tlog":
-            return info_tlog(path)
+            return info_tlog(path, pv_battery_id)
     except Exception as exc:  # the replay goes on without it
         info = FlightInfo(format=fmt)
         info.notes.append(f"flight information not read: {type(exc).__name__}: {exc}")

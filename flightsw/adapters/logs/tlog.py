@@ -84,7 +84,7 @@ class TlogReader(LogReader):
         samples' own pass over the file: :meth:`collected_flight_info` after ``samples()``."""
         from flightsw.adapters.logs.flightinfo import TlogInfo
 
-        self._info = TlogInfo()
+        self._info = TlogInfo(self.pv_battery_id)
 
     def collected_flight_info(self):
         """The flight information the pass collected (None if not asked for, or not read yet)."""
