@@ -5,7 +5,9 @@
 
 The bridge (ArduPilot ``--model JSON`` backend, or PX4's simulator MAVLink API) serves the plant; the
 plant's PV/MPPT and battery go out on a virtual DroneCAN bus as a real power module and MPPT would;
-the service (``flightsw run`` in active mode) runs on the firmware's MAVLink link.  The firmware is
+the service (``flightsw run`` in active mode) runs on the firmware's MAVLink link (for PX4 SITL through
+:mod:`sim_hil.hil.relay`, which drops the ESC telemetry PX4 SITL makes up from its outputs; ArduPilot's
+is off in the vehicles' parameter files, SIM_ESC_TELEM 0).  The firmware is
 either started here from the binary named by ``--binary`` or FLIGHTSW_ARDUPILOT_SITL /
 FLIGHTSW_PX4_SITL (then a small ground station flies take-off, legs and landing), or, with
 ``--external``, one the user started against the bridge's address (the user flies it).
@@ -88,6 +90,7 @@ def run(args) -> int:
     from sim_hil.hil import sitl
     from sim_hil.hil.flight import start_bridge, start_firmware
     from sim_hil.hil.ground import Ground, TruthWatch
+    from sim_hil.hil.relay import Relay
 
     try:
         from sim_hil.can_feed import CanFeed
@@ -120,7 +123,7 @@ def run(args) -> int:
         print(f"hil: bridge: {exc}", file=sys.stderr)
         return 2
     bridge.hooks.append(watch)
-    proc = gcs = None
+    proc = gcs = relay = None
     flight: list = []
     stop = threading.Event()
     try:
@@ -133,7 +136,11 @@ def run(args) -> int:
             gcs = Ground(gcs_port)
             proc = start_firmware(fw, binary, bridge, Path(tmp) / fw, gcs_port=gcs_port, service_port=service_port,
                                   speedup=args.speedup)
-            url = f"udpin://127.0.0.1:{service_port}" if fw == "ardupilot" else proc.mavlink_url
+            if fw == "px4":
+                # PX4 sends its onboard link to 14540; the relay passes it on to the service without the
+                # ESC telemetry PX4 SITL makes up from its outputs (sim_hil.hil.relay)
+                relay = Relay(int(proc.mavlink_url.rsplit(":", 1)[1]), service_port)
+            url = f"udpin://127.0.0.1:{service_port}"
         port = int(url.rsplit(":", 1)[1])
         print(f"hil: {fw} firmware {'(yours)' if args.external else f'pid {proc.proc.pid}'} flying "
               f"{profile.vehicle.name} ({profile.notes}) through the bridge on {bridge.address}; scenario "
@@ -164,13 +171,15 @@ def run(args) -> int:
             proc.stop()
         if gcs is not None:
             gcs.close()
+        if relay is not None:
+            relay.close()
         bridge.stop()
         feed.close()
-    _report(summary, bridge, flight, journal, watch)
+    _report(summary, bridge, flight, journal, watch, relay)
     return summary.exit_code
 
 
-def _report(summary, bridge, flight: list, journal: str, watch) -> None:
+def _report(summary, bridge, flight: list, journal: str, watch, relay=None) -> None:
     from flightsw.commands.demo import _timeline
     steps = summary.steps_log
     print()
@@ -190,6 +199,9 @@ def _report(summary, bridge, flight: list, journal: str, watch) -> None:
         print(f"  {what}: {value}")
     st = bridge.backend.stats
     print(f"  bridge: {bridge.world.t_s:.1f} s simulated, {bridge.world.steps} plant steps, stats {vars(st)}")
+    if relay is not None:
+        print(f"  relay: {relay.stats.to_service} datagrams to the service, SITL-made frames dropped "
+              f"(message id: count) {relay.stats.dropped}")
     for f in flight:
         print(f"  flight: {f.summary() if hasattr(f, 'summary') else f}")
     if not flight:
