@@ -12,11 +12,18 @@ Figures (section7-sphere HIL profile, clear-sky scenario, noisy sensors, hover o
 - ``<fw>_bridge_overhead_frac``: 1 - bridge / plant;
 - ``<fw>_firmware_realtime_factor`` (only when FLIGHTSW_ARDUPILOT_SITL / FLIGHTSW_PX4_SITL name the
   binary): the bridge in lockstep with the firmware's SITL, disarmed on the ground, over
-  ``--firmware-seconds`` of wall time after it started stepping.
+  ``--firmware-seconds`` of wall time after it started stepping;
+- ``<fw>_flight_realtime_factor`` (the same binaries, unless ``--no-flight``): in lockstep with the
+  firmware IN FLIGHT: the ground station arms it, takes off to 10 m, holds and flies a leg
+  (:func:`sim_hil.hil.ground.fly_plan`) and lands it; the factor is simulated over wall time from the
+  plant's first airborne step to its last one (touch-down), every plant step watched.
+
+Run the firmware ones only inside a private network namespace (``unshare -n``: SITL binds ports on
+all interfaces), one firmware at a time (the figures run one after the other).
 
 The bridge figures are the best of ``--repeat`` runs (other processes only ever slow a run down).
 
-``python bench/hil_speed.py [--json] [--sim-seconds 5] [--repeat 3] [--firmware-seconds 20]``
+``python bench/hil_speed.py [--json] [--sim-seconds 5] [--repeat 3] [--firmware-seconds 20] [--no-flight]``
 """
 from __future__ import annotations
 
@@ -36,12 +43,13 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from sim_hil.hil import sitl  # noqa: E402
 from sim_hil.hil.ardupilot_json import encode_servo_packet  # noqa: E402
 from sim_hil.hil.flight import PX4_DT_S, start_bridge, start_firmware  # noqa: E402
+from sim_hil.hil.ground import Ground, TruthWatch, fly_plan  # noqa: E402
 from sim_hil.hil.profile import load_profile  # noqa: E402
 from sim_hil.hil.px4_simulator import LOCKSTEP_FLAG  # noqa: E402
 from sim_hil.hil.world import HilWorld  # noqa: E402
 
 VEHICLE, SCENARIO = "section7-sphere", "clear-sky"
-HOVER = 0.164
+HOVER = 0.082   # net weight / total thrust of the sphere's HIL profile (buoyancy 0.9)
 
 
 def plant_rtf(dt_s: float, sim_s: float) -> float:
@@ -138,12 +146,62 @@ def firmware_rtf(firmware: str, seconds: float) -> dict | None:
         b.stop()
 
 
+class AirborneClock:
+    """Bridge step hook: wall and simulated time of the first and the latest airborne step."""
+
+    def __init__(self) -> None:
+        self.first: tuple[float, float] | None = None
+        self.last: tuple[float, float] | None = None
+        self.frozen = False
+
+    def __call__(self, world) -> None:
+        if self.frozen or world.sim.plant.on_ground:
+            return
+        now = (time.perf_counter(), world.t_s)
+        if self.first is None:
+            self.first = now
+        self.last = now
+
+    def figures(self) -> dict:
+        if self.first is None or self.last is None or self.last[0] <= self.first[0]:
+            return {"error": "never airborne"}
+        wall, sim = self.last[0] - self.first[0], self.last[1] - self.first[1]
+        return {"realtime_factor": sim / wall, "sim_s": sim, "wall_s": wall}
+
+
+def flight_rtf(firmware: str, hold_s: float = 30.0, leg_m: float = 100.0) -> dict | None:
+    """Real-time factor in lockstep with the firmware while it flies (take-off, hold, leg)."""
+    binary = sitl.binary_from_env(firmware)
+    if binary is None:
+        return None
+    watch, clock = TruthWatch(), AirborneClock()
+    b = start_bridge(firmware, VEHICLE, SCENARIO, seed=0, on_step=watch,
+                     address=f"tcp:127.0.0.1:{sitl.PX4_SIM_PORT}" if firmware == "px4" else None)
+    b.hooks.append(clock)
+    gcs_port = sitl.free_udp_port() if firmware == "ardupilot" else 14550
+    gcs = Ground(gcs_port)
+    tmp = Path(tempfile.mkdtemp(prefix=f"hil-flight-{firmware}-"))
+    fw = start_firmware(firmware, binary, b, tmp, gcs_port=gcs_port, speedup=1000.0)
+    try:
+        rep = fly_plan(firmware, gcs, watch, VEHICLE, hold_s=hold_s, leg_m=leg_m, wall_scale=0.5,
+                       during=None)
+        out = clock.figures()
+        out.update(flight=rep.summary(), bridge_stats=dict(vars(b.backend.stats)))
+        return out
+    finally:
+        clock.frozen = True
+        fw.stop()
+        gcs.close()
+        b.stop()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--sim-seconds", type=float, default=5.0)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--firmware-seconds", type=float, default=20.0)
+    p.add_argument("--no-flight", action="store_true", help="skip the in-flight firmware figure")
     a = p.parse_args(argv)
     res = {"plant_ardupilot_realtime_factor": 0.0, "plant_px4_realtime_factor": 0.0,
            "ardupilot_bridge_realtime_factor": 0.0, "px4_bridge_realtime_factor": 0.0}
@@ -163,6 +221,12 @@ def main(argv=None) -> int:
             res[f"{fw}_firmware"] = f
             if "realtime_factor" in f:
                 res[f"{fw}_firmware_realtime_factor"] = f["realtime_factor"]
+        if not a.no_flight:
+            f = flight_rtf(fw)
+            if f is not None:
+                res[f"{fw}_flight"] = f
+                if "realtime_factor" in f:
+                    res[f"{fw}_flight_realtime_factor"] = f["realtime_factor"]
     res.update(vehicle=VEHICLE, scenario=SCENARIO, sim_seconds=a.sim_seconds, repeat=a.repeat)
     if a.json:
         print(json.dumps(res, sort_keys=True))

@@ -20,7 +20,9 @@ fast form against them:
   (inductance neglected as Eq. 12 allows: L_a/R_a is below a millisecond).
 - ESC: v_a = duty * V_bus; duty from the commanded rotor speed (steady-state
   feed-forward of Eq. 13 plus a speed loop of bandwidth ``esc_bandwidth_rad_s``),
-  current-limited to ``esc_current_limit_a`` (|v_a - K_e w| <= I_max R_a).
+  current-limited to ``esc_current_limit_a`` (|v_a - K_e w| <= I_max R_a).  With ``esc_mode
+  = "duty"`` the ESC is open-loop instead: duty = commanded thrust / maximum thrust (a flight
+  controller's throttle output, as hobby ESCs take it), current-limited the same way.
   Bus current of an ESC = v_a I_a / (eta_esc V_bus) when driving, times eta_esc
   when regenerating (alpha = -1 of Eq. 16).
 - Eq. (16): I_b = alpha I_a - I_PV on the bus: battery current = (motor ESC
@@ -75,6 +77,11 @@ class PlantConfig:
     initial_soc: float = 0.6  # headroom so PV can charge (a full pack makes the MPPT curtail)
     ground_alt_m: float = 0.0  # ground below home [m], >= 0 (NED down of the ground)
     pv_update_s: float = 0.1  # MPPT update period
+    #: "speed": the ESC closes a rotor-speed loop on the commanded thrust (Eq. 13 feed-forward);
+    #: "duty": an open-loop ESC, as a hobby ESC driven by a flight controller's throttle: the
+    #: command's fraction of the rotor's maximum thrust is the PWM duty (v_a = duty V_bus), so
+    #: steady thrust grows about as duty^2 (HIL: the firmware's outputs are the duty the ESCs apply)
+    esc_mode: str = "speed"
 
 
 @dataclass
@@ -259,6 +266,10 @@ class Plant:
         self.reversible = (v.buoyancy_fraction >= 0.9) if rev is None else bool(rev)
         self.fmax = self.kf * self.wmax**2
         self.fmin = -self.fmax if self.reversible else 0.0
+        if cfg.esc_mode not in ("speed", "duty"):
+            raise ValueError(f"plant.esc_mode: must be 'speed' or 'duty', got {cfg.esc_mode!r}")
+        self.duty_mode = cfg.esc_mode == "duty"
+        self.duty_cmd = [0.0] * v.rotors.count   # duty mode: the commanded duty of each ESC
         # ESC speed loop gain [V per rad/s] for the closed-loop bandwidth
         self.k_esc = cfg.esc_bandwidth_rad_s * self.ra * self.jm / self.kt
         self.v_ilim = cfg.esc_current_limit_a * self.ra
@@ -266,6 +277,10 @@ class Plant:
         self.pv = PVSystem(v, cfg)
         self.avionics_w = v.avionics_power_w
         self.ground_d = cfg.ground_alt_m
+        # per-rotor constants of the step, looked up once (alpha_i, r_i x alpha_i, reaction sign)
+        self._rotors = [(a[0], a[1], a[2], c[0], c[1], c[2], sg) for a, c, sg in zip(self.axes, self.arm, self.sign)]
+        self._rot_key: tuple[float, float, float] | None = None
+        self._rot_val: tuple[tuple[float, float, float], ...] = ()
         # state
         self.x = [0.0] * (12 + self.n)
         self.on_ground = True
@@ -284,6 +299,8 @@ class Plant:
         for i, f in enumerate(thrust_n):
             f = min(self.fmax, max(self.fmin, f))
             self.omega_cmd[i] = math.copysign(math.sqrt(abs(f) / kf), f)
+            if self.duty_mode:
+                self.duty_cmd[i] = f / self.fmax
 
     def _esc_duty(self, vbus: float) -> None:
         """ESC: duty from Eq. (13) feed-forward at the commanded speed plus a speed loop."""
@@ -292,8 +309,11 @@ class Plant:
         for i in range(self.n):
             wc = self.omega_cmd[i]
             w = x[12 + i]
-            q = self.bp * wc + self.cq * wc * abs(wc)
-            v = self.ra * q / self.kt + self.ke * wc + self.k_esc * (wc - w)
+            if self.duty_mode:
+                v = self.duty_cmd[i] * vbus
+            else:
+                q = self.bp * wc + self.cq * wc * abs(wc)
+                v = self.ra * q / self.kt + self.ke * wc + self.k_esc * (wc - w)
             emf = self.ke * w
             if v > emf + self.v_ilim:  # ESC current limit: |v_a - K_e w| <= I_max R_a
                 v = emf + self.v_ilim
@@ -304,7 +324,12 @@ class Plant:
 
     # -- dynamics -------------------------------------------------------------------
     def derivative(self, x: list[float], volts: list[float]) -> tuple[list[float], float]:
-        """(dx/dt, ESC bus power [W]) at state x with motor terminal voltages ``volts``."""
+        """(dx/dt, ESC bus power [W]) at state x with motor terminal voltages ``volts``.
+
+        Called four times a plant step (RK4): locals, no attribute look-ups in the rotor loop and
+        one list built at the end; the arithmetic is term for term that of the equations above
+        (tests/test_sim_plant_fast.py checks it against the straightforward form to the bit).
+        """
         u, v, w = x[3], x[4], x[5]
         phi, th, psi = x[6], x[7], x[8]
         p, q, r = x[9], x[10], x[11]
@@ -322,48 +347,40 @@ class Plant:
         kd = -self.kdrag * sp_air
         fx, fy, fz = kd * ur, kd * vr, kd * wr
         mx = my = mz = 0.0
-        dx = [0.0] * len(x)
         esc_p = 0.0
         kt, ke, ra, kf = self.kt, self.ke, self.ra, self.kf
-        for i in range(self.n):
-            wi = x[12 + i]
-            va = volts[i]
+        bp, cq, jm, eff = self.bp, self.cq, self.jm, self.esc_eff
+        dom = []
+        for (a0, a1, a2, c0, c1, c2, sg), wi, va in zip(self._rotors, x[12:], volts):
             ia = (va - ke * wi) / ra  # Eq. (12)
             tm = kt * ia  # Eq. (9)
-            dx[12 + i] = (tm - self.bp * wi - self.cq * wi * abs(wi)) / self.jm  # Eq. (8)
-            f = kf * wi * abs(wi)  # Eq. (5)
-            a = self.axes[i]
-            fx += f * a[0]; fy += f * a[1]; fz += f * a[2]
-            c = self.arm[i]
-            s = self.sign[i] * tm
-            mx += f * c[0] + s * a[0]; my += f * c[1] + s * a[1]; mz += f * c[2] + s * a[2]
+            aw = abs(wi)
+            dom.append((tm - bp * wi - cq * wi * aw) / jm)  # Eq. (8)
+            f = kf * wi * aw  # Eq. (5)
+            fx += f * a0; fy += f * a1; fz += f * a2
+            s = sg * tm
+            mx += f * c0 + s * a0; my += f * c1 + s * a1; mz += f * c2 + s * a2
             pe = va * ia
-            esc_p += pe / self.esc_eff if pe >= 0.0 else pe * self.esc_eff
+            esc_p += pe / eff if pe >= 0.0 else pe * eff
         if self.h_cg:
             b = self.bf * self.m * self.g * self.h_cg
             mx -= b * h12
             my += b * h02
         m, gn = self.m, self.g_net
         du = fx / m + gn * h02 - (q * w - r * v)
-        dv = fy / m + gn * h12 - (r * u - p * w)
         dw = fz / m + gn * h22 - (p * v - q * u)
         ixx, iyy, izz = self.ixx, self.iyy, self.izz
-        dp = (mx - (q * r * izz - r * q * iyy)) / ixx
         dq = (my - (r * p * ixx - p * r * izz)) / iyy
-        dr = (mz - (p * q * iyy - q * p * ixx)) / izz
-        dx[0] = h00 * u + h10 * v + h20 * w
-        dx[1] = h01 * u + h11 * v + h21 * w
-        dx[2] = h02 * u + h12 * v + h22 * w
         tt = st / ct
-        dx[6] = p + sf * tt * q + cf * tt * r
-        dx[7] = cf * q - sf * r
-        dx[8] = (sf * q + cf * r) / ct
         if self.lon:
-            dx[3], dx[4], dx[5], dx[9], dx[10], dx[11] = du, 0.0, dw, 0.0, dq, 0.0
-            dx[1] = dx[6] = dx[8] = 0.0
-        else:
-            dx[3], dx[4], dx[5], dx[9], dx[10], dx[11] = du, dv, dw, dp, dq, dr
-        return dx, esc_p
+            return [h00 * u + h10 * v + h20 * w, 0.0, h02 * u + h12 * v + h22 * w, du, 0.0, dw,
+                    0.0, cf * q - sf * r, 0.0, 0.0, dq, 0.0, *dom], esc_p
+        dv = fy / m + gn * h12 - (r * u - p * w)
+        dp = (mx - (q * r * izz - r * q * iyy)) / ixx
+        dr = (mz - (p * q * iyy - q * p * ixx)) / izz
+        return [h00 * u + h10 * v + h20 * w, h01 * u + h11 * v + h21 * w, h02 * u + h12 * v + h22 * w,
+                du, dv, dw, p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct,
+                dp, dq, dr, *dom], esc_p
 
     def step(self, dt: float, *, frozen: bool = False) -> float:
         """Advance one RK4 step of ``dt`` [s]; returns the mean battery current over the step [A].
@@ -376,27 +393,27 @@ class Plant:
         volts = [d * vbus0 for d in self.duty]
         ocv = bat.ocv_v()
         x0 = self.x
-        nx = len(x0)
+        full = bat.soc_frac >= 1.0  # the SoC moves only after the step
+        avionics, pv_bus = self.avionics_w, self.pv_bus_w
+        current_for_power = bat.current_for_power
 
         def bat_i(esc_p: float) -> float:
-            load = esc_p + self.avionics_w
-            pv = self.pv_bus_w
-            if bat.soc_frac >= 1.0 and pv > load:
+            load = esc_p + avionics
+            pv = pv_bus
+            if full and pv > load:
                 pv = load  # MPPT curtails: the pack is full
-            return bat.current_for_power(load - pv, ocv)[0]
+            return current_for_power(load - pv, ocv)[0]
 
         k1, e1 = self.derivative(x0, volts)
-        x2 = [x0[j] + 0.5 * dt * k1[j] for j in range(nx)]
-        k2, e2 = self.derivative(x2, volts)
-        x3 = [x0[j] + 0.5 * dt * k2[j] for j in range(nx)]
-        k3, e3 = self.derivative(x3, volts)
-        x4 = [x0[j] + dt * k3[j] for j in range(nx)]
-        k4, e4 = self.derivative(x4, volts)
+        hd = 0.5 * dt
+        k2, e2 = self.derivative([a + hd * b for a, b in zip(x0, k1)], volts)
+        k3, e3 = self.derivative([a + hd * b for a, b in zip(x0, k2)], volts)
+        k4, e4 = self.derivative([a + dt * b for a, b in zip(x0, k3)], volts)
         h6 = dt / 6.0
-        xn = [x0[j] + h6 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) for j in range(nx)]
+        xn = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4)]
         i_mean = (bat_i(e1) + 2.0 * bat_i(e2) + 2.0 * bat_i(e3) + bat_i(e4)) / 6.0
         # body acceleration (for the autopilot's D term and an accelerometer)
-        self._last_accel = tuple((xn[3 + j] - x0[3 + j]) / dt for j in range(3))
+        self._last_accel = ((xn[3] - x0[3]) / dt, (xn[4] - x0[4]) / dt, (xn[5] - x0[5]) / dt)
         if frozen:
             xn[:12] = x0[:12]
         self.x = xn
@@ -428,32 +445,33 @@ class Plant:
         x = self.x
         fx = fy = fz = mx = my = mz = 0.0
         esc_p = shaft = 0.0
-        for i in range(self.n):
-            wi = x[12 + i]
-            va = self.duty[i] * vbus_prev
-            ia = (va - self.ke * wi) / self.ra
-            tm = self.kt * ia
-            f = self.kf * wi * abs(wi)
-            a, c = self.axes[i], self.arm[i]
-            s = self.sign[i] * tm
-            fx += f * a[0]; fy += f * a[1]; fz += f * a[2]
-            mx += f * c[0] + s * a[0]; my += f * c[1] + s * a[1]; mz += f * c[2] + s * a[2]
+        ke, ra, kt, kf, eff = self.ke, self.ra, self.kt, self.kf, self.esc_eff
+        thrust, arm_i, volts, esc_in = o.rotor_thrust_n, o.armature_current_a, o.motor_voltage_v, []
+        duty = self.duty
+        for (a0, a1, a2, c0, c1, c2, sg), wi, d in zip(self._rotors, x[12:], duty):
+            va = d * vbus_prev
+            ia = (va - ke * wi) / ra
+            tm = kt * ia
+            f = kf * wi * abs(wi)
+            s = sg * tm
+            fx += f * a0; fy += f * a1; fz += f * a2
+            mx += f * c0 + s * a0; my += f * c1 + s * a1; mz += f * c2 + s * a2
             pe = va * ia
-            pin = pe / self.esc_eff if pe >= 0.0 else pe * self.esc_eff
+            pin = pe / eff if pe >= 0.0 else pe * eff
             esc_p += pin
             shaft += tm * wi
-            o.rotor_thrust_n.append(f)
-            o.armature_current_a.append(ia)
-            o.motor_voltage_v.append(va)
-            o.duty.append(self.duty[i])
-            o.esc_current_a.append(pin)  # divided by V_bus below
+            thrust.append(f)
+            arm_i.append(ia)
+            volts.append(va)
+            esc_in.append(pin)  # divided by V_bus below
+        o.duty = list(duty)
         load = esc_p + self.avionics_w
         pv = self.pv_bus_w
         if bat.soc_frac >= 1.0 and pv > load:
             pv = load
         ib, vbus = bat.current_for_power(load - pv)
         bat.voltage_v = vbus
-        o.esc_current_a = [p / vbus for p in o.esc_current_a]
+        o.esc_current_a = [p / vbus for p in esc_in]
         o.esc_power_w = esc_p
         o.load_power_w = load
         o.shaft_power_w = shaft
@@ -481,17 +499,24 @@ class Plant:
     # -- state views ------------------------------------------------------------------
     def rotation_body_to_ned(self) -> tuple[tuple[float, float, float], ...]:
         x = self.x
+        key = (x[6], x[7], x[8])
+        if key == self._rot_key:  # several readers a step (velocity, sensors, ground contact)
+            return self._rot_val
         cf, sf, ct, st, cp, sp = math.cos(x[6]), math.sin(x[6]), math.cos(x[7]), math.sin(x[7]), math.cos(x[8]), math.sin(x[8])
-        return (
+        rot = (
             (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
             (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
             (-st, sf * ct, cf * ct),
         )
+        self._rot_key, self._rot_val = key, rot
+        return rot
 
     def velocity_ned(self) -> tuple[float, float, float]:
-        rb = self.rotation_body_to_ned()
-        u, v, w = self.x[3], self.x[4], self.x[5]
-        return tuple(rb[k][0] * u + rb[k][1] * v + rb[k][2] * w for k in range(3))
+        r0, r1, r2 = self.rotation_body_to_ned()
+        x = self.x
+        u, v, w = x[3], x[4], x[5]
+        return (r0[0] * u + r0[1] * v + r0[2] * w, r1[0] * u + r1[1] * v + r1[2] * w,
+                r2[0] * u + r2[1] * v + r2[2] * w)
 
     def accel_ned(self) -> tuple[float, float, float]:
         """Kinematic acceleration in NED [m/s^2] (body-rate term neglected; for control D terms)."""

@@ -13,8 +13,8 @@ import pytest
 
 from flightsw.vehicle import GRAVITY_M_S2
 from sim_hil.hil.ardupilot_json import (MAGIC_16, MAGIC_32, ArduPilotJsonBackend, ArduPilotJsonServer,
-                                        decode_servo_packet, encode_servo_packet, parse_address, pwm_to_unit,
-                                        state_json)
+                                        decode_servo_packet, encode_servo_packet, encode_state,
+                                        encode_state_reference, parse_address, pwm_to_unit, state_json)
 from sim_hil.hil.profile import load_profile, shipped_profiles
 from sim_hil.hil.sitl import free_udp_port
 from sim_hil.hil.world import HilWorld
@@ -161,7 +161,7 @@ def test_json_fields_and_the_vehicle_at_rest():
 def test_climb_is_negative_down_in_ned():
     b = _backend()
     for k in range(800):
-        s = _state(b.handle(_pkt(k, (1400,) * 4)))  # 4 x 13.5 N against 22 N net weight, 2 s
+        s = _state(b.handle(_pkt(k, (1400,) * 4)))  # 4 x 13.5 N against 11 N net weight, 2 s
     assert s["position"][2] < -1.0 and s["velocity"][2] < -1.0
     assert math.hypot(s["position"][0], s["position"][1]) < 0.5  # only the scenario's light wind
 
@@ -172,6 +172,22 @@ def _posed(roll=0.0, pitch=0.0, yaw=0.0) -> dict:
     x[6], x[7], x[8] = roll, pitch, yaw
     w.accel_ned = (0.0, 0.0, 0.0)  # at rest in that attitude
     return state_json(w, noisy=False)
+
+
+def test_state_line_is_the_json_of_the_state_byte_for_byte():
+    """The directly formatted JSON line (the bridge's fast path) is json.dumps of state_json."""
+    fast, ref = (HilWorld(load_profile("section7-sphere"), "gusty", seed=4) for _ in range(2))
+    pwm = [1500, 1480, 1520, 1500]
+    for k in range(600):
+        for w in (fast, ref):
+            w.step([pwm_to_unit(p) for p in pwm], "ardupilot")
+        a, b = encode_state(fast, noisy=True), encode_state_reference(ref, noisy=True)
+        assert a == b
+        assert encode_state(fast, noisy=False) == encode_state_reference(fast, noisy=False)
+    s = json.loads(a)
+    assert s["position"][2] < -0.5 and len(s["quaternion"]) == 4  # it climbed (a real state, not zeros)
+    fast.sim.plant.x[3] = math.nan  # a non-finite value is written 0 (still valid JSON)
+    assert encode_state(fast, False) == encode_state_reference(fast, False) and b"NaN" not in encode_state(fast, False)
 
 
 def test_quaternion_is_w_x_y_z_body_to_ned():
@@ -212,7 +228,8 @@ def test_each_servo_drives_the_rotor_arducopter_expects(vehicle):
     parm = prof.firmware_params("ardupilot")
     assert (parm["FRAME_CLASS"], parm["FRAME_TYPE"]) == (1, 0)
     assert [parm[f"SERVO{k}_FUNCTION"] for k in range(1, 5)] == [33, 34, 35, 36]  # Motor1..4
-    assert parm["MOT_THST_EXPO"] == 0 and parm["SIM_RATE_HZ"] == RATE
+    # thrust curve: linear for thrust-commanded ESCs, quadratic for duty ESCs (thrust ~ duty^2)
+    assert parm["MOT_THST_EXPO"] == {"speed": 0.0, "duty": 1.0}[prof.esc_mode] and parm["SIM_RATE_HZ"] == RATE
     for motor in range(1, 5):
         b = _backend(vehicle)
         pwm = [1000] * 4
@@ -231,13 +248,20 @@ def test_each_servo_drives_the_rotor_arducopter_expects(vehicle):
 def test_hover_thrust_parameter_is_the_plants_net_weight(vehicle):
     b = _backend(vehicle)
     pl = b.world.sim.plant
-    hover = pl.m * pl.g_net / (pl.n * pl.fmax)
     parm = load_profile(vehicle).firmware_params("ardupilot")
-    # ArduCopter's hover throttle maps to the output MOT_SPIN_MIN + (MOT_SPIN_MAX - MOT_SPIN_MIN) x throttle
-    lo, hi = parm["MOT_SPIN_MIN"], parm["MOT_SPIN_MAX"]
-    out = lo + (hi - lo) * parm["MOT_THST_HOVER"]
-    assert out == pytest.approx(hover, abs=0.005)
-    assert lo < hover  # the low thrust limit lets a buoyant vehicle descend
+    # ArduCopter's hover throttle maps to the output MOT_SPIN_MIN + (MOT_SPIN_MAX - MOT_SPIN_MIN) x
+    # curve(throttle): the throttle itself (MOT_THST_EXPO 0) or its square root (MOT_THST_EXPO 1)
+    lo, hi, th = parm["MOT_SPIN_MIN"], parm["MOT_SPIN_MAX"], parm["MOT_THST_HOVER"]
+    assert parm["MOT_THST_EXPO"] in (0.0, 1.0) and 0.125 <= th <= 0.6875  # ArduCopter's hover range
+    out = lo + (hi - lo) * (math.sqrt(th) if parm["MOT_THST_EXPO"] == 1.0 else th)
+    if load_profile(vehicle).esc_mode == "speed":
+        assert out == pytest.approx(pl.m * pl.g_net / (pl.n * pl.fmax), abs=0.005)
+    # the low thrust limit lets a buoyant vehicle descend: at MOT_SPIN_MIN it sinks
+    w = HilWorld(load_profile(vehicle), "clear-sky", seed=0)
+    w.sim.plant.x[2], w.sim.plant.on_ground = -50.0, False
+    for _ in range(2000):
+        w.step([lo] * 4, "ardupilot")
+    assert sum(w.sim.plant.out.rotor_thrust_n) < 0.8 * pl.m * pl.g_net
     # and at that output the plant, airborne, neither climbs nor sinks
     pl.x[2], pl.on_ground = -20.0, False
     h_pwm = int(round(1000 + 1000 * out))

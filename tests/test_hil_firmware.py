@@ -65,8 +65,8 @@ def test_hil_command_clouds_lower_speed_and_restore(firmware, tmp_path, capsys):
     out = capsys.readouterr().out
     print(out)
     assert "originals restored at exit: yes" in out
-    # a lower speed limit was written (measured with PX4: from 12 s on, before the clouds too: the HIL
-    # plant at buoyancy 0.8 needs more than the PV gives at cruise in clear sky) and verified
+    # a lower speed limit was written and verified (the sphere's HIL profile, buoyancy 0.9, is
+    # solar-powered in clear sky: the limit comes with the clouds, 60-150 s)
     assert any(k in out for k in ("MPC_XY_CRUISE=", "WPNAV_SPEED=")), out[-2000:]
     assert "retune transactions (verified/all): 0/0" not in out
     assert rc == 0

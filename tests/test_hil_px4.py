@@ -183,9 +183,19 @@ def test_control_allocation_parameters_match_the_plant(vehicle):
     pl = b.world.sim.plant
     lay = pl.layout
     assert p["CA_AIRFRAME"] == 0 and p["CA_ROTOR_COUNT"] == pl.n == 4
-    assert p["THR_MDL_FAC"] == 0
-    hover = pl.m * pl.g_net / (pl.n * pl.fmax)
-    assert p["MPC_THR_HOVER"] == pytest.approx(hover, abs=0.01) and p["MPC_THR_MIN"] < hover
+    # thrust model: linear for thrust-commanded ESCs, quadratic for duty ESCs (thrust ~ duty^2)
+    f = p["THR_MDL_FAC"]
+    assert f == {"speed": 0.0, "duty": 1.0}[prof.esc_mode]
+    # the output PX4 gives at MPC_THR_HOVER (t = (1 - f) u + f u^2) makes the plant carry its net weight
+    t = p["MPC_THR_HOVER"]
+    u = t if f == 0 else (-(1 - f) + math.sqrt((1 - f) ** 2 + 4 * f * t)) / (2 * f)
+    w = HilWorld(prof, "clear-sky", seed=0, dt_s=0.004)
+    w.sim.plant.x[2], w.sim.plant.on_ground = -50.0, False
+    for _ in range(1500):
+        w.step([u] * 4, "px4")
+    lift = sum(w.sim.plant.out.rotor_thrust_n)
+    assert lift == pytest.approx(pl.m * pl.g_net, rel=0.05), (u, lift)
+    assert p["MPC_THR_MIN"] < t  # below the hover thrust: it can descend
     for i, rotor in enumerate(prof.motor_map["px4"]):
         # Motor i+1 -> controls[i]: pwm_out_sim's PWM_MAIN_FUNCn in SITL, HIL_ACT_FUNCn on a board (HITL)
         assert p[f"PWM_MAIN_FUNC{i + 1}"] == p[f"HIL_ACT_FUNC{i + 1}"] == 101 + i

@@ -11,7 +11,19 @@ ArduPilot sends, from its own UDP port to ours (default 9002), one servo packet 
 and waits for one JSON line back (``"\\n"`` before and after) with ``timestamp`` [s, physics time],
 ``imu.gyro`` [rad/s body], ``imu.accel_body`` [m/s^2 specific force, body], ``position`` [m NED],
 ``velocity`` [m/s NED], ``quaternion`` [w, x, y, z], ``airspeed`` [m/s] and ``battery`` {voltage,
-current} (the plant's bus, read by ArduPilot's SITL battery monitor).
+current} (the plant's bus).
+
+ArduCopter ignores ``battery``: SIM_JSON's key table (libraries/SITL/SIM_JSON.h, ArduPilot master of
+2025-07-21) reads timestamp, imu, position, attitude/quaternion, velocity, rng_1..6, windvane,
+airspeed and no_time_sync only, so the FDM battery stays 0 and SITL's analog monitor (BATT_MONITOR
+4) would read its own model (SIM_BATT_VOLTAGE - 0.7 V x throttle, 50 A x throttle:
+SITL_State_common::update_voltage_current).  No ArduPilot parameter takes the plant's battery over
+JSON.  The path that a real vehicle has is DroneCAN: the plant's BatteryInfo goes out on the virtual
+CAN bus (sim_hil.can_feed) and flightsw reads it there (``flightsw hil``: can.use_battery_info); for
+ArduPilot to read the same frames it needs BATT_MONITOR 8 (UAVCAN_BatteryInfo), CAN_P1_DRIVER 1,
+CAN_D1_PROTOCOL 1 and a CAN link into SITL (SocketCAN or SITL's multicast CAN), which the shipped
+parameter files do not set up: they say BATT_MONITOR 0.  The field is kept for JSON backends that
+do read it and for logs.
 
 Lockstep: exactly one plant step per new frame, of 1 / frame_rate or, with ``rate_hz``, of the
 bridge's own step (ArduCopter SITL asks for 1200 Hz whatever SIM_RATE_HZ says and takes the rate
@@ -102,9 +114,25 @@ def state_json(world: HilWorld, noisy: bool = True) -> dict:
     }
 
 
-def encode_state(world: HilWorld, noisy: bool = True) -> bytes:
+def encode_state_reference(world: HilWorld, noisy: bool = True) -> bytes:
+    """:func:`encode_state` through :func:`json.dumps` (the form the fast one must equal byte for byte)."""
     # compact separators: SIM_JSON.cpp skips exactly `key":` before a value
     return ("\n" + json.dumps(state_json(world, noisy), separators=(",", ":")) + "\n").encode("ascii")
+
+
+_STATE_FMT = ('\n{"timestamp":%r,"imu":{"gyro":[%r,%r,%r],"accel_body":[%r,%r,%r]},"position":[%r,%r,%r],'
+              '"velocity":[%r,%r,%r],"quaternion":[%r,%r,%r,%r],"airspeed":%r,'
+              '"battery":{"voltage":%r,"current":%r}}\n')
+
+
+def encode_state(world: HilWorld, noisy: bool = True) -> bytes:
+    """The JSON line of :func:`state_json`, formatted directly (``json.dumps`` of the dict cost a
+    third of a 400 Hz step): the same bytes, floats in ``repr`` as json writes them."""
+    d = state_json(world, noisy)
+    imu = d["imu"]
+    vals = (d["timestamp"], *imu["gyro"], *imu["accel_body"], *d["position"], *d["velocity"], *d["quaternion"],
+            d["airspeed"], d["battery"]["voltage"], d["battery"]["current"])
+    return (_STATE_FMT % tuple(float(v) for v in vals)).encode("ascii")
 
 
 @dataclass

@@ -15,11 +15,17 @@ inertia and its small net weight).
   "equivalent motors" (lift + pusher, no attitude actuation) cannot be flown by a multirotor
   controller, so its HIL form is a ``+`` quad of the same hull, mass, inertia, PV and battery.
   ``thrust_scale``: per-rotor thrust (and propeller torque) constant factor for that layout.
+  ``esc``: "duty": the plant's ESCs are open-loop, the firmware's output is the PWM duty
+  they apply (hobby ESCs on a throttle signal; steady thrust about duty^2 x f_max, so the firmware's
+  thrust model is quadratic: PX4 THR_MDL_FAC 1, ArduPilot MOT_THST_EXPO 1), and the duty flightsw
+  reads from the firmware's outputs is the plant's; "speed" (default): ESCs that close a rotor-speed
+  loop on a thrust command (thrust linear in the output: THR_MDL_FAC 0, MOT_THST_EXPO 0; the output
+  is then not the duty the ESC applies, and a duty flightsw reads from the firmware is not the plant's).
 ``[motors]``
   ``ardupilot``: plant rotor driven by SERVO1, SERVO2, ... (ArduCopter motor numbers of the frame);
   ``px4``: plant rotor driven by HIL_ACTUATOR_CONTROLS.controls[0], [1], ...
-  Actuator commands are normalised thrust: rotor i gets u_i * f_max (firmware thrust model linear:
-  ArduPilot MOT_THST_EXPO 0, PX4 THR_MDL_FAC 0).
+  Actuator outputs u_i in 0..1 drive plant rotor i: its ESC's duty (``esc = "duty"``) or a thrust
+  command u_i * f_max (``esc = "speed"``).
 """
 from __future__ import annotations
 
@@ -42,6 +48,7 @@ class HilProfile:
     source_vehicle: Vehicle        # the shipped vehicle file
     motor_map: dict[str, tuple[int, ...]]  # firmware -> plant rotor of each output
     notes: str = ""
+    esc_mode: str = "speed"        # sim_hil.plant.PlantConfig.esc_mode of the flown plant
 
     def rotor_for_output(self, firmware: str) -> tuple[int, ...]:
         return self.motor_map[firmware]
@@ -98,6 +105,9 @@ def load_profile(vehicle: str | Vehicle) -> HilProfile:
     scale = float(plant.get("thrust_scale", 1.0))
     if not (n >= 4 and arm > 0 and scale > 0):
         raise ValueError(f"{path}: need rotor_count >= 4, arm_length_m > 0, thrust_scale > 0")
+    esc = str(plant.get("esc", "speed"))
+    if esc not in ("duty", "speed"):
+        raise ValueError(f"{path}: plant.esc must be 'duty' or 'speed', got {esc!r}")
     motor = dataclasses.replace(v.motor, thrust_constant_n_s2_rad2=v.motor.thrust_constant_n_s2_rad2 * scale,
                                 prop_drag_nm_s2_rad2=v.motor.prop_drag_nm_s2_rad2 * scale)
     flown = dataclasses.replace(v, buoyancy_fraction=bf, rotors=Rotors(n, arm, ()), motor=motor)
@@ -107,4 +117,4 @@ def load_profile(vehicle: str | Vehicle) -> HilProfile:
         if sorted(m) != list(range(n)):
             raise ValueError(f"{path}: motors.{fw} must be a permutation of 0..{n - 1}, got {list(m)}")
         mm[fw] = m
-    return HilProfile(flown, v, mm, str(d.get("notes", "")))
+    return HilProfile(flown, v, mm, str(d.get("notes", "")), esc)

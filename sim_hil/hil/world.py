@@ -53,12 +53,13 @@ def isa_temperature_c(alt_amsl_m: float) -> float:
     return SEA_LEVEL_K - 0.0065 * alt_amsl_m - 273.15
 
 
-def hil_scenario(scenario: Scenario | str | None) -> Scenario:
+def hil_scenario(scenario: Scenario | str | None, esc_mode: str = "speed") -> Scenario:
     """The scenario for HIL: environment, sensors, faults and seed kept; the vehicle starts on the
-    ground, disarmed, with no reference of its own (the firmware flies it), one-way ESCs."""
+    ground, disarmed, with no reference of its own (the firmware flies it), one-way ESCs of the
+    profile's kind (``esc_mode``, :class:`sim_hil.plant.PlantConfig`)."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     plant = dataclasses.replace(sc.plant, reversible_rotors=False, rotor_positions_m=(), rotor_axes=(),
-                                rotor_torque_sign=())
+                                rotor_torque_sign=(), esc_mode=esc_mode)
     return dataclasses.replace(sc, reference=Reference(), plant=plant, params={})
 
 
@@ -68,7 +69,7 @@ class HilWorld:
     def __init__(self, profile: HilProfile, scenario: Scenario | str | None = None, *, seed: int | None = None,
                  dt_s: float | None = None) -> None:
         self.profile = profile
-        self.scenario = hil_scenario(scenario)
+        self.scenario = hil_scenario(scenario, profile.esc_mode)
         self.seed = seed
         self.resets = 0
         self._dt_override = dt_s
@@ -112,7 +113,8 @@ class HilWorld:
         sim.t_s = sim.steps * dt_s
 
     def step(self, outputs: list[float], firmware: str) -> None:
-        """One plant step with normalised actuator outputs (0..1 thrust of each firmware output)."""
+        """One plant step with normalised actuator outputs (0..1 of each firmware output: the ESC's
+        duty, or its share of the rotor's maximum thrust, by the profile's ``esc_mode``)."""
         order = self.profile.motor_map[firmware]
         n = len(order)
         thrust = [0.0] * n
@@ -120,13 +122,15 @@ class HilWorld:
             u = outputs[k] if k < len(outputs) else 0.0
             u = 0.0 if not math.isfinite(u) else min(1.0, max(0.0, u))
             thrust[rotor] = u * self.fmax_n
-        self.outputs = [thrust[r] / self.fmax_n for r in range(n)]
+        fmax = self.fmax_n
+        self.outputs = [f / fmax for f in thrust]
         pl = self.sim.plant
         v0 = pl.velocity_ned()
         was_down = pl.on_ground
         n0, e0 = pl.x[0], pl.x[1]
         self.sim.step(thrust)
-        if was_down and pl.on_ground and sum(thrust) < self._net_weight_n:
+        lift = sum(pl.out.rotor_thrust_n) if pl.duty_mode else sum(thrust)  # duty: the command is no thrust
+        if was_down and pl.on_ground and lift < self._net_weight_n:
             # resting on the ground: friction holds it where it is (wind drag does not slide it)
             x = pl.x
             x[0], x[1] = n0, e0
@@ -138,8 +142,10 @@ class HilWorld:
 
     # -- sensors (truth + scenario noise) ---------------------------------------------------------
     def _to_body(self, vec_ned: tuple[float, float, float]) -> tuple[float, float, float]:
-        r = self.sim.plant.rotation_body_to_ned()  # body -> NED; its transpose maps NED -> body
-        return tuple(r[0][k] * vec_ned[0] + r[1][k] * vec_ned[1] + r[2][k] * vec_ned[2] for k in range(3))
+        r0, r1, r2 = self.sim.plant.rotation_body_to_ned()  # body -> NED; its transpose maps NED -> body
+        a, b, c = vec_ned
+        return (r0[0] * a + r1[0] * b + r2[0] * c, r0[1] * a + r1[1] * b + r2[1] * c,
+                r0[2] * a + r1[2] * b + r2[2] * c)
 
     def specific_force_body(self) -> tuple[float, float, float]:
         """True accelerometer reading [m/s^2]: (a - g) in the body frame."""
@@ -152,9 +158,10 @@ class HilWorld:
         gyro = (x[9], x[10], x[11])
         acc = self.specific_force_body()
         if noisy:
-            z = self.rng.standard_normal(6)
-            gyro = tuple(g + self.gyro_sigma * float(z[i]) for i, g in enumerate(gyro))
-            acc = tuple(a + ACCEL_NOISE_M_S2 * float(z[3 + i]) for i, a in enumerate(acc))
+            z0, z1, z2, z3, z4, z5 = self.rng.standard_normal(6).tolist()
+            sg, sa = self.gyro_sigma, ACCEL_NOISE_M_S2
+            gyro = (gyro[0] + sg * z0, gyro[1] + sg * z1, gyro[2] + sg * z2)
+            acc = (acc[0] + sa * z3, acc[1] + sa * z4, acc[2] + sa * z5)
         return gyro, acc
 
     def mag_body_gauss(self, noisy: bool = True) -> tuple[float, float, float]:
