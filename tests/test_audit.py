@@ -99,3 +99,73 @@ def test_cli_replay_against_journal(flight):
                           "--vehicle", vehicle.name, "--against", str(journal), "--audit-tolerance", "-1"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "tolerance" in bad.stderr
+
+
+# --- the endurance fields and the place/date Sample fields (issue 17) ------------------------------
+
+def _journal_copy(journal, dst):
+    """A copy of the journal (SQLite's backup: the WAL included) to edit."""
+    import sqlite3
+    src, out = sqlite3.connect(str(journal)), sqlite3.connect(str(dst))
+    src.backup(out)
+    src.close()
+    return out
+
+
+def test_audit_compares_the_endurance_fields_and_the_place_date_fields(flight, tmp_path):
+    settings, _cfg, journal, tlog, vehicle, _ = flight
+    rows = JournalReader(journal).steps()
+    first = int(JournalReader(journal).meta().get("record_first_step", "1"))
+    # the recorded flight journaled the sim vehicle's GPS fix (GLOBAL_POSITION_INT) in its samples
+    sid = next(r["step_id"] for r in rows if r["step_id"] >= first + 5 and r["excess_time_s"] is not None
+               and r["night_certificate_u"] is not None)
+    assert any(r["excess_time_s"] is None for r in rows if r["step_id"] >= first), "NaN == NaN compared too"
+    sample = JournalReader(journal).step_json(sid)["sample"]
+    assert isinstance(sample["lat_deg"], float) and isinstance(sample["lon_deg"], float), sample
+    # a changed endurance number is found, as the record "endurance"
+    for field, value in (("night_certificate_u", 0.123), ("excess_time_s", None)):
+        con = _journal_copy(journal, tmp_path / f"{field}.sqlite")
+        assert con.execute(f"SELECT {field} FROM endurance WHERE step_id=?", (sid,)).fetchone()[0] is not None
+        con.execute(f"UPDATE endurance SET {field}=? WHERE step_id=?", (value, sid))
+        con.commit()
+        con.close()
+        rep = audit_flight(tlog, tmp_path / f"{field}.sqlite", settings, vehicle)
+        d = rep.first_difference
+        assert d is not None and (d.step_id, d.record, d.path) == (sid, "endurance", field), str(d)
+    # and a changed latitude, as the sample's
+    con = _journal_copy(journal, tmp_path / "lat.sqlite")
+    s2 = dict(sample, lat_deg=sample["lat_deg"] + 0.01)
+    con.execute("UPDATE samples SET json=? WHERE step_id=?", (json.dumps(s2), sid))
+    con.commit()
+    con.close()
+    d = audit_flight(tlog, tmp_path / "lat.sqlite", settings, vehicle).first_difference
+    assert d is not None and (d.step_id, d.record, d.path) == (sid, "sample", "lat_deg"), str(d)
+
+
+def test_a_journal_from_before_the_endurance_fields_is_still_comparable(flight, tmp_path):
+    """No endurance table and samples without lat/lon/UTC keys (journaled before they existed): the
+    audit compares what that journal holds and says what it did not compare; the recording here does
+    hold the GPS fix, so a replayed value the old sample lacks is still a difference."""
+    settings, _cfg, journal, tlog, vehicle, _ = flight
+    con = _journal_copy(journal, tmp_path / "old.sqlite")
+    con.execute("DROP TABLE endurance")
+    for sid, text in con.execute("SELECT step_id, json FROM samples").fetchall():
+        s = json.loads(text)
+        for k in ("time_utc_s",):
+            s.pop(k, None)
+        con.execute("UPDATE samples SET json=? WHERE step_id=?", (json.dumps(s), sid))
+    con.commit()
+    con.close()
+    rep = audit_flight(tlog, tmp_path / "old.sqlite", settings, vehicle)
+    assert rep.ok, (str(rep.first_difference), rep.notes)
+    assert any("no endurance table" in n for n in rep.notes), rep.notes
+    # lat_deg is in the replay (the recording has GLOBAL_POSITION_INT) but not in the old sample
+    con = _journal_copy(tmp_path / "old.sqlite", tmp_path / "old2.sqlite")
+    for sid, text in con.execute("SELECT step_id, json FROM samples").fetchall():
+        s = json.loads(text)
+        s.pop("lat_deg", None)
+        con.execute("UPDATE samples SET json=? WHERE step_id=?", (json.dumps(s), sid))
+    con.commit()
+    con.close()
+    d = audit_flight(tlog, tmp_path / "old2.sqlite", settings, vehicle).first_difference
+    assert d is not None and d.record == "sample" and d.path == "lat_deg" and d.live == "<absent>", str(d)

@@ -8,6 +8,13 @@ assembler, emission gate) and the same pipeline (:func:`~flightsw.pipeline_facto
 with the flight's config), applies the journaled inputs at the same points, and compares each
 step's sample, estimate, margin and decision with what the live service journaled: numbers to
 ``tol`` (relative or absolute), everything else exactly.  The first difference is reported.
+
+The Step's live endurance numbers (issue 17: ``excess_time_s``, ``charge_margin_s``,
+``night_certificate_u``, the journal's ``endurance`` table) are compared too, as the record
+``endurance``: NaN (NULL in the journal: not computed) equals NaN.  Older journals stay comparable:
+one without the ``endurance`` table is compared without those three (a note says so), and a Sample
+field the journal's sample does not hold (``lat_deg``, ``lon_deg``, ``time_utc_s`` were added to
+Sample later) matches a replayed None; a replayed value where the journal has none is a difference.
 """
 from __future__ import annotations
 
@@ -40,7 +47,7 @@ class AuditError(ValueError):
 class Difference:
     step_id: int
     t_s: float
-    record: str          # sample / estimate / margin / decision (or "stream": a step missing)
+    record: str          # sample / estimate / margin / decision / endurance (or "stream": a step missing)
     path: str            # key path inside the record
     live: Any
     replay: Any
@@ -127,6 +134,25 @@ def _diff(live: Any, replay: Any, path: str, tol: float) -> tuple[str, Any, Any]
     return None
 
 
+#: the Step's live endurance fields (issue 17), journaled in the ``endurance`` table
+ENDURANCE_FIELDS = ("excess_time_s", "charge_margin_s", "night_certificate_u")
+
+
+def _nan_none(x: Any) -> float | None:
+    """A journaled / computed number with NaN as None (SQLite stores NaN as NULL)."""
+    if x is None:
+        return None
+    x = float(x)
+    return None if math.isnan(x) else x
+
+
+def _older_sample(live: Any, replay: Any) -> Any:
+    """``replay`` without the keys a sample journaled before they existed lacks, where they are None."""
+    if not (isinstance(live, dict) and isinstance(replay, dict)):
+        return replay
+    return {k: v for k, v in replay.items() if k in live or v is not None}
+
+
 def audit_flight(tlog: str | Path, journal: str | Path, settings: Settings, vehicle: Any, *,
                  tol: float = 1e-9) -> AuditReport:
     """Replay ``tlog`` as the live run that journaled to ``journal`` saw it; compare every step."""
@@ -144,6 +170,11 @@ def audit_flight(tlog: str | Path, journal: str | Path, settings: Settings, vehi
                 inputs.append(json.loads(ev["text"]))
         live_ids = [r["step_id"] for r in jr.steps() if r["step_id"] >= first]
         live = {sid: jr.step_json(sid) for sid in live_ids}
+        has_endurance = bool(getattr(jr, "_has_endurance", True))
+        if has_endurance:
+            rows = {r["step_id"]: r for r in jr.steps() if r["step_id"] >= first}
+            for sid in live_ids:
+                live[sid]["endurance"] = {f: _nan_none(rows[sid][f]) for f in ENDURANCE_FIELDS}
         dropped = int(meta.get("record_samples_dropped", "0") or 0)
         errors = int(meta.get("record_errors", "0") or 0)
     rep.steps_live = len(live_ids)
@@ -154,6 +185,10 @@ def audit_flight(tlog: str | Path, journal: str | Path, settings: Settings, vehi
                          "the steps cannot all match")
     if errors:
         rep.notes.append(f"{errors} message(s) could not be recorded")
+    if not has_endurance:
+        rep.notes.append("the journal has no endurance table (written before issue 17): excess time, charge "
+                         "margin and night certificate not compared")
+    records = ("sample", "estimate", "margin", "decision") + (("endurance",) if has_endurance else ())
     stream = LinkTelemetry(telemetry_policy(settings, vehicle), source="mavsdk")
     # the CAN frames the live run received, decoded as its CanPowerReader decoded them
     local = [0.0]
@@ -192,9 +227,11 @@ def audit_flight(tlog: str | Path, journal: str | Path, settings: Settings, vehi
             steps_done += 1
             sid = live_ids[k]
             k += 1
-            mine = {"sample": json_safe(step.sample), "estimate": json_safe(step.estimate),
-                    "margin": json_safe(step.margin), "decision": json_safe(step.decision)}
-            for rec in ("sample", "estimate", "margin", "decision"):
+            mine = {"sample": _older_sample(live[sid]["sample"], json_safe(step.sample)),
+                    "estimate": json_safe(step.estimate), "margin": json_safe(step.margin),
+                    "decision": json_safe(step.decision),
+                    "endurance": {f: _nan_none(getattr(step, f)) for f in ENDURANCE_FIELDS}}
+            for rec in records:
                 d = _diff(live[sid][rec], mine[rec], "", tol)
                 if d is not None:
                     t = live[sid]["sample"].get("t_s", math.nan) if live[sid]["sample"] else math.nan
