@@ -609,8 +609,8 @@ def _mav_type_name(t: int) -> str:
 # ---------------------------------------------------------------------------
 # MAVLink telemetry log
 
-_TLOG_INFO_IDS = {0, 1, 24, 33, 147, 148, 253}  # HEARTBEAT SYS_STATUS GPS_RAW_INT GLOBAL_POSITION_INT
-#                                                BATTERY_STATUS AUTOPILOT_VERSION STATUSTEXT
+_TLOG_INFO_IDS = {0, 24, 33, 147, 148, 253}  # HEARTBEAT GPS_RAW_INT GLOBAL_POSITION_INT
+#                                             BATTERY_STATUS AUTOPILOT_VERSION STATUSTEXT
 
 
 def _tlog_records(data: bytes) -> Iterable[tuple[int, int, bytes]]:
@@ -720,11 +720,7 @@ class TlogInfo:
                 label = {2: "low", 3: "critical", 4: "emergency", 5: "failed"}[cs]
                 if not info.events or info.events[-1]["text"] != f"battery {msg.id}: {label}":
                     info.event(t, "battery", f"battery {msg.id}: {label}")
-            if i < 0 and len(b.current_a) > 10 and int(msg.id) == self.pv_battery_id:
-                # only the PV / MPPT channel (the reader's pv_battery_id) is a source: a bus battery that
-                # PV charges on net (a solar vehicle in sun) is still the bus battery
-                fin = [x for x in b.current_a if math.isfinite(x)]
-                b.charging = bool(fin) and sorted(fin)[len(fin) // 2] < -0.05
+
         elif msgid == 33:
             self.have_global = True
             info.fix(t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
@@ -732,6 +728,12 @@ class TlogInfo:
             info.fix(t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
 
     def finish(self) -> FlightInfo:
+        # only the PV / MPPT channel (the reader's pv_battery_id) can be a source, when its current is mostly
+        # negative (into the bus): a bus battery that PV charges on net (a solar vehicle in sun) stays one
+        for b in self.info.batteries:
+            if b.instance == self.pv_battery_id and len(b.current_a) > 10:
+                fin = sorted(x for x in b.current_a if math.isfinite(x))
+                b.charging = bool(fin) and fin[len(fin) // 2] < -0.05
         self.info.finish()
         return self.info
 
