@@ -35,13 +35,15 @@ TOPICS = ["battery_status", "vehicle_local_position", "vehicle_attitude", "actua
 _TOPIC_SET = frozenset(TOPICS)
 
 
-def _quat_to_rpy(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """Hamilton quaternion (body to NED) -> roll, pitch, yaw [rad] (ZYX)."""
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
-    pitch = math.asin(s)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+def _quats_to_rpy(w, x, y, z) -> list[tuple[float, float, float]]:
+    """Hamilton quaternions (body to NED), whole columns at once -> [(roll, pitch, yaw)] [rad] (ZYX); a
+    quaternion with a NaN gives NaN angles."""
+    w, x, y, z = (np.asarray(a, dtype=np.float64) for a in (w, x, y, z))
+    with np.errstate(invalid="ignore"):
+        roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+        yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return list(zip(roll.tolist(), pitch.tolist(), yaw.tolist()))
 
 
 class UlogReader(LogReader):
@@ -162,7 +164,8 @@ class UlogReader(LogReader):
             elif name == "vehicle_local_position":
                 c = {k: data.get(k) for k in ("x", "y", "z", "vx", "vy", "vz")}
             elif name == "vehicle_attitude":
-                c = {k: data.get(f"q[{i}]") for i, k in enumerate("wxyz")}
+                q = [data.get(f"q[{i}]") for i in range(4)]
+                c = {"rpy": _quats_to_rpy(*q) if all(x is not None for x in q) else None}
             elif name == "actuator_motors":
                 n = 0
                 while f"control[{n}]" in data:
@@ -252,9 +255,9 @@ class UlogReader(LogReader):
                 if c["vx"] is not None:
                     upd(t, "velocity_ned_m_s", (float(c["vx"][r]), float(c["vy"][r]), float(c["vz"][r])), name)
             elif name == "vehicle_attitude":
-                if c["w"] is not None:
-                    upd(t, "attitude_rpy_rad", _quat_to_rpy(float(c["w"][r]), float(c["x"][r]),
-                                                            float(c["y"][r]), float(c["z"][r])), name)
+                rpy = c["rpy"]
+                if rpy is not None:
+                    upd(t, "attitude_rpy_rad", rpy[r], name)
             elif name == "actuator_motors":
                 out = c["out"]
                 if out is not None:
