@@ -51,9 +51,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-# imported with the pipeline, not at its first evaluation: the import takes 0.5-2 s, which inside a
-# live step would overflow the link's sample queue (the service imports the pipeline before it connects)
-import pvlib
 
 from flightsw.endurance import battery, geometry, sun
 from flightsw.endurance import margins as _margins
@@ -70,10 +67,17 @@ SPEED_GRID_M_S = 0.1
 FACETS_PER_STEP = 64
 #: skies (place, solar day) kept
 MAX_SKIES = 4
-# pvlib's Faiman model: T_cell - T_air = E / (u0 + u1 wind), so the temperature-weighted sum of a sky
-# computed in still air scales exactly to any wind by u0 / (u0 + u1 wind)
-_FAIMAN = inspect.signature(pvlib.temperature.faiman).parameters
-FAIMAN_U0, FAIMAN_U1 = float(_FAIMAN["u0"].default), float(_FAIMAN["u1"].default)
+
+
+def faiman_coefficients() -> tuple[float, float]:
+    """(u0, u1) of pvlib's Faiman model, T_cell - T_air = E / (u0 + u1 wind): a sky computed in still
+    air scales exactly to any wind by u0 / (u0 + u1 wind).  Importing pvlib takes 0.5-2 s, so it happens
+    when a :class:`LiveEndurance` is built (with the pipeline, before the service connects; inside a
+    live step it would overflow the link's sample queue), and never for a vehicle without PV."""
+    import pvlib
+
+    par = inspect.signature(pvlib.temperature.faiman).parameters
+    return float(par["u0"].default), float(par["u1"].default)
 
 
 def parse_utc(text: str) -> float:
@@ -254,6 +258,7 @@ class LiveEndurance:
         self._drag = 0.5 * vehicle.air_density_kg_m3 * vehicle.hull.drag_coefficient * vehicle.hull.frontal_area_m2
         self._skies: dict[tuple, Profile] = {}
         self._job: _SkyJob | None = None
+        self._faiman_u0, self._faiman_u1 = faiman_coefficients()
 
     def advance(self) -> None:
         """Compute FACETS_PER_STEP more facets of a pending sky (the pipeline calls it every step, so a
@@ -332,7 +337,7 @@ class LiveEndurance:
         v = np.where(night, v_night, speed)
         # the cells' cooling at the airspeed flown (Faiman: exact scaling from still air)
         prof = dataclasses.replace(prof, sums=dataclasses.replace(
-            prof.sums, s2_w_k=prof.sums.s2_w_k * FAIMAN_U0 / (FAIMAN_U0 + FAIMAN_U1 * v)), airspeed_m_s=v)
+            prof.sums, s2_w_k=prof.sums.s2_w_k * self._faiman_u0 / (self._faiman_u0 + self._faiman_u1 * v)), airspeed_m_s=v)
         pc0 = base_w + self._drag * np.abs(v) ** 3 / p.propulsive_efficiency
         spec = base.replace(days=p.horizon_days, start_solar_hour=k * p.step_s / 3600.0, initial_soc=soc,
                             reserve_soc=p.reserve_soc, clearness=p.clearness_mean).validated()
