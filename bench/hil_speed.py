@@ -3,7 +3,7 @@
 Figures (section7-sphere HIL profile, clear-sky scenario, noisy sensors, hover outputs):
 
 - ``plant_<fw>_realtime_factor``: baseline, ``HilWorld.step()`` alone at the bridge's plant step
-  (ArduPilot 400 Hz, PX4 250 Hz), sim seconds per wall second;
+  (ArduPilot: the profile's SIM_RATE_HZ, 200 Hz for the sphere; PX4 250 Hz), sim seconds per wall second;
 - ``ardupilot_bridge_realtime_factor``: the ArduPilot JSON bridge on a loopback UDP socket (its
   server thread) answering a scripted peer that sends the next servo packet as soon as the JSON
   state of the previous one arrives;
@@ -49,7 +49,8 @@ from sim_hil.hil.px4_simulator import LOCKSTEP_FLAG  # noqa: E402
 from sim_hil.hil.world import HilWorld  # noqa: E402
 
 VEHICLE, SCENARIO = "section7-sphere", "clear-sky"
-HOVER = 0.082   # net weight / total thrust of the sphere's HIL profile (buoyancy 0.9)
+HOVER = 0.27    # the sphere's HIL profile (buoyancy 0.9, duty ESCs): the duty that carries its net weight
+AP_RATE_HZ = load_profile(VEHICLE).firmware_params("ardupilot").get("SIM_RATE_HZ", 400.0)
 
 
 def plant_rtf(dt_s: float, sim_s: float) -> float:
@@ -70,7 +71,7 @@ def ardupilot_bridge_rtf(sim_s: float) -> float:
     addr = b.address
     pwm = [int(1000 + 1000 * HOVER)] * 4
     try:
-        n = int(round(sim_s * 400))
+        n = int(round(sim_s * AP_RATE_HZ))
         t0 = time.perf_counter()
         for k in range(n):
             peer.sendto(encode_servo_packet(1200, k, pwm), addr)
@@ -207,7 +208,7 @@ def main(argv=None) -> int:
            "ardupilot_bridge_realtime_factor": 0.0, "px4_bridge_realtime_factor": 0.0}
     for _ in range(max(1, a.repeat)):  # interleaved, best of each
         res["plant_ardupilot_realtime_factor"] = max(res["plant_ardupilot_realtime_factor"],
-                                                     plant_rtf(1 / 400, a.sim_seconds))
+                                                     plant_rtf(1 / AP_RATE_HZ, a.sim_seconds))
         res["ardupilot_bridge_realtime_factor"] = max(res["ardupilot_bridge_realtime_factor"],
                                                       ardupilot_bridge_rtf(a.sim_seconds))
         res["plant_px4_realtime_factor"] = max(res["plant_px4_realtime_factor"], plant_rtf(PX4_DT_S, a.sim_seconds))

@@ -79,8 +79,9 @@ def start_firmware(firmware: str, binary: Path, bridge: Bridge, workdir: Path, *
                    service_port: int | None = None, speedup: float = 100.0) -> sitl.Sitl:
     profile = bridge.world.profile
     if firmware == "ardupilot":
+        rate = int(profile.firmware_params("ardupilot").get("SIM_RATE_HZ", 400))
         return sitl.start_ardupilot(binary, workdir, bridge.address[1], profile.param_path("ardupilot"),
-                                    service_port=service_port, gcs_port=gcs_port, speedup=speedup)
+                                    service_port=service_port, gcs_port=gcs_port, speedup=speedup, rate_hz=rate)
     return sitl.start_px4(binary, workdir, bridge.address[1], params=profile.firmware_params("px4"))
 
 
