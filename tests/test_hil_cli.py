@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from sim_hil.hil.ardupilot_json import encode_servo_packet
+from sim_hil.hil.profile import load_profile
 from sim_hil.hil.sitl import free_tcp_port, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,9 +30,11 @@ def test_sim_hil_ardupilot_json_serves_a_peer_until_the_duration():
     proc = _sim_hil("--ardupilot-json", f"127.0.0.1:{port}", "--duration", "0.5", "--json")
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     peer.settimeout(0.5)
+    # the bridge steps at the vehicle's SIM_RATE_HZ (the default vehicle, section7-sphere: 200 Hz)
+    frames = int(round(0.5 * load_profile("section7-sphere").firmware_params("ardupilot")["SIM_RATE_HZ"]))
     try:
         got, k, deadline = 0, 0, time.monotonic() + 30
-        while got < 200 and time.monotonic() < deadline and proc.poll() is None:
+        while got < frames and time.monotonic() < deadline and proc.poll() is None:
             peer.sendto(encode_servo_packet(400, k, [1000] * 4), ("127.0.0.1", port))
             try:
                 json.loads(peer.recvfrom(4096)[0])
@@ -45,7 +48,7 @@ def test_sim_hil_ardupilot_json_serves_a_peer_until_the_duration():
             proc.kill()
     assert proc.returncode == 0, err
     summary = json.loads(out.strip().splitlines()[-1])
-    assert summary["firmware"] == "ardupilot" and summary["stats"]["steps"] == got == 200
+    assert summary["firmware"] == "ardupilot" and summary["stats"]["steps"] == got == frames
     assert summary["sim_s"] == pytest.approx(0.5)
 
 
