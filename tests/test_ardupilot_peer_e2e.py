@@ -97,9 +97,12 @@ def test_service_writes_cm_per_s_only_when_flying_and_restores(tmp_path):
         for a, c in zip(vals, vals[1:]):
             assert abs(c - a) >= 0.02 * abs(a), (n, vals)
     assert peer.params["WPNAV_SPEED"] == 1000.0, "restored at exit"
-    # ArduPilot forwards each NAMED_VALUE_FLOAT: all three every report period
+    # ArduPilot forwards each NAMED_VALUE_FLOAT: the margin's three every report period, the live
+    # endurance values (issue 17) only those that are finite, at their own period
     nv = peer.named_values
-    assert set(nv) == {"P_non", "U_bound", "I_PV"} and min(nv.values()) >= 20, nv
+    core = {"P_non", "U_bound", "I_PV"}
+    assert core <= set(nv) <= core | {"EXCESS_H", "CHG_MRG_H", "NIGHT_U"}, nv
+    assert min(nv[n] for n in core) >= 20, nv
     assert summary.exit_code == 0
     assert any(res == 0 for _, res in peer.speed_commands), peer.speed_commands
     r = JournalReader(tmp_path / "ap.sqlite")
