@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from flightsw.adapters.param_writer import TxnResult
@@ -28,6 +29,49 @@ async def restore_live_speed(link: Any, journal: Any, restored: dict[str, float]
     if journal is not None:
         journal.event(kind, text)
     return text
+
+
+@dataclass(frozen=True)
+class LiveLimit:
+    """A live speed a LIMIT_SPEED commanded (DO_CHANGE_SPEED) and what the vehicle flew before it."""
+    before_m_s: float | None    # ground speed when the first live limit was commanded (None: unknown)
+
+
+@dataclass(frozen=True)
+class SpeedPlan:
+    """What to command after verified speed writes (pure: :func:`live_speed_plan`)."""
+    speed_m_s: float | None      # the DO_CHANGE_SPEED to send, None: send none
+    reason: str                  # why none (or "accepted")
+    warn: bool                   # say it to the terminal and the journal
+    live_limit: LiveLimit | None  # the live limit in force after the command succeeds
+
+
+def live_speed_plan(action: Action, cap_m_s: float, floor_m_s: float, ground_speed_m_s: float | None,
+                    live_limit: LiveLimit | None) -> SpeedPlan:
+    """The live speed (MAV_CMD_DO_CHANGE_SPEED) after verified LIMIT_SPEED / RESTORE speed writes.
+
+    Never speed the vehicle up with a limit: on LIMIT_SPEED command the cap only when the vehicle flies
+    faster than it.  A RESTORE commands a live speed only when a live limit was commanded, and no faster
+    than the vehicle flew before that limit: a vehicle that hovered (0.01 m/s) when the clouds came is
+    not told to creep at 0.01 m/s when they go.  No speed below ``floor_m_s`` is ever commanded (the
+    parameter caps stay the lasting limit).  Rounded down to 1 mm/s, so never above the cap.
+    """
+    if action == Action.LIMIT_SPEED:
+        if ground_speed_m_s is not None and ground_speed_m_s <= cap_m_s:
+            return SpeedPlan(None, "already slower", False, live_limit)
+        speed = cap_m_s
+        after = live_limit if live_limit is not None else LiveLimit(ground_speed_m_s)
+    else:
+        if live_limit is None:
+            return SpeedPlan(None, "no live limit to lift", False, None)
+        before = live_limit.before_m_s
+        speed = cap_m_s if before is None else min(cap_m_s, before)
+        after = None
+    if not speed >= floor_m_s:
+        return SpeedPlan(None, (f"live speed not commanded: {speed:.2f} m/s is below service.speed_floor_m_s "
+                                f"{floor_m_s:.2f} m/s (the parameter caps stay)"), True,
+                         after if action == Action.LIMIT_SPEED else None)
+    return SpeedPlan(math.floor(speed * 1000.0) / 1000.0, "accepted", False, after)
 
 
 class Actuation:
@@ -82,30 +126,20 @@ class Actuation:
         them); the live command only makes the vehicle slow down now.
         """
         cap = self._speed_cap_m_s()
-        floor = self.settings.service.speed_floor_m_s
         if cap is None or self.link is None:
             return False
-        if cap < floor:
-            text = (f"live speed not commanded: cap {cap:.2f} m/s is below service.speed_floor_m_s "
-                    f"{floor:.2f} m/s (the parameter caps stay)")
-            self.summary.speed_commands.append((cap, False, "below floor"))
-            if self.journal is not None:
-                self.journal.event("speed_command_skipped", text)
-            await self.say(text, "warning")
-            return False
-        # Never speed the vehicle up with a "limit": on LIMIT_SPEED command only when it
-        # flies faster than the cap; on RESTORE go no faster than it flew before the first limit.
         last = getattr(self, "_last_step", None)
         gs = last.sample.ground_speed_m_s if last is not None else None
-        if action == Action.LIMIT_SPEED:
-            if self._pre_limit_speed_m_s is None and gs is not None:
-                self._pre_limit_speed_m_s = gs
-            if gs is not None and gs <= cap:
-                self.summary.speed_commands.append((cap, False, "already slower"))
-                return False
-        elif self._pre_limit_speed_m_s is not None:
-            cap = min(cap, self._pre_limit_speed_m_s)
-        speed = math.floor(cap * 1000.0) / 1000.0
+        plan = live_speed_plan(action, cap, self.settings.service.speed_floor_m_s, gs, self._live_limit)
+        if plan.speed_m_s is None:
+            self.summary.speed_commands.append((cap, False, plan.reason))
+            if plan.warn:
+                if self.journal is not None:
+                    self.journal.event("speed_command_skipped", plan.reason)
+                await self.say(plan.reason, "warning")
+            self._live_limit = plan.live_limit
+            return False
+        speed = plan.speed_m_s
         try:
             await self.link.set_current_speed(speed, timeout_s=self.settings.connection.command_timeout_s)
         except Exception as exc:
@@ -117,6 +151,7 @@ class Actuation:
             await self.say(text, "warning")
             return False
         self.summary.speed_commands.append((speed, True, "accepted"))
+        self._live_limit = plan.live_limit
         if self.journal is not None:
             self.journal.event("speed_command", f"{action.value}: DO_CHANGE_SPEED {speed:.3f} m/s accepted")
         await self.say(f"{action.value}: live speed {speed:.2f} m/s (DO_CHANGE_SPEED)")

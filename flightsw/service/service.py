@@ -34,7 +34,7 @@ from flightsw.adapters.journal import Journal
 from flightsw.adapters.param_writer import ParamWriter
 from flightsw.pipeline_factory import telemetry_policy
 from flightsw.records import Action, Sample, Step
-from flightsw.service.actuation import Actuation, restore_live_speed
+from flightsw.service.actuation import Actuation, LiveLimit, restore_live_speed
 from flightsw.service.loops import Loops
 from flightsw.service.summary import ServiceSummary
 from flightsw.service.systemd import SdNotify
@@ -77,7 +77,7 @@ class Service(Actuation, Loops):
         self._confirmed: dict[str, float] = {}
         self._tty = hasattr(self.out, "isatty") and self.out.isatty()
         self.until_t_s: float | None = None
-        self._pre_limit_speed_m_s: float | None = None  # ground speed before the first LIMIT_SPEED
+        self._live_limit: LiveLimit | None = None  # a live speed a LIMIT_SPEED commanded (None: none)
         # The pipeline (OUQ solves) runs on one worker thread, never on the event loop, so a slow
         # solve cannot stall heartbeats, parameter transactions or shutdown; one thread keeps
         # step() and note_params() strictly ordered.
