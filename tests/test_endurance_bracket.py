@@ -158,3 +158,60 @@ def test_endurance_bracket_three_mean_constrained_inputs_and_certificate_wiring(
     assert r.upper_bound <= br.upper + 1e-9 and r.upper_bound_max >= br.lower - 1e-9
     assert _scenario_probability(p, r.upper_scenario) >= r.upper_bound - 1e-9
     assert c.to_dict()["bracket_width"] <= WIDTH
+
+
+# --- all four endurance inputs mean-constrained (the 600 s step the certificate defaults to) --------
+
+UNC4 = {"clearness": Uncertainty(0.3, 1.0, 0.75), "consumption_factor": Uncertainty(0.9, 1.2, 1.0),
+        "eta": Uncertainty(0.08, 0.11, 0.10), "battery_wh": Uncertainty(400.0, 444.0, 430.0)}
+
+
+def _spec600(wind):
+    return spec_from_vehicle(load_vehicle("section7-sphere"), lat_deg=51.5, lon_deg=-0.47, date=dt.date(2025, 6, 21),
+                             days=3, step_s=600, airspeed_m_s=wind, initial_soc=0.8, reserve_soc=0.2)
+
+
+def _search_two_point_measures(problem, unc, rng, starts=300, rounds=25):
+    """The best failure probability found by random search then local refinement over product
+    measures of two points per mean-constrained input (bounds-only inputs at their worst corner),
+    computed by enumerating the support combinations (independent of bracket.py)."""
+    from flightsw.ouq.bounds import Scenario
+    names = [k for k, u in unc.items() if u.mean is not None]
+    fixed = {k: ((u.upper if k == "consumption_factor" else u.lower),) for k, u in unc.items() if u.mean is None}
+
+    def scen(x):       # x: (lo fraction, hi fraction) per input -> a Scenario meeting the means
+        pts, wts = dict(fixed), {k: (1.0,) for k in fixed}
+        for i, k in enumerate(names):
+            u = unc[k]
+            lo = u.mean - x[2 * i] * (u.mean - u.lower)
+            hi = u.mean + x[2 * i + 1] * (u.upper - u.mean)
+            w = (hi - u.mean) / (hi - lo) if hi > lo else 1.0
+            pts[k], wts[k] = (lo, hi), (w, 1.0 - w)
+        return Scenario(pts, wts, 0.0)
+
+    def value(x):
+        return _scenario_probability(problem, scen(np.clip(x, 0.0, 1.0)))
+    xs = rng.uniform(0.0, 1.0, (starts, 2 * len(names)))
+    vals = [value(x) for x in xs]
+    best_x, best = xs[int(np.argmax(vals))], max(vals)
+    for r in range(rounds):
+        for x in best_x + rng.normal(0.0, 0.3 * 0.8 ** r, (12, 2 * len(names))):
+            v = value(x)
+            if v > best:
+                best, best_x = v, np.clip(x, 0.0, 1.0)
+    return best
+
+
+def test_four_mean_constrained_inputs_bracket_within_1e3_against_search():
+    """The issue's case: all four inputs with a mean at a 600 s step.  Before the split rule weighed the
+    box's gap by the side's width, this bracket stopped 0.04 wide at the certificate's box budget."""
+    from flightsw.endurance.certificate import BRACKET_MAX_BOXES
+    p = build_problem(_spec600(2.0), UNC4)
+    br = upper_bracket(p, width=5e-4, max_boxes=BRACKET_MAX_BOXES)
+    assert br.converged and br.width <= 5e-4 and 0.05 < br.lower < 0.95, br
+    assert _scenario_probability(p, br.scenario) >= br.lower - 1e-12      # the lower end is attained
+    found = _search_two_point_measures(p, UNC4, np.random.default_rng(3))
+    assert found <= br.upper + 1e-9                                        # nothing admissible beats it
+    assert found > 0.2                                # a search that finds failing measures (0.257 seen)
+    lb = lower_bracket(p, width=5e-4, max_boxes=BRACKET_MAX_BOXES)
+    assert lb.converged and lb.width <= 5e-4

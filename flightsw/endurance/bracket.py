@@ -25,7 +25,13 @@ measures is the concave envelope of a step function at the mean, whose optimum p
 a jump and beta at beta_max or a jump (enumerated).
 
 Best-first refinement until max upper - best lower <= ``width``.  The side split is the one whose
-collapse to the attained corner (alpha to alpha_hi, or beta to beta_lo) lowers the box's bound most;
+collapse to the attained corner (alpha to alpha_hi, or beta to beta_lo) lowers the box's bound most,
+plus the box's own gap (upper - attained) times the side's relative width: the collapse alone is
+myopic where the gap comes from the points, not the weights (a box whose alpha_j starts at 0 bounds
+input j by a Dirac at its failing end, and collapsing one side of it gains nothing), and it left
+those inputs unsplit: with all four endurance inputs mean-constrained at a 600 s step, the bracket
+stalled at 0.041 wide after 5,000 boxes and 0.040 after 20,000 (its attained end 0.0140 low); with
+the width term 0.0005 in 27,000 boxes, and two or three mean constraints no slower (issue 17);
 the child that keeps its parent's corner keeps its thresholds, the other recomputes only the
 combinations that use the moved point.  The bracket's upper end is rigorous, its lower end
 attained by the returned scenario.  L = inf mu[F] = 1 - sup mu[F^c] is the same search on the safe
@@ -45,6 +51,9 @@ from flightsw.ouq.problems import OUQProblem
 
 _REL_F_TOL = 1e-11    # the same closure of the threshold as flightsw.ouq.bounds
 _BISECTIONS = 24      # threshold of the eliminated input to 2^-24 of its range (both ends kept: rigorous)
+#: the split rule's weight on the box's gap x a side's relative width, next to the side's measured gain
+#: (module docstring; 0.1-0.3 left the hardest case measured, 4 means at 2.1 m/s and 600 s, wider)
+_WIDTH_WEIGHT = 1.0
 
 
 @dataclass(frozen=True)
@@ -217,7 +226,7 @@ class _Search:
                 w[:, j] = wj[:, j]
                 gain[:, side] = ub - self._envelope(combo_weights(w), u_lo)[0]
         rel = (hi - lo) / self.scale
-        score = gain + 1e-6 * rel
+        score = gain + _WIDTH_WEIGHT * np.maximum(ub - feas, 0.0)[:, None] * rel
         return np.maximum(ub, feas), feas, np.argmax(score, axis=1), ae, be, (u_lo, u_hi)
 
     def scenario(self, lo_row: np.ndarray, hi_row: np.ndarray, ae: float, be: float, value: float) -> Scenario:
