@@ -166,3 +166,18 @@ def test_link_stream_vehicle_clock_and_the_live_certificate_place():
     live = LiveEndurance(load_vehicle("section7-sphere"), LiveEnduranceParams())
     utc, lat, lon, src = live.now(got[-1])
     assert (utc, lat, lon) == pytest.approx((got[-1].time_utc_s, -33.9, 151.2)) and src == "GPS time, GPS fix"
+
+
+def test_tlog_reader_passes_them_through_the_same_assembler(tmp_path):
+    """A .tlog sim_hil's MAVLink vehicle really sent (lockstep, loopback UDP): the reader's Samples carry
+    the vehicle's fix and the UTC of its solar scenario (clear-sky: day 172, 12.5 h solar at t = 0)."""
+    from replay_fixtures import sim_flight_logs
+    from flightsw.adapters.logs.tlog import TlogReader
+    tlog, _truth = sim_flight_logs(tmp_path, duration_s=10.0, scenario="clear-sky")
+    r = TlogReader(str(tlog))
+    samples = list(r.samples())
+    assert r.report.message_counts.get("SYSTEM_TIME", 0) >= 9 and r.report.message_counts["GLOBAL_POSITION_INT"] > 9
+    s = samples[-1]
+    t0 = dt.datetime(2025, 6, 21, tzinfo=dt.timezone.utc).timestamp() + (12.5 + 0.4757 / 15.0) * 3600.0
+    assert s.time_utc_s == pytest.approx(t0 + s.t_s, abs=0.05)
+    assert s.lat_deg == pytest.approx(51.5327, abs=0.01) and s.lon_deg == pytest.approx(-0.4757, abs=0.01)
