@@ -16,11 +16,14 @@ every step, so a parameter change acts at the next step):
 3. Force: F = m a_sp + (1 - B/mg) m g up (feed-forward of the weight the hull does
    not carry; PX4 uses MPC_THR_HOVER for the same, 0 for a neutrally buoyant hull).
 4. Thrust and attitude: a multicopter (parallel rotor axes, full moment authority)
-   tilts its thrust axis along F (tilt limit MPC_TILTMAX_AIR); angle P (MC_ROLL_P,
-   MC_PITCH_P, MC_YAW_P) -> rate set-point (MC_*RATE_MAX) -> rate PID
-   (MC_*RATE_P/I/D, here in angular acceleration per rate error, scaled by the
-   inertia) -> moments; a mixer (pseudo-inverse of the rotor allocation matrix)
-   gives rotor thrusts.  A force-only vehicle (rotor thrust lines through the CG,
+   leans its thrust axis towards the horizontal force by atan(F_h / F_up) (tilt limit
+   MPC_TILTMAX_AIR; blended to level as F_up goes to 0, the neutrally buoyant case) and
+   sets the collective for F_up (vertical priority); angle P (MC_ROLL_P, MC_PITCH_P,
+   MC_YAW_P, at most half the rate P, square-root law beyond the axis' braking
+   authority) -> rate set-point (MC_*RATE_MAX) -> rate PID (MC_*RATE_P/I/D, here in
+   angular acceleration per rate error, scaled by the inertia) -> moments; a mixer
+   (pseudo-inverse of the rotor allocation matrix) gives rotor thrusts, desaturated
+   roll/pitch first, yaw with what is left, never below 0 on one-way ESCs.  A force-only vehicle (rotor thrust lines through the CG,
    the Section VII sphere) applies F directly in body axes; a vehicle with both
    force and moment authority gets the full wrench with a level attitude.
 
@@ -120,6 +123,12 @@ class Autopilot:
             self.kind = "wrench"
             self.mix = np.linalg.pinv(a)
         self._mix = [list(map(float, row)) for row in self.mix]
+        # angular acceleration authority per body axis [rad/s^2]: every rotor swinging over half its
+        # thrust range around the middle, times its moment arm, over the inertia
+        half = 0.5 * (fmax_n - fmin_n)
+        self.alpha_max = tuple(
+            (float(np.sum(np.abs(a[3 + k]))) * half / self.inertia[k]) if self.inertia[k] > 0 else math.inf
+            for k in range(3))
         self.armed = False
         self.mode = "HOLD"
         self.landed = True
@@ -146,6 +155,7 @@ class Autopilot:
     def _reset_integrators(self) -> None:
         self.iv = [0.0, 0.0, 0.0]
         self.ir = [0.0, 0.0, 0.0]
+        self._mz_f = 0.0
 
     # -- commands -------------------------------------------------------------------
     def arm(self) -> bool:
@@ -439,55 +449,150 @@ class Autopilot:
             cmd = [sum(self._mix[i][k] * fb[k] for k in range(3)) for i in range(len(self._mix))]
             return self._clip(cmd)
         if self.kind == "tilt":
-            fn, fe, fd = f_ned
-            fmag = math.sqrt(fn * fn + fe * fe + fd * fd)
-            coll_sign = 1.0
-            # desired thrust direction (up = -d); reversible rotors may push "down" instead of flipping over
-            if fmag < 1e-6:
-                dirv = (0.0, 0.0, -1.0)
-            else:
-                dirv = (fn / fmag, fe / fmag, fd / fmag)
-                if dirv[2] > 0 and self.reversible:
-                    dirv = (-dirv[0], -dirv[1], -dirv[2])
-                    coll_sign = -1.0
-                elif dirv[2] > 0:
-                    dirv = (dirv[0], dirv[1], 0.0)
-            tilt_max = math.radians(p["MPC_TILTMAX_AIR"])
-            # roll/pitch set-points from the thrust direction in the yaw frame
-            cy, sy = math.cos(self.yaw_sp), math.sin(self.yaw_sp)
-            bx = cy * dirv[0] + sy * dirv[1]
-            by = -sy * dirv[0] + cy * dirv[1]
-            bz = -dirv[2]
-            pitch_sp = math.atan2(-bx, bz)
-            roll_sp = math.atan2(by, math.hypot(bx, bz))
-            pitch_sp = min(tilt_max, max(-tilt_max, pitch_sp))
-            roll_sp = min(tilt_max, max(-tilt_max, roll_sp))
-            # collective: projection of F on the present thrust axis (body -z -> F_body along thrust_axis)
-            ax = self.thrust_axis
-            coll = fb[0] * ax[0] + fb[1] * ax[1] + fb[2] * ax[2]
-            if not self.reversible:
-                coll = max(0.0, coll)
-            del coll_sign
+            roll_sp, pitch_sp, coll = self._tilt_setpoint(f_ned, rpy)
             mom = self._attitude(roll_sp, pitch_sp, self.yaw_sp, rpy, rates, dt)
-            w = (coll,) + mom
-            cmd = [sum(self._mix[i][k] * w[k] for k in range(4)) for i in range(len(self._mix))]
-            return self._clip(cmd)
+            # yaw moment low-passed (YAW_MOMENT_TAU_S): see the constant
+            a = dt / (self.YAW_MOMENT_TAU_S + dt)
+            self._mz_f += a * (mom[2] - self._mz_f)
+            return self._mix_tilt(coll, (mom[0], mom[1], self._mz_f))
         mom = self._attitude(0.0, 0.0, self.yaw_sp, rpy, rates, dt)
         w = fb + mom
         cmd = [sum(self._mix[i][k] * w[k] for k in range(6)) for i in range(len(self._mix))]
         return self._clip(cmd)
 
+    #: below this vertical force per kilogram [m/s^2] a tilt vehicle's attitude set-point blends to level
+    TILT_BLEND_ACC = 1.0
+
+    #: time constant of the yaw moment command of a parallel-rotor vehicle [s].  Its yaw moment is
+    #: the propellers' drag (K_Q / K_T = 1/80 m here); near zero thrust (a neutrally buoyant hull
+    #: hovers with the rotors almost stopped) a small drag torque needs a large rotor speed
+    #: (w = sqrt(f / k)), and spinning a rotor up reacts on the hull at once (J dw/dt): the yaw rate
+    #: loop had an infinite small-signal gain there and chattered at the control rate (duties
+    #: +-0.35 every 5 ms, 75 A, measured in HOLD after a take-off).  Filtered, the command changes
+    #: slowly enough for the reaction torque to stay small.
+    YAW_MOMENT_TAU_S = 0.5
+
+    def _tilt_setpoint(self, f_ned, rpy) -> tuple[float, float, float]:
+        """(roll_sp, pitch_sp, collective) of a parallel-rotor vehicle for the force set-point F (NED).
+
+        The thrust axis leans towards the horizontal force by atan(|F_h| / F_up) (tilt-limited); the
+        collective then gives the vertical force F_up at the present tilt (vertical priority, as PX4).
+        A neutrally buoyant vehicle has F_up near 0: the direction of F is then near horizontal and its
+        vertical sign flips with every altitude correction, which before flipped the set-point between
+        +- MPC_TILTMAX_AIR every few control steps (rate loop saturated, duties at +-1, the vehicle
+        flipped).  The lean is therefore scaled down to level as |F_up| falls below m TILT_BLEND_ACC,
+        continuously through 0 (reversible rotors: below 0 the axis leans away and the collective
+        pushes down, still moving the vehicle along F_h).  With parallel rotors the thrust is along the
+        body axis only: a neutrally buoyant one can get a horizontal force only together with a
+        vertical one, so it holds station but cannot cruise at constant altitude within the tilt limit.
+        """
+        p = self.params.values
+        fn, fe, fd = f_ned
+        f_up = -fd
+        fh = math.hypot(fn, fe)
+        f0 = self.m * self.TILT_BLEND_ACC
+        s = f_up / f0
+        s = min(1.0, max(-1.0 if self.reversible else 0.0, s))
+        tilt = s * math.atan2(fh, max(abs(f_up), f0))
+        tilt_max = math.radians(p["MPC_TILTMAX_AIR"])
+        tilt = min(tilt_max, max(-tilt_max, tilt))
+        if fh > 1e-9:
+            st = math.sin(tilt) / fh
+            tn, te = st * fn, st * fe
+        else:
+            tn = te = 0.0
+        bz = math.cos(tilt)  # up component of the thrust axis
+        cy, sy = math.cos(self.yaw_sp), math.sin(self.yaw_sp)
+        bx = cy * tn + sy * te
+        by = -sy * tn + cy * te
+        pitch_sp = math.atan2(-bx, bz)
+        roll_sp = math.atan2(by, math.hypot(bx, bz))
+        # collective along the body thrust axis for the vertical force at the present attitude
+        cos_now = math.cos(rpy[0]) * math.cos(rpy[1])
+        coll = f_up / max(0.5, cos_now) if cos_now > 0 else 0.0
+        if not self.reversible:
+            coll = max(0.0, coll)
+        return roll_sp, pitch_sp, coll
+
+    def _mix_tilt(self, coll: float, mom: tuple[float, float, float]) -> list[float]:
+        """Rotor thrusts for (collective, roll, pitch, yaw moments) within [fmin, fmax], desaturated
+        as PX4's mixer does: roll/pitch first (scaled to fit the range, then the collective shifted
+        into it), yaw only as far as the rotors have room left (a quadrotor's yaw authority is
+        the propellers' drag, 1/80 of the roll/pitch arm here).  On one-way ESCs (fmin = 0) no rotor
+        is ever commanded below 0: the collective rises instead until the roll/pitch moment fits (PX4's
+        airmode), so a correction at zero collective lifts the vehicle a little."""
+        lo, hi = self.fmin, self.fmax
+        mix = self._mix
+        n = len(mix)
+        col = [r[0] for r in mix]
+        base = [c * coll for c in col]
+        rp = [r[1] * mom[0] + r[2] * mom[1] for r in mix]
+        yw = [r[3] * mom[2] for r in mix]
+        span = max(rp) - min(rp)
+        if span > hi - lo:
+            k = (hi - lo) / span
+            rp = [k * x for x in rp]
+        v = [b + x for b, x in zip(base, rp)]
+        cmax = max(col)
+        if cmax > 0:
+            w = [c / cmax for c in col]  # collective shift direction (all ones for a symmetric layout)
+            d = 0.0
+            lo_gap = max(((lo - x) / wi for x, wi in zip(v, w) if wi > 0), default=0.0)
+            hi_gap = min(((hi - x) / wi for x, wi in zip(v, w) if wi > 0), default=0.0)
+            if lo_gap > 0:
+                d = min(lo_gap, max(0.0, hi_gap))
+            elif hi_gap < 0:
+                d = max(hi_gap, min(0.0, lo_gap))
+            v = [x + d * wi for x, wi in zip(v, w)]
+        ky = 1.0
+        for x, y in zip(v, yw):
+            if y > 1e-12:
+                ky = min(ky, (hi - x) / y)
+            elif y < -1e-12:
+                ky = min(ky, (lo - x) / y)
+        ky = max(0.0, ky)
+        v = [x + ky * y for x, y in zip(v, yw)]
+        return self._clip(v) if n else []
+
+    #: share of an axis' angular acceleration authority the angle loop plans its stops with
+    ALPHA_USE = 0.5
+
+    @staticmethod
+    def _angle_rate_sp(err: float, k_angle: float, k_rate: float, alpha_max: float) -> float:
+        """Rate set-point for an angle error: P, but (1) never faster than the rate loop can follow
+        with damping (effective P <= rate P / 2: the cascade's damping ratio >= 0.7; PX4's defaults,
+        MC_ROLL_P 6.5 over a rate loop of 6 1/s, gave 0.48 and overshot into the saturated rotors)
+        and (2) beyond the linear region a square-root law, the rate from which the axis can still
+        stop within the error at ALPHA_USE of its angular acceleration authority (ArduPilot's
+        sqrt_controller).  A large, slow hull (brunel-quadrotor: 17-35 N m for 6.7 kg m^2 in pitch,
+        under 0.8 N m for 8.7 kg m^2 in yaw) otherwise asked for rates it could not brake from."""
+        k = min(k_angle, 0.5 * k_rate)
+        if k <= 0:
+            return 0.0
+        a = Autopilot.ALPHA_USE * alpha_max
+        if not math.isfinite(a):
+            return k * err
+        if a <= 0:
+            return 0.0
+        lin = a / (k * k)  # error where the linear and square-root laws meet in slope
+        ae = abs(err)
+        if ae <= lin:
+            return k * err
+        return math.copysign(math.sqrt(2.0 * a * (ae - 0.5 * lin)), err)
+
     def _attitude(self, roll_sp, pitch_sp, yaw_sp, rpy, rates, dt) -> tuple[float, float, float]:
         p = self.params.values
         e_yaw = (yaw_sp - rpy[2] + math.pi) % (2 * math.pi) - math.pi
-        rs = [p["MC_ROLL_P"] * (roll_sp - rpy[0]), p["MC_PITCH_P"] * (pitch_sp - rpy[1]), p["MC_YAW_P"] * e_yaw]
+        errs = (roll_sp - rpy[0], pitch_sp - rpy[1], e_yaw)
+        kang = (p["MC_ROLL_P"], p["MC_PITCH_P"], p["MC_YAW_P"])
         lim = [math.radians(p["MC_ROLLRATE_MAX"]), math.radians(p["MC_PITCHRATE_MAX"]), math.radians(p["MC_YAWRATE_MAX"])]
         names = ("ROLL", "PITCH", "YAW")
         out = []
         for k in range(3):
-            r_sp = min(lim[k], max(-lim[k], rs[k]))
-            e = r_sp - rates[k]
             kp, ki, kd = p[f"MC_{names[k]}RATE_P"], p[f"MC_{names[k]}RATE_I"], p[f"MC_{names[k]}RATE_D"]
+            r_sp = self._angle_rate_sp(errs[k], kang[k], kp, self.alpha_max[k])
+            r_sp = min(lim[k], max(-lim[k], r_sp))
+            e = r_sp - rates[k]
             d_rate = (rates[k] - self._rate_prev[k]) / dt
             self.ir[k] = min(1.0, max(-1.0, self.ir[k] + e * dt))
             out.append(self.inertia[k] * (kp * e + ki * self.ir[k] - kd * d_rate))
