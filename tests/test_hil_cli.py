@@ -117,3 +117,16 @@ def test_flightsw_cli_lists_hil():
     from flightsw.cli import COMMANDS
     assert COMMANDS["hil"] == "hil"
     assert os.path.exists(ROOT / "flightsw/commands/hil.py")
+
+
+def test_flightsw_hil_external_px4_is_relayed_and_the_relay_closed(capsys):
+    bridge, link = free_tcp_port(), free_udp_port()
+    rc, cap = _hil(["--firmware", "px4", "--external", "--bridge", f"tcp:127.0.0.1:{bridge}",
+                    "--url", f"udpin://127.0.0.1:{link}", "--wait", "0.5"], capsys)
+    assert rc == 2 and f"(the firmware's link relayed from port {link})" in cap.out
+    assert "no actuator packets from the firmware" in cap.err
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", link))   # the relay let the port go
+    finally:
+        s.close()

@@ -7,7 +7,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightsw.telemetry import mavlink_codec
-from sim_hil.hil.relay import ESC_INFO, ESC_STATUS, Relay, drop_messages
+from sim_hil.hil.relay import ESC_INFO, ESC_STATUS, Relay, drop_messages, relay_url
 from sim_hil.hil.sitl import free_udp_port
 
 
@@ -98,3 +98,56 @@ def test_relay_forwards_both_ways_without_esc_status():
         relay.close()
         fw.close()
         service.close()
+
+
+def test_relay_url_takes_only_a_udp_port_the_service_listens_on():
+    assert relay_url("udpin://127.0.0.1:14540") == ("127.0.0.1", 14540)
+    assert relay_url("udpin://0.0.0.0:14541") == ("0.0.0.0", 14541)
+    assert relay_url("udp://:14540") == ("0.0.0.0", 14540)          # MAVSDK's legacy form
+    assert relay_url("udpin://localhost:14540") == ("127.0.0.1", 14540)
+    for url in ("serial:///dev/ttyACM0:921600", "tcpout://127.0.0.1:5760", "udpout://127.0.0.1:14540",
+                "udpin://127.0.0.1", "udpin://127.0.0.1:0", "udpin://127.0.0.1:99999", "14540"):
+        assert relay_url(url) is None, url
+
+
+def test_external_px4_link_goes_through_the_relay():
+    """``flightsw hil --firmware px4 --external``: the user's SITL sends its onboard link to the --url
+    port; the service gets it from the relay without ESC_STATUS, and its replies reach the firmware."""
+    from flightsw.commands.hil import px4_relay
+    port = free_udp_port()
+    relay, url, why = px4_relay(f"udpin://127.0.0.1:{port}")
+    assert relay is not None and why == ""
+    scheme, _, hostport = url.partition("://")
+    host, _, service_port = hostport.rpartition(":")
+    assert scheme == "udpin" and host == "127.0.0.1" and int(service_port) != port
+    service = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    service.bind(("127.0.0.1", int(service_port)))
+    service.settimeout(2.0)
+    fw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fw.bind(("127.0.0.1", 0))
+    fw.settimeout(2.0)
+    hb, esc, att = _frames()
+    try:
+        fw.sendto(hb + esc + att, ("127.0.0.1", port))
+        assert service.recvfrom(65536)[0] == hb + att
+        service.sendto(hb, ("127.0.0.1", port))
+        assert fw.recvfrom(65536)[0] == hb
+        assert relay.stats.dropped == {ESC_STATUS: 1}
+    finally:
+        relay.close()
+        fw.close()
+        service.close()
+
+
+def test_external_px4_link_that_cannot_be_relayed_is_passed_as_it_is():
+    from flightsw.commands.hil import px4_relay
+    relay, url, why = px4_relay("serial:///dev/ttyACM0:921600")
+    assert relay is None and url == "serial:///dev/ttyACM0:921600" and "not relayed" in why
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    try:
+        taken = f"udpin://127.0.0.1:{busy.getsockname()[1]}"
+        relay, url, why = px4_relay(taken)
+        assert relay is None and url == taken and "not relayed" in why
+    finally:
+        busy.close()

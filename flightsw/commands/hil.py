@@ -6,8 +6,11 @@
 The bridge (ArduPilot ``--model JSON`` backend, or PX4's simulator MAVLink API) serves the plant; the
 plant's PV/MPPT and battery go out on a virtual DroneCAN bus as a real power module and MPPT would;
 the service (``flightsw run`` in active mode) runs on the firmware's MAVLink link (for PX4 SITL through
-:mod:`sim_hil.hil.relay`, which drops the ESC telemetry PX4 SITL makes up from its outputs; ArduPilot's
-is off in the vehicles' parameter files, SIM_ESC_TELEM 0).  The firmware is
+:mod:`sim_hil.hil.relay`, which drops the ESC telemetry PX4 SITL makes up from its outputs, also for a
+PX4 the user started with ``--external`` when ``--url`` is a UDP port the service listens on; ArduPilot's
+is off in the vehicles' parameter files, SIM_ESC_TELEM 0).  The CAN feed sends the plant's battery and
+MPPT currents as the period's means (:meth:`sim_hil.hil.world.HilWorld.power_reading`), as a power
+module reports them.  The firmware is
 either started here from the binary named by ``--binary`` or FLIGHTSW_ARDUPILOT_SITL /
 FLIGHTSW_PX4_SITL (then a small ground station flies take-off, legs and landing), or, with
 ``--external``, one the user started against the bridge's address (the user flies it).
@@ -77,6 +80,26 @@ def _fly_loop(firmware: str, gcs, watch, vehicle: str, stop: threading.Event, ou
         out.append(exc)
 
 
+def px4_relay(url: str):
+    """(relay or None, the service's URL, why not relayed or ""): for a PX4 SITL the user started, the
+    relay binds the UDP port of ``url`` (where the firmware's onboard link arrives) and forwards it,
+    without the ESC telemetry SITL makes up (sim_hil.hil.relay), to the service on a free loopback
+    port.  Only a UDP port the service listens on can be relayed; HITL over serial has no
+    SimulatorMavlink, so no made-up ESC telemetry, to drop."""
+    from sim_hil.hil import sitl
+    from sim_hil.hil.relay import Relay, relay_url
+    where = relay_url(url)
+    if where is None:
+        return None, url, (f"the service's link {url} is not a UDP port it listens on: not relayed (PX4 SITL's "
+                           f"made-up ESC_STATUS reaches the service; use udpin://HOST:PORT to have it removed)")
+    service_port = sitl.free_udp_port()
+    try:
+        relay = Relay(where[1], service_port, host=where[0])
+    except OSError as exc:
+        return None, url, f"relay on {where[0]}:{where[1]}: {exc}: not relayed"
+    return relay, f"udpin://127.0.0.1:{service_port}", ""
+
+
 def run(args) -> int:
     fw = args.firmware
     if not args.external:
@@ -109,7 +132,7 @@ def run(args) -> int:
     def publish(world):
         if world.t_s + 1e-9 >= next_can[0]:
             next_can[0] = world.t_s + feed.period_s
-            feed.send(world.sim.measure())
+            feed.send(world.power_reading())  # the period's mean current, as a power module reports
 
     watch = TruthWatch()
     tmp = tempfile.mkdtemp(prefix="flightsw-hil-")
@@ -129,6 +152,12 @@ def run(args) -> int:
     try:
         if args.external:
             url = args.url or DEFAULT_URL[fw]
+            if fw == "px4":
+                # the user's PX4 SITL makes up ESC telemetry as ours does: the relay takes the port it
+                # sends to and passes its link on to the service on a free one (sim_hil.hil.relay)
+                relay, url, why = px4_relay(url)
+                if why:
+                    print(f"hil: {why}", file=sys.stderr)
         else:
             gcs_port = sitl.free_udp_port() if fw == "ardupilot" else 14550
             service_port = sitl.free_udp_port()
@@ -136,15 +165,16 @@ def run(args) -> int:
             gcs = Ground(gcs_port)
             proc = start_firmware(fw, binary, bridge, Path(tmp) / fw, gcs_port=gcs_port, service_port=service_port,
                                   speedup=args.speedup)
+            url = f"udpin://127.0.0.1:{service_port}"
             if fw == "px4":
                 # PX4 sends its onboard link to 14540; the relay passes it on to the service without the
                 # ESC telemetry PX4 SITL makes up from its outputs (sim_hil.hil.relay)
                 relay = Relay(int(proc.mavlink_url.rsplit(":", 1)[1]), service_port)
-            url = f"udpin://127.0.0.1:{service_port}"
         port = int(url.rsplit(":", 1)[1])
         print(f"hil: {fw} firmware {'(yours)' if args.external else f'pid {proc.proc.pid}'} flying "
               f"{profile.vehicle.name} ({profile.notes}) through the bridge on {bridge.address}; scenario "
-              f"{scenario.name}, {duration:.0f} s; PV/battery on DroneCAN {can_channel}; service on {url}")
+              f"{scenario.name}, {duration:.0f} s; PV/battery on DroneCAN {can_channel}; service on {url}"
+              + (f" (the firmware's link relayed from port {relay.sock.getsockname()[1]})" if relay else ""))
         deadline = time.monotonic() + args.wait
         while bridge.world.steps == 0 and time.monotonic() < deadline:
             time.sleep(0.2)

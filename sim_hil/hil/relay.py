@@ -9,7 +9,8 @@ disagree.  A real vehicle's ESC telemetry is measured by its ESCs; in HIL the pl
 firmware's link at all, so the relay removes the fabricated one (ArduPilot's equivalent is switched
 off at the source: ``SIM_ESC_TELEM 0`` in the vehicles' ``.ardupilot.parm``).
 
-``Relay(listen_port, to_port, drop={291})``: binds 127.0.0.1:listen_port (where the firmware sends),
+``Relay(listen_port, to_port, drop={291})``: binds 127.0.0.1:listen_port (where the firmware sends;
+``host="0.0.0.0"`` for a firmware on another machine),
 forwards every datagram from the firmware to 127.0.0.1:to_port (the service) with the frames of the
 dropped message ids cut out, and every datagram from the service back to the firmware unchanged.
 MAVLink v1 and v2 frames (signed or not) are recognised; bytes that do not parse as frames are
@@ -64,10 +65,11 @@ class RelayStats:
 class Relay:
     """Firmware <-> service on loopback; see the module doc."""
 
-    def __init__(self, listen_port: int, to_port: int, *, drop=frozenset({ESC_STATUS, ESC_INFO})) -> None:
+    def __init__(self, listen_port: int, to_port: int, *, drop=frozenset({ESC_STATUS, ESC_INFO}),
+                 host: str = "127.0.0.1") -> None:
         self.drop = frozenset(drop)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", listen_port))
+        self.sock.bind((host, listen_port))
         self.sock.settimeout(0.2)
         self.service = ("127.0.0.1", to_port)
         self.firmware: tuple[str, int] | None = None
@@ -110,3 +112,19 @@ class Relay:
         self._stop.set()
         self._thread.join(2.0)
         self.sock.close()
+
+
+def relay_url(url: str) -> tuple[str, int] | None:
+    """(host, port) a relay can take over for the service's MAVSDK ``url``: a UDP port the service
+    listens on (``udpin://HOST:PORT``, or the legacy ``udp://[HOST]:PORT``); None for any other link
+    (serial, TCP, udpout: the firmware does not send to a port of ours there)."""
+    scheme, sep, rest = url.partition("://")
+    if not sep or scheme not in ("udpin", "udp"):
+        return None
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        return None
+    host = host or "0.0.0.0"
+    if host == "localhost":
+        host = "127.0.0.1"
+    return host, int(port)

@@ -85,6 +85,7 @@ class HilWorld:
         self.steps = 0
         self.outputs = [0.0] * pl.n
         self.accel_ned = (0.0, 0.0, 0.0)
+        self._power_acc = [0.0, 0.0, 0.0, 0.0]  # integral of (I_b, V_bus, I_PV) dt, and the time [s]
         self.rng = np.random.default_rng(np.random.SeedSequence([self.sim.seed, 15, self.resets]))
         self.gyro_sigma = float(self.scenario.sensors.noise.get("body_rates_rad_s", 0.0))
         self._mag_ned = mag_field_ned_gauss()
@@ -138,6 +139,11 @@ class HilWorld:
         v1 = pl.velocity_ned()
         dt = self.sim.dt_s
         self.accel_ned = ((v1[0] - v0[0]) / dt, (v1[1] - v0[1]) / dt, (v1[2] - v0[2]) / dt)
+        o, acc = pl.out, self._power_acc
+        acc[0] += o.battery_current_a * dt
+        acc[1] += o.bus_voltage_v * dt
+        acc[2] += o.pv_bus_current_a * dt
+        acc[3] += dt
         self.steps += 1
 
     # -- sensors (truth + scenario noise) ---------------------------------------------------------
@@ -204,6 +210,41 @@ class HilWorld:
         v = self.velocity_ned()
         w = self.sim.plant.wind_ned
         return math.sqrt((v[0] - w[0]) ** 2 + (v[1] - w[1]) ** 2 + (v[2] - w[2]) ** 2)
+
+    def power_reading(self):
+        """What a power module and an MPPT report now: the scenario's measured state
+        (:meth:`sim_hil.simulation.Simulation.measure`) with the battery current, bus voltage and
+        MPPT output current replaced by their means since the last reading (the same noise and
+        bias kept: measured - true instantaneous value is added to the mean); resets the means.
+
+        A power module averages its ADC samples between reports (ArduPilot's analog monitor reads
+        ``voltage_average()``, a DroneCAN node the same), so its current is the charge drawn over
+        the period.  The plant's instantaneous battery current is not that: with open-loop duty
+        ESCs and no armature inductance (Eq. 12), a duty change of a 100 Hz flight-control loop
+        moves it by tens of amperes for a few milliseconds (ArduCopter on demo-clouds: one 5 Hz
+        snapshot read 54 A where the mean was 2 A), and a snapshot aliases that ripple into
+        the readings.  With no step since the last reading the instantaneous values are kept; a
+        stuck or dropped-out sensor (scenario faults) stays stuck or absent.
+        """
+        st = self.sim.measure()
+        acc = self._power_acc
+        if acc[3] <= 0.0:
+            return st
+        o = self.sim.plant.out
+        mean_ib, mean_v, mean_pv = acc[0] / acc[3], acc[1] / acc[3], acc[2] / acc[3]
+        self._power_acc = [0.0, 0.0, 0.0, 0.0]
+        t = self.sim.t_s
+        stuck = {f.field for f in self.scenario.faults if f.kind == "sensor_stuck" and f.active(t)}
+        kw = {}
+        for name, mean, inst in (("battery_current_a", mean_ib, o.battery_current_a),
+                                 ("battery_voltage_v", mean_v, o.bus_voltage_v),
+                                 ("pv_current_a", mean_pv, o.pv_bus_current_a)):
+            got = getattr(st, name, None)
+            if got is not None and math.isfinite(got) and name not in stuck:  # a stuck reading stays stuck
+                kw[name] = mean + (got - inst)
+        if kw.get("pv_current_a") is not None and kw.get("battery_voltage_v") is not None:
+            kw["pv_power_w"] = kw["battery_voltage_v"] * kw["pv_current_a"]
+        return dataclasses.replace(st, **kw)
 
     def battery(self) -> tuple[float, float, float]:
         """(bus voltage [V], battery current [A], positive discharging; state of charge 0..1)."""
