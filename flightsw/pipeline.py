@@ -156,6 +156,11 @@ class Pipeline:
         self.counts = {"clock_held": 0, "clock_new_base": 0, "implausible": 0, "stale": 0}
 
     @property
+    def night_report(self) -> NightReport | None:
+        """The last endurance report (margins, night certificate, min SoC, and where date and place came from)."""
+        return self._night
+
+    @property
     def params(self) -> dict[str, float]:
         """The autopilot parameter values the pipeline believes are set."""
         return dict(self._params)
@@ -191,6 +196,7 @@ class Pipeline:
         if le is None:
             return None
         le.advance()
+        le.note_sample(sample)
         soc = sample.battery_remaining_frac
         if soc is not None:
             self._soc = float(soc) if is_finite(soc) else self._soc
@@ -284,6 +290,8 @@ class Pipeline:
         self._night = None
         self._night_t_s = -math.inf
         self._soc = None
+        if self.endurance is not None:
+            self.endurance.reset()
 
     def note_reset(self, why: str, t_s: float | None = None) -> None:
         """Reset every stage because the source says so (e.g. the link saw the autopilot reboot)."""

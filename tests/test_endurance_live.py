@@ -117,6 +117,35 @@ def test_gps_fix_and_time_override_the_config():
     assert far.excess_time_s != cfg_r.excess_time_s
 
 
+def test_gps_time_and_fix_held_between_gps_messages_forgotten_on_reset():
+    """SYSTEM_TIME goes stale 2 s after the last one (1 Hz on PX4): an evaluation between two, or after a
+    GPS dropout, keeps the GPS date (a clock offset stays true) instead of the config's other season."""
+    le = LiveEndurance(SPHERE, LiveEnduranceParams())
+    est = _estimate(40.0)
+    dec = parse_utc("2025-12-21T13:00:00Z")
+    le.note_sample(Sample(t_s=3000.0, time_utc_s=dec - 600.0, lat_deg=10.0, lon_deg=20.0))
+    later = le.evaluate_now(est, Sample(t_s=3600.0), soc=0.8, speed_m_s=1.0)
+    gps_r = le.evaluate_now(est, Sample(t_s=3600.0, time_utc_s=dec, lat_deg=10.0, lon_deg=20.0), soc=0.8, speed_m_s=1.0)
+    assert "GPS time, GPS fix" in later.note
+    assert later.excess_time_s == gps_r.excess_time_s and later.night_u == gps_r.night_u
+    assert le.now(Sample(t_s=7200.0))[:3] == (dec + 3600.0, 10.0, 20.0)
+    le.reset()
+    assert le.now(Sample(t_s=7200.0))[1:] == (51.5, -0.47, "config time, config place")
+
+
+def test_pipeline_keeps_the_gps_date_of_earlier_samples():
+    cfg = PipelineConfig(margin_period_s=1.0, endurance=LiveEnduranceParams(period_s=60.0))
+    dec = parse_utc("2025-12-21T13:00:00Z")
+    s = _samples(400, dt_s=0.5)
+    # GPS time only in the first 5 samples (then the GPS is lost): December, not the config's June
+    s = [dataclasses.replace(x, time_utc_s=dec + x.t_s) if i < 5 else x for i, x in enumerate(s)]
+    p, _ = _run(SPHERE, cfg, s)
+    q, _ = _run(SPHERE, cfg, [dataclasses.replace(x, time_utc_s=None) for x in s])
+    dec_r, june_r = p.night_report, q.night_report
+    assert dec_r.note.startswith("GPS time") and june_r.note.startswith("config time")
+    assert dec_r.t_s == june_r.t_s and dec_r.min_soc < june_r.min_soc - 0.5   # December nights are longer
+
+
 def test_config_endurance_section_is_validated():
     s = load_settings()
     assert core_params(s, "endurance") == LiveEnduranceParams(utc_at_t0="2025-06-21T12:00:00Z")

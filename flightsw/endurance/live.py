@@ -259,6 +259,29 @@ class LiveEndurance:
         self._skies: dict[tuple, Profile] = {}
         self._job: _SkyJob | None = None
         self._faiman_u0, self._faiman_u1 = faiman_coefficients()
+        self._utc_minus_t_s: float | None = None     # GPS UTC - sample time at the last GPS time seen
+        self._fix: tuple[float, float] | None = None  # the last GPS fix seen (lat, lon) [deg]
+
+    def note_sample(self, sample: Sample) -> None:
+        """Remember the sample's GPS time (as an offset to sample time) and fix, for the evaluations.
+
+        The assembler lets ``time_utc_s`` go stale 2 s after the last SYSTEM_TIME like any field, but a
+        clock offset once known stays true (drift is far below the model's step), and a vehicle moves
+        kilometres, not the degrees that change the sun: so an evaluation that falls between two GPS
+        messages, or after a GPS dropout, uses the last ones instead of falling back to the config's
+        date and place (which can be another season).  Forgotten by :meth:`reset` (a reboot restarts
+        the sample clock)."""
+        gps_t = getattr(sample, "time_utc_s", None)
+        if is_finite(gps_t) and is_finite(sample.t_s):
+            self._utc_minus_t_s = float(gps_t) - float(sample.t_s)
+        lat, lon = getattr(sample, "lat_deg", None), getattr(sample, "lon_deg", None)
+        if is_finite(lat) and is_finite(lon) and abs(lat) <= 90 and abs(lon) <= 180:
+            self._fix = (float(lat), float(lon))
+
+    def reset(self) -> None:
+        """Forget the GPS time offset and fix (the skies stay: they depend on place and day only)."""
+        self._utc_minus_t_s = None
+        self._fix = None
 
     def advance(self) -> None:
         """Compute FACETS_PER_STEP more facets of a pending sky (the pipeline calls it every step, so a
@@ -302,14 +325,16 @@ class LiveEndurance:
         return self._drag * abs(v) ** 3 / self.params.propulsive_efficiency
 
     def now(self, sample: Sample) -> tuple[float, float, float, str]:
-        """(UTC seconds, latitude, longitude, where they came from) for ``sample``."""
+        """(UTC seconds, latitude, longitude, where they came from) for ``sample``: its GPS time and fix,
+        else the last ones :meth:`note_sample` saw, else the config's."""
         p = self.params
-        gps_t = getattr(sample, "time_utc_s", None)
-        lat, lon = getattr(sample, "lat_deg", None), getattr(sample, "lon_deg", None)
-        fix = is_finite(lat) and is_finite(lon) and abs(lat) <= 90 and abs(lon) <= 180
-        utc = float(gps_t) if is_finite(gps_t) else self._t0_utc + float(sample.t_s)
-        src = ("GPS time" if is_finite(gps_t) else "config time") + (", GPS fix" if fix else ", config place")
-        return utc, (float(lat) if fix else p.lat_deg), (float(lon) if fix else p.lon_deg), src
+        self.note_sample(sample)
+        off, fix = self._utc_minus_t_s, self._fix
+        gps = off is not None and is_finite(sample.t_s)
+        utc = float(sample.t_s) + off if gps else self._t0_utc + float(sample.t_s)
+        src = ("GPS time" if gps else "config time") + (", GPS fix" if fix is not None else ", config place")
+        lat, lon = fix if fix is not None else (p.lat_deg, p.lon_deg)
+        return utc, lat, lon, src
 
     def _setup(self, utc_s: float, lat: float, lon: float, soc: float, pc_w: float, speed: float,
                night_speed: float | None = None):
