@@ -42,10 +42,10 @@ from flightsw.ouq.problems import Input, InverseSpec, OUQProblem, ProblemError
 UNCERTAIN_KEYS = ("clearness", "consumption_factor", "eta", "battery_wh")
 #: the width the certificate's bracket on U and on L is refined to (issue 17: no wider than 1e-3)
 BRACKET_WIDTH = 5e-4
-#: box budget of the branch and bound per bound (a hard problem reports the bracket reached): two
-#: or three mean-constrained inputs took 35-700 boxes (<= 0.3 s) on the Brunel cases; all four at
-#: a 600 s step can need more than 200k (measured: width 0.016-0.04 after 130-170 s), so the budget
-#: stops at ~15 s of CPU (measured: width 0.04 at 2 m/s) and says so in ``notes``
+#: box budget of the branch and bound per bound (a problem it cannot close reports the bracket reached
+#: in ``notes``): two or three mean-constrained inputs take 35-700 boxes (<= 0.35 s) on the Brunel
+#: cases; all four at 600-3600 s steps 27,000-32,000 boxes to 5e-4 (the sphere at 51.5 N, 2.0-2.1 m/s:
+#: 5.6-11.7 s of CPU), since the split rule weighs each side by the box's gap (bracket.py)
 BRACKET_MAX_BOXES = 50_000
 #: the coarsest step the certificate is trusted at [s]; coarser ones say how optimistic they were measured
 COARSEST_TRUSTED_STEP_S = 600.0
