@@ -130,3 +130,10 @@ def test_flightsw_hil_external_px4_is_relayed_and_the_relay_closed(capsys):
         s.bind(("127.0.0.1", link))   # the relay let the port go
     finally:
         s.close()
+
+
+def test_flightsw_hil_external_url_must_be_a_udp_port(capsys):
+    rc, cap = _hil(["--firmware", "px4", "--external", "--bridge", f"tcp:127.0.0.1:{free_tcp_port()}",
+                    "--url", "serial:///dev/ttyACM0:921600", "--wait", "0.5"], capsys)
+    assert rc == 2 and "--url serial:///dev/ttyACM0:921600: with --external the service listens on a UDP port" \
+        in cap.err

@@ -152,6 +152,13 @@ def run(args) -> int:
     try:
         if args.external:
             url = args.url or DEFAULT_URL[fw]
+            from sim_hil.hil.relay import relay_url
+            if relay_url(url) is None:
+                # the service is started here on udpin://127.0.0.1:PORT (demo_settings): another link
+                # kind would have been taken for its port number only
+                print(f"hil: --url {url}: with --external the service listens on a UDP port "
+                      f"(udpin://HOST:PORT, where the firmware sends its MAVLink)", file=sys.stderr)
+                return 2
             if fw == "px4":
                 # the user's PX4 SITL makes up ESC telemetry as ours does: the relay takes the port it
                 # sends to and passes its link on to the service on a free one (sim_hil.hil.relay)
