@@ -207,7 +207,7 @@ def test_a_1e308_volt_row_is_masked_and_the_replay_writes_plots_and_summary(tmp_
 
     p = write(tmp_path, "huge.csv", csv_text(bad_row=10).encode())
     o = tmp_path / "out"
-    assert cli_main(["replay", str(p), "--vehicle", "brunel-quadrotor", "--out", str(o)]) == 0  # was 1, no summary
+    assert cli_main(["replay", str(p), "--vehicle", "brunel-quadrotor", "--out", str(o), "--png"]) == 0  # was 1, no summary
     out, rep = read(p)
     assert len(out) == N and math.isnan(out[10].battery_voltage_v)
     assert rep.masked_values == {"battery_voltage_v": 1}
@@ -227,7 +227,8 @@ def test_plots_survive_absurd_columns_the_reader_did_not_mask(tmp_path):
     for col in ("battery_voltage_v", "battery_power_w", "pc_w", "pc_std_w", "pg_w", "pnon", "upper_bound"):
         vals = res.columns[col]
         vals[3], vals[4], vals[5] = 1e308, math.inf, -1e308
-    files = write_outputs(res, tmp_path / "o")
+    files = write_outputs(res, tmp_path / "o", png=True)
+    assert "report.html" in files
     assert {"pc.png", "pg_ipv.png", "pnon_ouq.png", "battery.png", "decisions.png"} <= set(files)
     assert json.loads((tmp_path / "o" / "summary.json").read_text())["steps"] == N
     assert not any("not drawn" in n for n in res.summary.get("notes", []))
