@@ -120,7 +120,7 @@ def run_hil(args) -> int:
                     log_hook(world)
                 if world.t_s + 1e-9 >= nxt[0]:
                     nxt[0] = world.t_s + feed.period_s
-                    feed.send(world.sim.measure())
+                    feed.send(world.power_reading())   # the period mean, as a power module reports it
         bridge = start_bridge(firmware, args.vehicle, args.scenario, seed=args.seed, on_step=hook,
                               address=args.ardupilot_json or args.px4_hil, allow_remote=args.allow_remote)
     except (ValueError, OSError, KeyError) as exc:
