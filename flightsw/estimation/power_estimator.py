@@ -544,7 +544,7 @@ class PowerEstimator:
         updated = False
         mask = 0
         if rows:
-            acc, ys, mask, Pl = self._gate(rows, xl, Pl, reasons)
+            acc, ys, mask, Pl = self._gate(rows, xl, Pl, reasons, self._held[(est_bias, est_scale, est_offset)])
             if acc:
                 nacc = len(acc)
                 # The inputs-used list from a template cached per row set: rows come
@@ -712,12 +712,28 @@ class PowerEstimator:
         i = nzi[0]
         return zk - xl[i], Pl[6 * i]
 
-    def _open_along(self, row: tuple, Pl: list[float], y: float, hph: float) -> list[float]:
-        """P + (alpha / H P H') (P h)(P h)' with alpha such that the row's S matches y^2 (rank one, PSD)."""
+    def _open_along(self, row: tuple, Pl: list[float], y: float, hph: float, held: tuple[int, ...] = ()
+                    ) -> list[float]:
+        """P + c u u' with u = P h without the held (consider) states' components and c such that the
+        row's S matches y^2 (rank one, PSD).
+
+        The held states are the ones the data do not move (the battery-current bias always): opened
+        along the full P h, a battery-current or motor-model row that disagrees with the state grew
+        the bias's variance, and a held state's variance is never reduced again (it is put back after
+        every update), so each opening stayed: on ArduCopter HIL demo-clouds six openings took the
+        bias's variance from 0.0025 to 2935 A^2 and P_c's one-sigma from 5.5 W to 830-1270 W for the
+        rest of the flight.  Without a non-held component (h only on held states) the full P h."""
         alpha = max(0.0, (y * y - row[3]) / hph - 1.0)
         P = np.array(Pl).reshape(NX, NX)
-        ph = P @ np.asarray(row[2])
-        return (P + (alpha / hph) * np.outer(ph, ph)).ravel().tolist()
+        h = np.asarray(row[2])
+        u = P @ h
+        if held:
+            u_free = u.copy()
+            u_free[list(held)] = 0.0
+            hu = float(h @ u_free)
+            if hu * hu > 1e-12 * hph * hph:
+                return (P + (alpha * hph / (hu * hu)) * np.outer(u_free, u_free)).ravel().tolist()
+        return (P + (alpha / hph) * np.outer(u, u)).ravel().tolist()
 
     def _measured_consistent(self, row: tuple, rows: list[tuple], xl: list[float], Pl: list[float],
                              i_m: float | None, y: float, hph: float) -> str:
@@ -810,8 +826,8 @@ class PowerEstimator:
                     return f"{name} continuous with its last accepted value: the model drifted"
         return ""
 
-    def _gate(self, rows: list[tuple], xl: list[float], Pl: list[float], reasons: list[str]
-              ) -> tuple[list[tuple], list[float], int, list[float]]:
+    def _gate(self, rows: list[tuple], xl: list[float], Pl: list[float], reasons: list[str],
+              held: tuple[int, ...] = ()) -> tuple[list[tuple], list[float], int, list[float]]:
         """Chi-square gate of each row; returns (accepted rows in order, their innovations, bits, P).
 
         Measured rows are gated first, the motor model last.  A measured row
@@ -876,7 +892,7 @@ class PowerEstimator:
             if bit != 2:
                 why = self._measured_consistent(row, rows, xl, Pl, i_m, yk, hph)
                 if why and hph > 0.0:
-                    Pl = self._open_along(row, Pl, yk, hph)
+                    Pl = self._open_along(row, Pl, yk, hph, held)
                     c.reject_run = 0
                     ok[k] = True
                     self._counts["measured_agree"] += 1
@@ -887,7 +903,7 @@ class PowerEstimator:
             if c.reject_run >= reset_n and hph > 0.0:
                 # Persistent "outlier" = a real step (or a model off for good): open the
                 # covariance along this row's direction so that S matches y^2, accept it.
-                Pl = self._open_along(row, Pl, yk, hph)
+                Pl = self._open_along(row, Pl, yk, hph, held)
                 c.reject_run = 0
                 ok[k] = True
                 reasons.append(f"step accepted on {name}")
