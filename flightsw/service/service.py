@@ -29,7 +29,7 @@ import sys
 from typing import Any, Callable, TextIO
 
 from flightsw.adapters.aiotools import cancel_and_wait, with_timeout
-from flightsw.adapters.config import Settings
+from flightsw.adapters.config import Settings, core_params
 from flightsw.adapters.journal import Journal
 from flightsw.adapters.param_writer import ParamWriter
 from flightsw.pipeline_factory import telemetry_policy
@@ -221,6 +221,12 @@ class Service(Actuation, Loops):
                     loop.add_signal_handler(sig, self.request_stop)
                 except (NotImplementedError, RuntimeError):
                     pass
+        # The pipeline is built once the link knows the autopilot; its endurance stage imports pvlib
+        # (0.5-2 s, longer on a loaded CPU): import it now, before samples can queue behind it (the
+        # audit saw the live queue drop 5 samples when the import happened after the connect)
+        if getattr(self.vehicle, "has_pv", False) and core_params(s, "endurance").enabled:
+            from flightsw.endurance.live import faiman_coefficients
+            faiman_coefficients()
         self.journal = Journal(s.journal.path, synchronous=s.journal.synchronous)
         self.journal.event("start", f"mode={self.mode} url={c.url} config={s.source}")
         # steps are committed on the journal's writer thread, never on this event loop
