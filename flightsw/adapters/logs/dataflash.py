@@ -20,9 +20,10 @@ import contextlib
 import io
 import math
 import struct
+import sys
 from typing import Iterator
 
-from flightsw.adapters.logs.base import LogClock, LogFormatError, LogReader, duty_from_outputs
+from flightsw.adapters.logs.base import LogClock, LogFormatError, LogReader, SampleMerger, duty_from_outputs
 from flightsw.records import Sample
 
 _DEG = math.pi / 180.0
@@ -53,6 +54,9 @@ class DataflashReader(LogReader):
         self.report.clock = "autopilot boot time (TimeUS / TimeMS)"
         self.report.autopilot = "ardupilot"
         self.total_messages = 0
+        # _apply's field setter: straight into the merger's assembler (SampleMerger.update only hands it on)
+        m = self.merger
+        self._upd = m.asm.set if type(m).update is SampleMerger.update else m.update
 
     def flight_info(self):
         """The flight information from the reader's own index of the file (indexed once for both)."""
@@ -109,35 +113,42 @@ class DataflashReader(LogReader):
         self._st = _State()
         clock = LogClock(rep, unit_s=1e-6, back_tol_s=self.BACK_TOLERANCE_S, fwd_tol_s=5.0,
                          gap_limit_s=self.GAP_LIMIT_S, origin="raw")
+        # a field straight into the merger's assembler (SampleMerger.update only hands it on)
+        self._upd = merger.asm.set if type(merger).update is SampleMerger.update else merger.update
         apply = self._apply
-        t = 0.0
+        poll = merger.poll
+        push = clock.push
+        isfinite = math.isfinite
         decoded = 0
 
-        def release(items):
-            nonlocal t
-            for t_new, m in items:
-                if t_new != t:
-                    t = t_new
-                    s = merger.poll(t)
-                    if s is not None:
-                        yield s
-                apply(t, m)
-
-        try:
+        def placed():
+            """(log time, record) as the clock places them (a few records late), then what it still holds."""
+            nonlocal decoded
             for msg in _indexed_messages(df, WANTED):
                 if msg is None:
                     rep.skip("DataFlash records cut by the end of the file")
                     continue
                 decoded += 1
-                tus = getattr(msg, "TimeUS", None)
+                d = msg.__dict__
+                tus = d.get("TimeUS")
                 if tus is None:
                     # old GPS.TimeMS is GPS time of week; T is the boot time
-                    tms = getattr(msg, "T", None) if msg.mtype == "GPS" else getattr(msg, "TimeMS", None)
-                    tus = int(tms) * 1000 if isinstance(tms, (int, float)) and math.isfinite(tms) else None
-                elif not isinstance(tus, int) and not (isinstance(tus, float) and math.isfinite(tus)):
+                    tms = d.get("T") if d["mtype"] == "GPS" else d.get("TimeMS")
+                    tus = int(tms) * 1000 if isinstance(tms, (int, float)) and isfinite(tms) else None
+                elif not isinstance(tus, int) and not (isinstance(tus, float) and isfinite(tus)):
                     tus = None
-                yield from release(clock.push(tus, msg))
-            yield from release(clock.flush())
+                yield from push(tus, msg)
+            yield from clock.flush()
+
+        t = 0.0
+        try:
+            for t_new, m in placed():
+                if t_new != t:
+                    t = t_new
+                    s = poll(t)
+                    if s is not None:
+                        yield s
+                apply(t, m)
             s = merger.flush()
             if s is not None:
                 yield s
@@ -163,7 +174,7 @@ class DataflashReader(LogReader):
     def _apply(self, t: float, msg) -> None:
         """One decoded message at log time ``t`` into the merger."""
         st = self._st
-        upd = self.merger.update
+        upd = self._upd
         motors = self.motor_count
         mtype = msg.mtype
         if mtype == "CURR" or (mtype in ("BAT", "BATT") and getattr(msg, "Instance", 0) == 0):
@@ -214,8 +225,11 @@ class DataflashReader(LogReader):
                 vz = getattr(msg, "VZ", math.nan)
                 upd(t, "velocity_ned_m_s", (spd * math.cos(crs * _DEG), spd * math.sin(crs * _DEG), vz), mtype)
         elif mtype == "RCOU":
-            names = [c for c in msg.fmt.columns if c != "TimeUS" and c != "TimeMS"]
-            vals = [float(getattr(msg, c)) for c in names]
+            fmt = msg.fmt
+            names = st.rcou_names.get(id(fmt))
+            if names is None or names[0] is not fmt:
+                names = st.rcou_names[id(fmt)] = (fmt, [c for c in fmt.columns if c != "TimeUS" and c != "TimeMS"])
+            vals = [float(getattr(msg, c)) for c in names[1]]
             upd(t, "motor_duty", duty_from_outputs(vals, motors), mtype)
         elif mtype == "ESC":
             esc_w, esc_i = st.esc_w, st.esc_i
@@ -255,7 +269,7 @@ class _State:
     """What the DataFlash reader carries between messages."""
 
     __slots__ = ("have_bat", "have_ekf", "have_ntun", "capacity_mah", "scales", "ctun_alt_m", "ctun_climb_m_s",
-                 "esc_w", "esc_i")
+                 "esc_w", "esc_i", "rcou_names")
 
     def __init__(self) -> None:
         self.have_bat = self.have_ekf = self.have_ntun = False
@@ -265,6 +279,7 @@ class _State:
         self.ctun_climb_m_s: float | None = None
         self.esc_w: dict[int, float] = {}
         self.esc_i: dict[int, float] = {}
+        self.rcou_names: dict[int, tuple] = {}  # id(RCOU format) -> (format, its output columns)
 
 
 _GARBAGE = "bytes of garbage (no 0xA3 0x95 header where one should be)"
@@ -291,7 +306,14 @@ def _resync_reader_class():
         def init_arrays_fast(self, progress_callback=None):
             self.init_arrays(progress_callback)
 
+        def init_clock(self):
+            """No DFReader clock: the readers time every record from its own TimeUS / TimeMS (LogClock) and
+            never ask DFReader for a timestamp; its clock search parses hundreds of messages for nothing."""
+            self.clock = None
+
         def init_arrays(self, progress_callback=None):
+            if _clean_index(self, DFReader):
+                return
             self.resync_skipped = {}
             self.resync_count = 0
             self.resync_first = None
@@ -369,21 +391,9 @@ def _resync_reader_class():
                         note(_MISFRAMED, 1, ofs)
                         ofs = inner
                         continue
-                if mtype not in first_of_type:
-                    first_of_type.add(mtype)
-                    self.offset = ofs
-                    try:
-                        self._parse_next()  # as pymavlink does for the first record of each type
-                    except Exception:
-                        pass
                 offsets[mtype].append(ofs)
                 counts[mtype] += 1
-                kind = special.get(mtype)
-                if mtype == 0x80 or kind is not None:
-                    try:
-                        self._meta(mtype, kind, bytes(data[ofs + 3:end]), special)
-                    except Exception:
-                        note("FMT / FMTU / UNIT / MULT records that do not unpack", 1, ofs)
+                _index_record(self, mtype, ofs, end, first_of_type, special, note)
                 ofs = end
             self.offsets = offsets
             self.counts = counts
@@ -420,6 +430,173 @@ def _resync_reader_class():
 
     _RESYNC_CLS = ResyncDFReader
     return ResyncDFReader
+
+
+def _index_record(df, mtype: int, ofs: int, end: int, first_of_type: set, special: dict, note) -> None:
+    """What an indexer does at each record it keeps (file order): DFReader's own parse of the first record
+    of each type, as pymavlink's indexer does, and FMT / FMTU / UNIT / MULT into the formats."""
+    if mtype not in first_of_type:
+        first_of_type.add(mtype)
+        df.offset = ofs
+        try:
+            df._parse_next()
+        except Exception:
+            pass
+    kind = special.get(mtype)
+    if mtype == 0x80 or kind is not None:
+        try:
+            df._meta(mtype, kind, bytes(df.data_map[ofs + 3:end]), special)
+        except Exception:
+            note("FMT / FMTU / UNIT / MULT records that do not unpack", 1, ofs)
+
+
+def _clean_index(df, DFReader) -> bool:
+    """Index ``df`` from pymavlink's compiled indexer (dfindexer) when the file is clean, as the resync indexer
+    would; False, with ``df`` untouched, when it is not (or dfindexer is missing): the resync indexer then runs.
+
+    Clean: the records dfindexer found chain from byte 0, each starting with 0xA3 0x95 and its type, each
+    exactly as long as its type's format said at the type's first record (the length the resync indexer
+    walks with), up to the end of the file or a short padded tail with no header in the last record.  The
+    resync indexer's walk over such a file is that same chain, record by record, with nothing skipped, so
+    its offsets and counts are dfindexer's; the FMT / FMTU / UNIT / MULT records and the first record of
+    each type are then handled as it handles them (same calls, same file order) for the same formats.
+    """
+    try:
+        from pymavlink import dfindexer
+    except ImportError:
+        return False
+    if not getattr(dfindexer, "available", False):
+        return False
+    import numpy as np
+
+    data = df.data_map
+    size = int(df.data_len)
+    fmt0 = df.formats.get(0x80)
+    if size < 3 or fmt0 is None or list(df.formats) != [0x80]:
+        return False
+    # dfindexer prints each bad header of a damaged file with C's fprintf on file descriptor 2: silenced (the
+    # resync indexer counts and reports what it skips)
+    import os
+
+    try:
+        saved = os.dup(2)
+    except OSError:
+        return False
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            sys.stderr.flush()
+            os.dup2(null, 2)
+            try:
+                with memoryview(data) as mv:
+                    offs = dfindexer.build_offsets(mv, 0x80, int(fmt0.len), 3, 4, 0xA3, 0x95)
+            finally:
+                os.dup2(saved, 2)
+        finally:
+            os.close(null)
+    except Exception:
+        return False
+    finally:
+        os.close(saved)
+    if len(offs) != 256:
+        return False
+    counts = [len(o) for o in offs]
+    n = sum(counts)
+    if n == 0:
+        return False
+    o = np.concatenate([np.asarray(x, dtype=np.int64) for x in offs if x])
+    ty = np.repeat(np.arange(256, dtype=np.int64), counts)
+    order = np.argsort(o, kind="stable")
+    o, ty = o[order], ty[order]
+    if o[0] != 0 or o[-1] + 3 > size or (n > 1 and not bool(np.all(np.diff(o) > 0))):
+        return False
+    raw = np.frombuffer(data, dtype=np.uint8)
+    try:
+        if not (bool(np.all(raw[o] == 0xA3)) and bool(np.all(raw[o + 1] == 0x95)) and bool(np.all(raw[o + 2] == ty))):
+            return False
+    finally:
+        del raw
+    # the records that change or use the formats, in file order: every FMT, the first of each type, and every
+    # record of a type some FMT names FMTU / UNIT / MULT
+    fmt_struct = struct.Struct(fmt0.msg_struct)
+    special_types = set()
+    for ofs in offs[0x80]:
+        if ofs + int(fmt0.len) > size:
+            return False
+        try:
+            el = fmt_struct.unpack_from(data, ofs + 3)
+        except struct.error:
+            return False
+        name = DFReader.null_term(el[2])
+        if el[0] == 0x80 and (int(el[1]) != int(fmt0.len) or DFReader.null_term(el[3]) != fmt0.format):
+            return False  # FMT redefined: left to the resync indexer
+        if name in ("FMTU", "UNIT", "MULT"):
+            special_types.add(int(el[0]))
+    firsts = np.unique(ty, return_index=True)[1]
+    mask = ty == 0x80
+    for st in special_types:
+        mask |= ty == st
+    mask[firsts] = True
+    events = np.flatnonzero(mask).tolist()
+    # the lengths the resync indexer walks with: each type's format at its first record
+    cur = {0x80: int(fmt0.len)}
+    lengths = {}
+    first_seen = set()
+    for k in events:
+        mt = int(ty[k])
+        ofs = int(o[k])
+        if mt not in first_seen:
+            first_seen.add(mt)
+            ln = cur.get(mt)
+            if ln is None or ln < 3:
+                return False  # a record before its FMT: the resync indexer skips it
+            lengths[mt] = ln
+        if mt == 0x80:
+            el = fmt_struct.unpack_from(data, ofs + 3)
+            if el[0] != 0x80:
+                try:
+                    DFReader.DFFormat(el[0], DFReader.null_term(el[2]), el[1], DFReader.null_term(el[3]),
+                                      DFReader.null_term(el[4]))
+                except Exception:
+                    return False
+                cur[int(el[0])] = int(el[1])
+    rec_len = np.zeros(256, dtype=np.int64)
+    for mt, ln in lengths.items():
+        rec_len[mt] = ln
+    ends = o + rec_len[ty]
+    if n > 1 and not bool(np.all(ends[:-1] == o[1:])):
+        return False
+    end = int(ends[-1])
+    if end > size:
+        return False  # the last record cut by the end of the file: left to the resync indexer
+    if end < size:
+        if size - end >= 256 or not _padding(data[end:size]) or data.find(b"\xa3\x95", int(o[-1]) + 3, end) >= 0:
+            return False
+    # clean: the resync indexer's state over this chain
+    df.resync_skipped = {}
+    df.resync_count = 0
+    df.resync_first = None
+    df._count = 0
+    df.name_to_id = {}
+    df.id_to_name = {}
+    special: dict[int, str] = {}
+    seen: set[int] = set()
+
+    def note(why: str, n: int, at: int) -> None:
+        df.resync_skipped[why] = df.resync_skipped.get(why, 0) + n
+        df.resync_count += 1
+        if df.resync_first is None:
+            df.resync_first = at
+
+    for k in events:
+        mt = int(ty[k])
+        ofs = int(o[k])
+        _index_record(df, mt, ofs, ofs + lengths[mt], seen, special, note)
+    df.offsets = [list(x) for x in offs]
+    df.counts = counts
+    df._count = n
+    df.offset = 0
+    return True
 
 
 def _padding(b) -> bool:
@@ -460,21 +637,22 @@ def _indexed_messages(df, wanted: set[str]):
     for tnum, fmt in df.formats.items():
         if fmt.name not in wanted or tnum >= len(df.counts) or not df.counts[tnum]:
             continue
-        unpack = struct.Struct(fmt.msg_struct).unpack_from
-        conv = []
+        st = struct.Struct(fmt.msg_struct)
+        unpack = st.unpack_from
+        n_vals = len(st.unpack(bytes(st.size)))
+        conv = []  # (index, column, how, argument) of the columns not taken as unpacked
         for i, col in enumerate(fmt.columns):
             ch = fmt.format[i]
             mult = fmt.msg_mults[i] if i < len(fmt.msg_mults) else None
             if mult is not None and 0.0 < mult < 1.0:
                 div = 1.0 / mult  # DFReader divides for accuracy (1e2, 1e7)
-                conv.append((col, "div", div))
+                conv.append((i, col, "div", div))
             elif mult is not None and mult != 1.0:
-                conv.append((col, "mul", mult))
+                conv.append((i, col, "mul", mult))
             elif ch in "nNZ":
-                conv.append((col, "str", None))
-            else:
-                conv.append((col, None, None))
-        plans[tnum] = (fmt.name, fmt, unpack, conv, int(fmt.len))
+                conv.append((i, col, "str", None))
+        conv = [c for c in conv if c[0] < n_vals]  # a column past the unpacked values is not set
+        plans[tnum] = (fmt.name, fmt, unpack, tuple(fmt.columns), conv, int(fmt.len))
         offs.append(np.asarray(df.offsets[tnum][: df.counts[tnum]], dtype=np.int64))
         kinds.append(np.full(int(df.counts[tnum]), tnum, dtype=np.int32))
     if not offs:
@@ -482,9 +660,9 @@ def _indexed_messages(df, wanted: set[str]):
     all_offs = np.concatenate(offs)
     all_kinds = np.concatenate(kinds)
     order = np.argsort(all_offs, kind="stable")
-    for k in order.tolist():
-        ofs = int(all_offs[k])
-        name, fmt, unpack, conv, mlen = plans[int(all_kinds[k])]
+    new_rec = object.__new__
+    for ofs, kind in zip(all_offs[order].tolist(), all_kinds[order].tolist()):
+        name, fmt, unpack, cols, conv, mlen = plans[kind]
         if ofs + mlen > size:
             yield None  # the file ends inside this message
             continue
@@ -493,17 +671,20 @@ def _indexed_messages(df, wanted: set[str]):
         except struct.error:
             yield None
             continue
-        d = {}
-        for (col, how, arg), v in zip(conv, vals):
-            if how is None:
-                d[col] = v
-            elif how == "div":
+        d = dict(zip(cols, vals))
+        for i, col, how, arg in conv:  # only the columns that are scaled or are strings
+            v = vals[i]
+            if how == "div":
                 d[col] = v / arg
             elif how == "mul":
                 d[col] = v * arg
             else:
                 d[col] = _null_term(v)
-        yield _Rec(name, fmt, d)
+        d["mtype"] = name
+        d["fmt"] = fmt
+        rec = new_rec(_Rec)
+        rec.__dict__ = d
+        yield rec
 
 
 def _null_term(b) -> str:
