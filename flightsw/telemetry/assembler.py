@@ -65,6 +65,9 @@ PLAUSIBLE_RANGE: dict[str, tuple[float, float]] = {
 }
 
 
+_RANGE_GET = PLAUSIBLE_RANGE.get
+
+
 def mask_absurd(name: str, value: Any) -> tuple[Any, int]:
     """(value with every element outside ``PLAUSIBLE_RANGE[name]`` or infinite set to NaN, how many).
 
@@ -75,7 +78,10 @@ def mask_absurd(name: str, value: Any) -> tuple[Any, int]:
         return value, 0
     lo, hi = rng
     if isinstance(value, tuple):
-        if all(lo <= x <= hi for x in value):
+        for x in value:
+            if not (lo <= x <= hi):
+                break
+        else:
             return value, 0
         bad = sum(1 for x in value if not (lo <= x <= hi) and x == x)
         return tuple(x if lo <= x <= hi else math.nan for x in value), bad
@@ -240,9 +246,11 @@ class TelemetryAssembler:
             return
         if self.first_t_s is None:
             self.first_t_s = t_s
-        value, bad = mask_absurd(name, value)
-        if bad:
-            self.masked[name] = self.masked.get(name, 0) + bad
+        rng = _RANGE_GET(name)
+        if rng is not None and not (value.__class__ is float and rng[0] <= value <= rng[1]):
+            value, bad = mask_absurd(name, value)  # a float in range (the common case) passes as it is
+            if bad:
+                self.masked[name] = self.masked.get(name, 0) + bad
         self._values[name] = value
         self._times[name] = t_s
         if name not in self.present:

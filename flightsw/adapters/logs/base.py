@@ -308,6 +308,18 @@ class LogClock:
         q.append((raw, item))
         if len(q) <= self.lookahead:
             return []
+        # the common case inline (as _decide): in line with the record before and the one after
+        ref = self._ref
+        if ref is not None and self._fast_left > 0:
+            raw0 = q[0][0]
+            nxt = q[1][0]
+            if raw0 is not None and nxt is not None:
+                back = -self._back_raw
+                step = self._fast_step_raw
+                if back <= raw0 - ref <= step and back <= nxt - raw0 <= step:
+                    item = q.popleft()[1]
+                    self._fast_left -= 1
+                    return [(self._place(raw0), item)]
         return [self._decide()]
 
     def flush(self) -> list:
