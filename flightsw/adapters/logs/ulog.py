@@ -22,6 +22,7 @@ Parameters: the log's initial parameters and in-flight changes.
 from __future__ import annotations
 
 import math
+import struct
 from typing import Iterator
 
 import numpy as np
@@ -357,13 +358,18 @@ def _message_walk(data: bytes, topics) -> tuple[int, str, bytes | None]:
     pieces = []
     run = 0  # start of the run of kept messages
     last = size - 3
+    last5 = size - 5
+    header = _HEADER.unpack_from  # (msg_size, msg_type, a D message's msg_id) in one call
     while ofs <= last:
-        mtype = data[ofs + 2]
-        nxt = ofs + 3 + (data[ofs] | (data[ofs + 1] << 8))
+        if ofs <= last5:
+            size_, mtype, msg_id = header(data, ofs)
+        else:  # the last 3-4 bytes: no msg_id to read (a D message there is truncated)
+            size_, mtype, msg_id = data[ofs] | (data[ofs + 1] << 8), data[ofs + 2], 0
+        nxt = ofs + 3 + size_
         if mtype == 68:  # 'D' (most messages): uint16 msg_id first
             if nxt > size:
                 return ofs, f"truncated message at byte {ofs} of {size} (file ends mid-message)", None
-            if drop[data[ofs + 3] | (data[ofs + 4] << 8)] and nxt >= ofs + 5:
+            if nxt >= ofs + 5 and drop[msg_id]:
                 if ofs > run:
                     pieces.append(data[run:ofs])
                 run = nxt
@@ -388,6 +394,7 @@ def _message_walk(data: bytes, topics) -> tuple[int, str, bytes | None]:
     return size, "", b"".join(pieces)
 
 
+_HEADER = struct.Struct("<HBH")
 _TYPE_TABLE = bytearray(256)
 for _c in _ULOG_TYPES:
     _TYPE_TABLE[_c] = 1
