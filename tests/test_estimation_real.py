@@ -294,3 +294,20 @@ def test_bench_scores_ipv_after_calibration_only_where_the_estimator_says_it_con
     # I_PV observable (ESC current): not an unobservable sample, not scored
     ro = bench.score("pv-sensor-absent", duration_s=20.0, mismatch_seed=1)
     assert math.isnan(ro["cal_converged_frac"]), ro
+
+
+def test_calibrated_vehicle_stays_honest_where_the_learned_scale_cannot_help():
+    """A vehicle file calibrated on a clear-sky flight of a plant off the model (bench plant 17), then
+    flown without PV sensor and ESC current (pv-sensor-absent): for 100 s one rotor works near its
+    back-EMF balance against the other, the net modelled motor current is near 0 while the plant draws
+    10-13 A, and the model's load is 5 A low (back-EMF / resistance tolerances: no learned scale on the
+    net current absorbs that).  The reported covariance must cover it: NEES in band >= 0.8 (0.74 over
+    the full bench flight, lower over these 120 s, when the learned systematic error was the residual
+    plus the spread term alone)."""
+    bench = _bench()
+    drop = ("esc_current_a",)
+    cal, res = bench.calibrated_from_flight("pv-sensor-absent", 17, drop, 240.0, 0.05)
+    assert res["calibrated"] and cal.uncertainty.calibrated, res
+    rc = bench.score("pv-sensor-absent", duration_s=120.0, mismatch_seed=17, drop=drop, estimator_vehicle=cal)
+    assert rc["ipv_rmse_pct_isc"] > 5.0, rc  # the error is there: the test is about reporting it
+    assert rc["nees_in_band_frac"] >= 0.8, rc

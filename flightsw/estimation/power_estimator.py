@@ -657,26 +657,47 @@ class PowerEstimator:
         learned, the vehicle's declared ``[uncertainty]`` propagated through
         the model at the current duties (:func:`model_error_table`, summed over
         motors, quadrature over parameters, plus the avionics-power tolerance);
-        after they were learned (the load measured for ``converge_min_time_s``),
-        the running mean squared model residual seen then plus the tolerance
-        error's spread over operating points (a scale and offset learned at one
-        operating point do not hold at another).
+        after they were learned (the load measured for ``converge_min_time_s``, or a
+        calibrated vehicle file), the running mean squared model residual seen then
+        plus what a learned constant scale cannot absorb at this operating point:
+        the tolerance error's spread over operating points (s I_m), or, where larger,
+        the tolerance error at the current duties less the part a scale error on the
+        net motor current explains.  The second term matters where the net I_m is
+        small but the per-motor currents are not (rotors working against each
+        other, a rotor near its back-EMF balance): there the model's error comes
+        from the back-EMF and resistance tolerances and no scale on I_m removes it
+        (pv-sensor-absent no-esc, calibrated plant 17: NEES in band 0.74 with the
+        spread term alone, the load 5 A low with a reported one-sigma of 1.2 A).
         """
         if self._learned_s >= self.params.converge_min_time_s:
-            return self._model_y2 + (self.model_spread_rel * i_m) ** 2
+            var_l = (self.model_spread_rel * i_m) ** 2
+            if duty is not None and self._err_tab:
+                var_t = self._tolerance_var(duty, v) - (self.model_scale_std * i_m) ** 2
+                if var_t > var_l:
+                    var_l = var_t
+            return self._model_y2 + var_l
         if duty is not None and self._err_tab:
-            sc = v / self._v_nom
-            var_f = self._av_tol_w2 / (v * v)
-            n = _ERR_GRID_N
-            for row in self._err_tab:
-                e = 0.0
-                for d_ in duty:
-                    x = (d_ if d_ >= 0.0 else -d_) * n
-                    j = int(x)
-                    e += row[n] if j >= n else row[j] + (x - j) * (row[j + 1] - row[j])
-                var_f += e * e * sc * sc
-            return var_f
+            return self._av_tol_w2 / (v * v) + self._tolerance_var(duty, v)
         return (self.model_scale_std * i_m) ** 2 + self._av_tol_w2 / (v * v)
+
+    def _tolerance_var(self, duty: tuple[float, ...], v: float) -> float:
+        """Motor-model load-error variance the declared tolerances give at these duties [A^2].
+
+        :func:`model_error_table` summed over the motors at their |duty| (one
+        parameter errs alike on every motor), in quadrature over parameters,
+        scaled to the bus voltage ``v``.
+        """
+        sc = v / self._v_nom
+        var_f = 0.0
+        n = _ERR_GRID_N
+        for row in self._err_tab:
+            e = 0.0
+            for d_ in duty:
+                x = (d_ if d_ >= 0.0 else -d_) * n
+                j = int(x)
+                e += row[n] if j >= n else row[j] + (x - j) * (row[j + 1] - row[j])
+            var_f += e * e * sc * sc
+        return var_f
 
     @staticmethod
     def _with_systematic(Pl: list[float], var_f: float, battery: bool) -> list[float]:
