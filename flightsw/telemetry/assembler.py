@@ -34,6 +34,7 @@ The policy (:class:`TelemetryPolicy`), in one place:
 """
 from __future__ import annotations
 
+import collections.abc as _abc
 import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -172,7 +173,9 @@ class TelemetryPolicy:
 
 
 def _get(fields: Any, key: str, default: Any = None) -> Any:
-    if isinstance(fields, Mapping):
+    # collections.abc.Mapping itself: typing.Mapping's isinstance goes through typing's wrapper to it, at
+    # several times the cost (a tlog replay called this 16,000 times)
+    if fields.__class__ is dict or isinstance(fields, _abc.Mapping):
         return fields.get(key, default)
     return getattr(fields, key, default)
 
