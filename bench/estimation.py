@@ -40,7 +40,9 @@ seed, and ``worst`` over seeds (max P_c / I_PV RMSE, min NEES in-band fraction).
 sensor, no ESC current) I_PV is also scored after the online calibration has converged,
 by the estimator's own learned-parameter uncertainty (:func:`calibration_converged`), in
 that flight (``online_cal_*``) and on a second flight with the vehicle file calibrated on
-a first :data:`CALIBRATION_SCENARIO` flight of the same plant (``calibrated_*``).
+a first :data:`CALIBRATION_SCENARIO` flight of the same plant (``calibrated_*``); ``ipv_sd_ok_*``
+scores I_PV there over the samples whose reported I_PV one-sigma is <= :data:`IPV_SD_OK_FRAC_ISC` I_SC
+(where the estimator itself claims a 2-sigma within the 5 % target).
 
 ``--logs [DIR]`` replays every real log in DIR (default ``../shared/data``; ArduPilot
 .bin / .log, PX4 .ulg) through the estimator with the vehicle built from the log
@@ -144,6 +146,12 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
 #: after the load was measured for ``converge_min_time_s`` (or the vehicle file is calibrated).
 CAL_CONVERGED_FRAC_ISC = 0.05 / 3.0
 
+#: Where I_PV is unobservable, ``ipv_sd_ok_*`` scores I_PV over the samples whose reported I_PV one-sigma (the
+#: estimator's whole covariance, the systematic model error at that operating point included) is at most this
+#: fraction of I_SC: its 2-sigma interval within the 5 % target.  The learned-parameter criterion above ignores
+#: what a learned scale cannot absorb at an operating point far from where it was learned.
+IPV_SD_OK_FRAC_ISC = 0.025
+
 
 def calibration_converged(est, isc_a: float) -> bool:
     """The estimator's learned motor-model scale and offset pin the load within CAL_CONVERGED_FRAC_ISC I_SC."""
@@ -204,9 +212,9 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
             nees = math.inf
         nis_p = chi2.cdf(est.last_nis, est.last_nis_dof) if est.last_nis_dof else math.nan
         rows.append((meas.t_s, e.ipv_a, ipv_t, e.pc_w, v_t * load_t, nees, nis_p, e.degraded,
-                     calibration_converged(est, isc)))
+                     calibration_converged(est, isc), e.ipv_std_a))
     a = np.array(rows, dtype=float)
-    t, ipv_e, ipv_t, pc_e, pc_t, nees, nis_p, degr, cal = a.T
+    t, ipv_e, ipv_t, pc_e, pc_t, nees, nis_p, degr, cal, sd_ipv = a.T
     within = np.abs(ipv_e - ipv_t) <= 0.05 * isc
     bad = np.flatnonzero(~within)
     converge_s = float(t[bad[-1] + 1] - t[0]) if bad.size and bad[-1] + 1 < t.size else (
@@ -221,6 +229,7 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
     else:
         unobs = t >= (pv_fails if sc.sensors.pv else -math.inf)
     cal_ok = late & unobs & (cal > 0.5)
+    sd_ok = late & unobs & (sd_ipv <= IPV_SD_OK_FRAC_ISC * isc)
     out = {
         "vehicle": vehicle.name,
         "seed": used_seed,
@@ -240,6 +249,10 @@ def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, see
         "ipv_cal_rmse_pct_isc": float(np.sqrt(np.mean((ipv_e[cal_ok] - ipv_t[cal_ok]) ** 2)) / isc * 100)
         if cal_ok.any() else math.nan,
         "cal_converged_at_s": float(t[np.argmax(cal_ok)] - t[0]) if cal_ok.any() else math.nan,
+        # over the unobservable samples after the warm-up whose reported I_PV one-sigma <= IPV_SD_OK_FRAC_ISC I_SC
+        "ipv_sd_ok_frac": float(np.sum(sd_ok) / np.sum(late & unobs)) if np.any(late & unobs) else math.nan,
+        "ipv_sd_ok_rmse_pct_isc": float(np.sqrt(np.mean((ipv_e[sd_ok] - ipv_t[sd_ok]) ** 2)) / isc * 100)
+        if sd_ok.any() else math.nan,
         "degraded_frac": float(np.mean(degr[late])),
         "pv_sensor": bool(sc.sensors.pv),
         # a PV sensor that sticks or drops out (a scenario fault) informs I_PV only until then
@@ -318,7 +331,8 @@ def time_updates(vehicle, samples: list[Sample], repeat: int = 15) -> dict:
 #: Figures kept per mismatch seed (see ``--mismatch-seeds``).
 _MISMATCH_KEYS = ("pc_rmse_pct", "ipv_rmse_pct_isc", "nees_in_band_frac", "nees_below_upper_frac",
                   "nis_in_band_frac", "converge_s", "mean_pc_w", "mean_ipv_a", "degraded_frac",
-                  "cal_converged_frac", "ipv_cal_rmse_pct_isc", "cal_converged_at_s")
+                  "cal_converged_frac", "ipv_cal_rmse_pct_isc", "cal_converged_at_s", "ipv_sd_ok_frac",
+                  "ipv_sd_ok_rmse_pct_isc")
 
 #: Where I_PV is unobservable (no working PV sensor, no ESC current) the same plant first flies this
 #: scenario (PV sensor, same fields withheld), ``flightsw calibrate``'s learning is run on that flight,
@@ -414,10 +428,13 @@ def mismatch_table(names, n_seeds: int, *, duration_s: float, sample_dt_s: float
             conv = [r for r in runs if r["cal_converged_frac"] > 0.0]
             w["online_cal_converged_runs"] = len(conv)
             w["online_cal_ipv_rmse_pct_isc"] = max((r["ipv_cal_rmse_pct_isc"] for r in conv), default=math.nan)
+            w["ipv_sd_ok_rmse_pct_isc"] = max((r["ipv_sd_ok_rmse_pct_isc"] for r in runs
+                                               if not math.isnan(r["ipv_sd_ok_rmse_pct_isc"])), default=math.nan)
+            w["ipv_sd_ok_frac_min"] = min(r["ipv_sd_ok_frac"] for r in runs)
             cr = [r["calibrated"] for r in runs if r.get("calibrated", {}).get("calibrated")]
             w["calibrated_runs"] = len(cr)
             w["calibrated_converged_runs"] = sum(c["cal_converged_frac"] > 0.0 for c in cr)
-            for k in ("ipv_rmse_pct_isc", "ipv_cal_rmse_pct_isc", "pc_rmse_pct"):
+            for k in ("ipv_rmse_pct_isc", "ipv_cal_rmse_pct_isc", "pc_rmse_pct", "ipv_sd_ok_rmse_pct_isc"):
                 vals = [c[k] for c in cr if not math.isnan(c[k])]
                 w[f"calibrated_{k}"] = max(vals, default=math.nan)
             w["calibrated_nees_in_band_frac"] = min((c["nees_in_band_frac"] for c in cr), default=math.nan)
@@ -605,6 +622,9 @@ def main(argv: list[str] | None = None) -> int:
                       f" {w['calibrated_converged_runs']} converged): I_PV RMSE {w['calibrated_ipv_rmse_pct_isc']:5.2f}"
                       f" % Isc, after convergence {w['calibrated_ipv_cal_rmse_pct_isc']:5.2f} % Isc, P_c RMSE"
                       f" {w['calibrated_pc_rmse_pct']:5.2f} %, NEES in band min {w['calibrated_nees_in_band_frac']:.2f}")
+                print(f"{'':28s} where the reported I_PV one-sigma <= {100 * IPV_SD_OK_FRAC_ISC:g} % Isc (min"
+                      f" {w['ipv_sd_ok_frac_min']:.2f} of the samples): I_PV RMSE {w['ipv_sd_ok_rmse_pct_isc']:5.2f} % Isc,"
+                      f" calibrated {w['calibrated_ipv_sd_ok_rmse_pct_isc']:5.2f} % Isc (worst)")
         for name, r in result.get("logs", {}).items():
             if "error" in r:
                 print(f"{name:40s} ERROR {r['error']}")

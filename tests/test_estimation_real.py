@@ -311,3 +311,15 @@ def test_calibrated_vehicle_stays_honest_where_the_learned_scale_cannot_help():
     rc = bench.score("pv-sensor-absent", duration_s=120.0, mismatch_seed=17, drop=drop, estimator_vehicle=cal)
     assert rc["ipv_rmse_pct_isc"] > 5.0, rc  # the error is there: the test is about reporting it
     assert rc["nees_in_band_frac"] >= 0.8, rc
+
+
+def test_bench_scores_ipv_where_the_estimator_claims_it_is_known():
+    """bench/estimation's ``ipv_sd_ok_*``: I_PV (no working PV sensor, no ESC current) over the samples whose
+    reported I_PV one-sigma is <= 2.5 % of I_SC.  Plant 7 / pv-sensor-stuck: the scale learned before the sensor
+    sticks (low load) is carried to a 30 A climb where it is 10 A off; the learned-parameter criterion calls
+    that converged (I_PV 8.9 % of I_SC), the reported covariance does not: where the estimator claims to know
+    I_PV it is within the target."""
+    bench = _bench()
+    r = bench.score("pv-sensor-stuck", duration_s=240.0, mismatch_seed=7, drop=("esc_current_a",))
+    assert r["ipv_cal_rmse_pct_isc"] > 5.0, r
+    assert r["ipv_sd_ok_frac"] > 0.0 and r["ipv_sd_ok_rmse_pct_isc"] <= 5.0, r
