@@ -26,6 +26,10 @@ from flightsw.replay.audit import audit_flight
 pytestmark = pytest.mark.e2e
 ROOT = Path(__file__).resolve().parents[1]
 UNTIL_S = 110.0
+# sim time per wall second: at 10x the 20-sample live queue held 0.2 s of wall time, and a fresh clone's
+# first steps (the endurance stage's first sky, cold caches) overran it now and then (41 samples dropped
+# at t = 3.5 s, so the steps could not all match); at 4x it holds 0.5 s (on the vehicle, at 1x, 2 s)
+SPEED = 4.0
 
 
 @pytest.fixture(scope="module")
@@ -51,12 +55,12 @@ def flight(tmp_path_factory):
     cfg = tmp / "flight.toml"
     cfg.write_text("\n".join(f"[{t}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in kv.items())
                              for t, kv in over.items()) + "\n")
-    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=10.0, can_feed=feed)
+    mv = MavlinkVehicle(sim, f"udpout:127.0.0.1:{port}", speed=SPEED, can_feed=feed)
     mv.start()
     try:
         svc = Service(settings, sim.vehicle, out=io.StringIO(), install_signal_handlers=False,
                       record_dir=str(tmp / "rec"))
-        summary = asyncio.run(asyncio.wait_for(svc.run(duration_s=UNTIL_S / 10.0 * 2 + 20, until_t_s=UNTIL_S), 150))
+        summary = asyncio.run(asyncio.wait_for(svc.run(duration_s=UNTIL_S / SPEED * 2 + 20, until_t_s=UNTIL_S), 150))
     finally:
         mv.close()
         feed.close()
