@@ -458,6 +458,15 @@ def _track_plot(plan: _Plan, track: Mapping[str, Sequence[float]], t0: float) ->
     f.add("scatter", {"x": east[-1:], "y": north[-1:]}, "end", size=11, color="#d62728")
 
 
+def _estimate_band(f, t, mean, sd, symbol: str, label: str, color: str) -> None:
+    """An estimate's line with its +- 1 sigma band (decimated together), when it has finite values."""
+    if t.size and np.isfinite(mean).any():
+        tt, y, s = decimate(t, mean, sd)
+        f.add("varea", {"x": tt, "y1": y - s, "y2": y + s}, f"{symbol} +- 1 sigma (est.)", fill_color=color,
+              fill_alpha=0.2)
+        f.line(tt, y, label, color=color)
+
+
 def report_plan(res) -> tuple[_Plan, dict]:
     """The report of one ReplayResult as a plan (figures, texts, decimated data), and the page's parts."""
     s = res.summary
@@ -505,19 +514,9 @@ def report_plan(res) -> tuple[_Plan, dict]:
     for k, b in enumerate(bats):
         tb, pb = decimate(np.asarray(b.t_s, float) - t0, np.asarray(b.voltage_v, float) * np.asarray(b.current_a, float))
         f.line(tb, pb, f"{_bat_name(b)} V I (measured)", color=PALETTE[k % 4])
-    pc, pcs = _col(c, "pc_w"), _col(c, "pc_std_w")
-    if t.size and np.isfinite(pc).any():
-        tt, y, sd = decimate(t, pc, pcs)
-        f.add("varea", {"x": tt, "y1": y - sd, "y2": y + sd}, "P_c +- 1 sigma (est.)", fill_color="#ff7f0e",
-              fill_alpha=0.2)
-        f.line(tt, y, "P_c (estimated)", color="#ff7f0e")
+    _estimate_band(f, t, _col(c, "pc_w"), _col(c, "pc_std_w"), "P_c", "P_c (estimated)", "#ff7f0e")
     if has_pv:
-        pg, pgs = _col(c, "pg_w"), _col(c, "pg_std_w")
-        if t.size and np.isfinite(pg).any():
-            tt, y, sd = decimate(t, pg, pgs)
-            f.add("varea", {"x": tt, "y1": y - sd, "y2": y + sd}, "P_g +- 1 sigma (est.)", fill_color="#2ca02c",
-                  fill_alpha=0.2)
-            f.line(tt, y, "generated P_g (est.)", color="#2ca02c")
+        _estimate_band(f, t, _col(c, "pg_w"), _col(c, "pg_std_w"), "P_g", "generated P_g (est.)", "#2ca02c")
     # 3. P_non on a log axis
     f = fig("Self-power ratio P_non = P_c / P_g (estimated by flightsw; above the red line at 1: not self-powered)",
             "P_non [-] (log scale)", y_log=True, y_range=PNON_RANGE)
