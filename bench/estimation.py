@@ -51,7 +51,7 @@ the measured integral of V I_b (%), the fraction of measured battery-current
 samples rejected, and times the estimator on the first log's samples.
 
 The timing (``ratio_to_filterpy``) is always measured: our step against a bare
-filterpy ``predict`` + ``update`` of the same size (5 states, 4 rows) in the same run.
+filterpy ``predict`` + ``update`` of the same size (6 states, 4 rows) in the same run.
 
 ``python bench/estimation.py [--json] [--duration S] [--scenario NAME ...] [--seeds 11 12] [--drop FIELD]
 [--plant VEHICLE.toml] [--mismatch-seeds N [--jobs J]] [--logs [DIR]]``.
@@ -71,7 +71,7 @@ from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from flightsw.estimation import EstimatorParams, PowerEstimator  # noqa: E402
+from flightsw.estimation import STATE_NAMES, EstimatorParams, PowerEstimator  # noqa: E402
 from flightsw.records import Sample  # noqa: E402
 from flightsw.vehicle import load_vehicle  # noqa: E402
 
@@ -141,8 +141,8 @@ def _sim_stream(name: str, duration_s: float | None, sample_dt_s: float, seed: i
 
 
 #: The online calibration has converged (``cal_converged``) at a sample when the load one-sigma its learned
-#: parameters leave at that sample's motor current, sqrt((sigma_s I_m)^2 + sigma_a^2) (the estimator's own
-#: ``learned()`` uncertainties, never the truth), is at most this fraction of I_SC (a third of the 5 % I_PV target)
+#: parameters leave at that sample's operating point (``PowerEstimator.learned_load_std_a``: s, a and k with
+#: their covariance, the estimator's own uncertainty, never the truth), is at most this fraction of I_SC (a third of the 5 % I_PV target)
 #: after the load was measured for ``converge_min_time_s`` (or the vehicle file is calibrated).
 CAL_CONVERGED_FRAC_ISC = 0.05 / 3.0
 
@@ -155,12 +155,9 @@ IPV_SD_OK_FRAC_ISC = 0.025
 
 def calibration_converged(est, isc_a: float) -> bool:
     """The estimator's learned motor-model scale and offset pin the load within CAL_CONVERGED_FRAC_ISC I_SC."""
-    got = est.learned()
-    if got["learned_s"] < est.params.converge_min_time_s:
+    if est.learned()["learned_s"] < est.params.converge_min_time_s:
         return False
-    i_m = est._i_m_prev if est._i_m_prev is not None else 0.0
-    sd = math.hypot(got["motor_current_scale_std"] * i_m, got["load_offset_std_a"])
-    return sd <= CAL_CONVERGED_FRAC_ISC * isc_a
+    return est.learned_load_std_a() <= CAL_CONVERGED_FRAC_ISC * isc_a
 
 
 def score(name: str, *, duration_s: float | None, sample_dt_s: float = 0.05, seed: int | None = None,
@@ -292,15 +289,16 @@ def time_updates(vehicle, samples: list[Sample], repeat: int = 15) -> dict:
     """Best-of-``repeat`` time of one estimator step, and of bare filterpy in the same run.
 
     The bare filterpy loop is ``predict`` + ``update`` on a filter of the same
-    size (5 states), with 4 measurement rows (what one sim sample fuses:
+    size (6 states), with 4 measurement rows (what one sim sample fuses:
     battery current, motor model, ESC current, PV current) and, as the earlier
     figure did, with 2 rows.  The three loops are interleaved so machine load
     hits them alike.
     """
     from filterpy.kalman import predict, update
 
-    x, P, F, Q = np.zeros(5), np.eye(5), np.eye(5), np.eye(5) * 1e-3
-    H4 = np.array([[-1.0, 1, 1, 0, 0], [0, 1, 0, -3.0, -1.0], [0, 1, 0, 0, -1.0], [1.0, 0, 0, 0, 0]])
+    nx = len(STATE_NAMES)
+    x, P, F, Q = np.zeros(nx), np.eye(nx), np.eye(nx), np.eye(nx) * 1e-3
+    H4 = np.array([[-1.0, 1, 1, 0, 0, 0], [0, 1, 0, -3.0, -1.0, -20.0], [0, 1, 0, 0, -1.0, 0], [1.0, 0, 0, 0, 0, 0]])
     R4, z4 = np.diag([0.01, 0.02, 0.03, 0.04]), np.array([1.0, 0.5, 0.2, 0.1])
     H2, R2, z2 = H4[:2].copy(), R4[:2, :2].copy(), z4[:2].copy()
     n = len(samples)
@@ -323,7 +321,7 @@ def time_updates(vehicle, samples: list[Sample], repeat: int = 15) -> dict:
         base2 = min(base2, bare(z2, R2, H2))
     return {"updates_per_s": n / best, "us_per_update": best / n * 1e6,
             "baseline_filterpy_predict_update_per_s": n / base4, "baseline_us": base4 / n * 1e6,
-            "baseline_rows": 4, "baseline_states": 5,
+            "baseline_rows": 4, "baseline_states": nx,
             "baseline_2row_filterpy_predict_update_per_s": n / base2, "baseline_2row_us": base2 / n * 1e6,
             "timed_samples": n, "timing_repeats": repeat}
 
@@ -377,7 +375,8 @@ def _mismatch_run(job: tuple) -> tuple:
                            estimator_vehicle=cal)
                 c.update({k: rc[k] for k in _MISMATCH_KEYS})
                 c.update({k: res[k] for k in ("motor_current_scale", "motor_current_scale_std", "load_offset_w",
-                                              "load_offset_std_w", "model_residual_a")})
+                                              "load_offset_std_w", "model_residual_a", "backemf_gain",
+                                              "backemf_gain_std")})
             out["calibrated"] = c
     except Exception as exc:  # one failing plant must not hide the others
         out = {"error": f"{type(exc).__name__}: {exc}"}

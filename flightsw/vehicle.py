@@ -162,6 +162,10 @@ class Uncertainty:
     load_offset_w: float = 0.0             # a V: load the model does not see [W]
     load_offset_std_w: float = 0.0         # its one-sigma [W]
     model_residual_a: float = 0.0          # RMS model residual after calibration [A]
+    backemf_gain: float = 0.0              # k of I_L = ... + s I_m + k B: a back-EMF constant error [-]
+    backemf_gain_std: float = 0.0          # its one-sigma; 0 = not learned [-]
+    scale_backemf_correlation: float = 0.0   # correlation of s and k as learned [-]
+    backemf_learned_rms_a: float = 0.0     # RMS back-EMF current B it was learned at [A]
     calibrated_from: tuple[str, ...] = ()  # the logs it was learned from
 
     @property
@@ -287,8 +291,11 @@ def _uncertainty_rules() -> dict:
     # beyond +-100 % the ESC efficiency's interval reaches below 0
     rules["esc_efficiency"] = schema.in_range(0.0, 1.0, note=" (a relative half-width)")
     rules["motor_current_scale"] = schema.in_range(0.0, _UNCERTAINTY_MAX, lo_open=True)
-    for k in ("motor_current_scale_std", "load_offset_std_w", "model_residual_a"):
+    for k in ("motor_current_scale_std", "load_offset_std_w", "model_residual_a", "backemf_gain_std",
+              "backemf_learned_rms_a"):
         rules[k] = schema.in_range(0.0)
+    rules["backemf_gain"] = schema.in_range(-_UNCERTAINTY_MAX, _UNCERTAINTY_MAX)
+    rules["scale_backemf_correlation"] = schema.in_range(-1.0, 1.0)
     return rules
 
 

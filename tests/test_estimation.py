@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flightsw.estimation import EstimatorParams, PowerEstimator, STATE_NAMES
+from flightsw.estimation.power_estimator import NX
 from flightsw.estimation.motor_load import MotorLoadModel
 from flightsw.physics import motor as pm
 from flightsw.records import Estimate, Sample
@@ -259,7 +260,7 @@ def test_inputs_used_and_not_degraded_in_normal_flight():
     assert not e.degraded and e.degraded_reason == ""
     assert set(e.inputs_used) == {"battery_voltage_v", "battery_current_a", "rotor_speed_rad_s",
                                   "motor_duty", "esc_current_a"}
-    assert e.state_names == STATE_NAMES and len(e.covariance) == 5
+    assert e.state_names == STATE_NAMES and len(e.covariance) == len(STATE_NAMES) == 6
 
 
 def test_motor_input_lost_is_degraded():
@@ -594,8 +595,8 @@ def test_the_plain_float_update_is_filterpys_batch_update(monkeypatch):
     from flightsw.estimation.power_estimator import kalman_update
 
     def filterpy_update(xl, Pl, rows):
-        kf = KalmanFilter(dim_x=5, dim_z=len(rows))
-        kf.x, kf.P = np.array(xl, dtype=float), np.array(Pl, dtype=float).reshape(5, 5)
+        kf = KalmanFilter(dim_x=NX, dim_z=len(rows))
+        kf.x, kf.P = np.array(xl, dtype=float), np.array(Pl, dtype=float).reshape(NX, NX)
         kf.update(np.array([r[1] for r in rows]), np.diag([r[3] for r in rows]), np.array([r[2] for r in rows]))
         return kf.x, kf.P
 
@@ -608,21 +609,21 @@ def test_the_plain_float_update_is_filterpys_batch_update(monkeypatch):
         xr, Pr = filterpy_update(xl, Pl, rows)
         scale = max(1.0, float(np.max(np.abs(Pr))))
         assert np.allclose(xo, xr, rtol=1e-9, atol=1e-9 * scale)
-        assert np.allclose(np.array(Po).reshape(5, 5), Pr, rtol=1e-8, atol=1e-10 * scale)
+        assert np.allclose(np.array(Po).reshape(NX, NX), Pr, rtol=1e-8, atol=1e-10 * scale)
     rng = np.random.default_rng(5)
     for _ in range(50):
-        a = rng.normal(size=(5, 5))
-        P = a @ a.T + 0.1 * np.eye(5)
-        rows = [("r", float(rng.normal()), tuple(rng.normal(size=5)), float(rng.uniform(0.01, 2.0)))
+        a = rng.normal(size=(NX, NX))
+        P = a @ a.T + 0.1 * np.eye(NX)
+        rows = [("r", float(rng.normal()), tuple(rng.normal(size=NX)), float(rng.uniform(0.01, 2.0)))
                 for _ in range(int(rng.integers(1, 6)))]
-        xl = rng.normal(size=5).tolist()
+        xl = rng.normal(size=NX).tolist()
         xo, Po, nis = kalman_update(xl, P.ravel().tolist(), rows)
         xr, Pr = filterpy_update(xl, P.ravel().tolist(), rows)
         H = np.array([r[2] for r in rows])
         y = np.array([r[1] for r in rows]) - H @ np.array(xl)
         assert nis == pytest.approx(float(y @ np.linalg.solve(H @ P @ H.T + np.diag([r[3] for r in rows]), y)), rel=1e-9)
-        assert np.allclose(xo, xr, rtol=1e-9, atol=1e-12) and np.allclose(np.array(Po).reshape(5, 5), Pr, atol=1e-10)
-        assert Po == np.array(Po).reshape(5, 5).T.ravel().tolist()  # exactly symmetric
+        assert np.allclose(xo, xr, rtol=1e-9, atol=1e-12) and np.allclose(np.array(Po).reshape(NX, NX), Pr, atol=1e-10)
+        assert Po == np.array(Po).reshape(NX, NX).T.ravel().tolist()  # exactly symmetric
 
 
 def test_nis_matches_the_update(monkeypatch):
@@ -641,7 +642,7 @@ def test_nis_matches_the_update(monkeypatch):
                 split += 1
             H = np.array([r[2] for r in rows])
             y = np.array([r[1] for r in rows]) - H @ np.array(xl)
-            S = H @ np.array(Pl).reshape(5, 5) @ H.T + np.diag([r[3] for r in rows])
+            S = H @ np.array(Pl).reshape(NX, NX) @ H.T + np.diag([r[3] for r in rows])
             direct = float(y @ np.linalg.solve(S, y))
             assert e.last_nis_dof == len(rows)
             assert e.last_nis == pytest.approx(direct, rel=1e-6, abs=1e-9)

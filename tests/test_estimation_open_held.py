@@ -5,17 +5,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightsw.estimation.power_estimator import (BIAS, IPV, LOAD, NX, OFFSET, SCALE, PowerEstimator, _H_BAT,
+from flightsw.estimation.power_estimator import (BIAS, IPV, KEMF, LOAD, NX, OFFSET, SCALE, PowerEstimator, _H_BAT,
                                                  _NZ_BAT)
 from flightsw.vehicle import load_vehicle
 
 
 def _p_with_bias_correlation() -> list[float]:
-    a = np.array([[0.05, 0.01, 0.00, 0.0, 0.0],
-                  [0.01, 0.20, -0.04, 0.0, 0.02],
-                  [0.00, -0.04, 0.05, 0.0, 0.0],
-                  [0.0, 0.0, 0.0, 0.03, 0.0],
-                  [0.0, 0.02, 0.0, 0.0, 0.06]])
+    a = np.array([[0.05, 0.01, 0.00, 0.0, 0.0, 0.0],
+                  [0.01, 0.20, -0.04, 0.0, 0.02, 0.01],
+                  [0.00, -0.04, 0.05, 0.0, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 0.03, 0.0, -0.01],
+                  [0.0, 0.02, 0.0, 0.0, 0.06, 0.0],
+                  [0.0, 0.01, 0.0, -0.01, 0.0, 0.02]])
     return (a @ a.T + 1e-3 * np.eye(NX)).ravel().tolist()
 
 
@@ -26,7 +27,7 @@ def test_opening_along_a_row_keeps_the_held_states_and_matches_the_innovation():
     r, y = 0.01, 3.0                                  # a 3 A disagreement of the battery-current row
     row = ("battery_current_a", 0.0, _H_BAT, r, _NZ_BAT, None, 1)
     hph = float(h @ np.array(P0).reshape(NX, NX) @ h)
-    for held in ((BIAS,), (BIAS, SCALE, OFFSET)):
+    for held in ((BIAS,), (BIAS, SCALE, OFFSET, KEMF)):
         P = np.array(est._open_along(row, P0, y, hph, held)).reshape(NX, NX)
         P_0 = np.array(P0).reshape(NX, NX)
         for i in held:                                 # the held states' rows and columns untouched

@@ -296,30 +296,32 @@ def test_bench_scores_ipv_after_calibration_only_where_the_estimator_says_it_con
     assert math.isnan(ro["cal_converged_frac"]), ro
 
 
-def test_calibrated_vehicle_stays_honest_where_the_learned_scale_cannot_help():
+def test_calibrated_vehicle_carries_to_operating_points_it_was_not_learned_at():
     """A vehicle file calibrated on a clear-sky flight of a plant off the model (bench plant 17), then
     flown without PV sensor and ESC current (pv-sensor-absent): for 100 s one rotor works near its
     back-EMF balance against the other, the net modelled motor current is near 0 while the plant draws
-    10-13 A, and the model's load is 5 A low (back-EMF / resistance tolerances: no learned scale on the
-    net current absorbs that).  The reported covariance must cover it: NEES in band >= 0.8 (0.74 over
-    the full bench flight, lower over these 120 s, when the learned systematic error was the residual
-    plus the spread term alone)."""
+    10-13 A.  With a scale and offset alone the model's load was 5 A low there (I_PV 7.4 % of I_SC over
+    the bench flight; back-EMF / resistance tolerances: no scale on the net current absorbs that); with
+    the back-EMF gain k learned too (I_L = I_av + a + s I_m + k B) and the rotor filter's drive-gain error,
+    I_PV is within 5 % of I_SC and the reported covariance still covers the error (NEES in band >= 0.8)."""
     bench = _bench()
     drop = ("esc_current_a",)
     cal, res = bench.calibrated_from_flight("pv-sensor-absent", 17, drop, 240.0, 0.05)
     assert res["calibrated"] and cal.uncertainty.calibrated, res
+    assert cal.uncertainty.backemf_gain_std > 0.0 and cal.uncertainty.backemf_learned_rms_a > 0.0, res
     rc = bench.score("pv-sensor-absent", duration_s=120.0, mismatch_seed=17, drop=drop, estimator_vehicle=cal)
-    assert rc["ipv_rmse_pct_isc"] > 5.0, rc  # the error is there: the test is about reporting it
+    assert rc["ipv_rmse_pct_isc"] <= 5.0, rc
     assert rc["nees_in_band_frac"] >= 0.8, rc
 
 
-def test_bench_scores_ipv_where_the_estimator_claims_it_is_known():
-    """bench/estimation's ``ipv_sd_ok_*``: I_PV (no working PV sensor, no ESC current) over the samples whose
-    reported I_PV one-sigma is <= 2.5 % of I_SC.  Plant 7 / pv-sensor-stuck: the scale learned before the sensor
-    sticks (low load) is carried to a 30 A climb where it is 10 A off; the learned-parameter criterion calls
-    that converged (I_PV 8.9 % of I_SC), the reported covariance does not: where the estimator claims to know
-    I_PV it is within the target."""
+def test_what_is_learned_before_the_pv_sensor_sticks_carries_to_a_climb():
+    """bench/estimation's ``ipv_cal_*`` and ``ipv_sd_ok_*``: I_PV (no working PV sensor, no ESC current)
+    after the online calibration converged, and over the samples whose reported I_PV one-sigma is <= 2.5 %
+    of I_SC.  Plant 7 / pv-sensor-stuck: the motor model learned before the sensor sticks (low load) is
+    carried to a 30 A climb.  A scale on the net motor current was 10 A off there (I_PV 8.9 % of I_SC);
+    with the back-EMF gain and the rotor filter's drive-gain error it is within 5 %, and NEES stays in band."""
     bench = _bench()
     r = bench.score("pv-sensor-stuck", duration_s=240.0, mismatch_seed=7, drop=("esc_current_a",))
-    assert r["ipv_cal_rmse_pct_isc"] > 5.0, r
+    assert r["cal_converged_frac"] >= 0.9 and r["ipv_cal_rmse_pct_isc"] <= 5.0, r
     assert r["ipv_sd_ok_frac"] > 0.0 and r["ipv_sd_ok_rmse_pct_isc"] <= 5.0, r
+    assert r["nees_in_band_frac"] >= 0.8, r

@@ -1,13 +1,16 @@
 """``flightsw calibrate LOG... [--vehicle V] --out V-calibrated.toml``: learn the vehicle from real logs.
 
-The power estimator's motor-model scale s and additive load a (I_L = I_av + a +
-s I_m, Eq. 12-16) are learned wherever they are observable: the battery current
+The power estimator's motor-model scale s, additive load a and back-EMF gain k
+(I_L = I_av + a + s I_m + k B, Eq. 12-16; B the motors' back-EMF current) are
+learned wherever they are observable: the battery current
 measures the load (a vehicle without PV, or a PV/MPPT current sensor) or ESC
 currents are logged, and the log carries the motor outputs the model needs.
 The logs are flown one after another, each starting from what the previous ones
 taught (carried across flights), and the result is written as the vehicle file
 with a calibrated ``[uncertainty]`` table (``motor_current_scale`` and its
-one-sigma, ``load_offset_w`` and its one-sigma, the model residual, the logs).
+one-sigma, ``load_offset_w`` and its one-sigma, ``backemf_gain`` with its one-sigma,
+its correlation with the scale and the RMS back-EMF current it was learned at, the
+model residual, the logs).
 Loaded again (``--vehicle V-calibrated.toml`` anywhere), the estimator starts
 from those values and uses the residual, not the declared tolerances, for what a
 later flight cannot reveal.
@@ -116,6 +119,10 @@ def calibrate_flights(flights, base) -> tuple[Any, dict]:
             "uncertainty.load_offset_w": got["load_offset_a"] * v_mean,
             "uncertainty.load_offset_std_w": got["load_offset_std_a"] * v_mean,
             "uncertainty.model_residual_a": got["model_residual_a"],
+            "uncertainty.backemf_gain": got["backemf_gain"],
+            "uncertainty.backemf_gain_std": max(got["backemf_gain_std"], 1e-5),
+            "uncertainty.scale_backemf_correlation": got["scale_backemf_correlation"],
+            "uncertainty.backemf_learned_rms_a": got["backemf_learned_rms_a"],
             "uncertainty.calibrated_from": tuple(prev.calibrated_from) + (Path(path).name,),
         })
         row["load_offset_w"] = got["load_offset_a"] * v_mean
@@ -125,7 +132,8 @@ def calibrate_flights(flights, base) -> tuple[Any, dict]:
         u = cal.uncertainty
         result.update(motor_current_scale=u.motor_current_scale, motor_current_scale_std=u.motor_current_scale_std,
                       load_offset_w=u.load_offset_w, load_offset_std_w=u.load_offset_std_w,
-                      model_residual_a=u.model_residual_a)
+                      model_residual_a=u.model_residual_a, backemf_gain=u.backemf_gain,
+                      backemf_gain_std=u.backemf_gain_std, scale_backemf_correlation=u.scale_backemf_correlation)
     return cal, result
 
 
@@ -198,11 +206,13 @@ def run(args) -> int:
         print(json.dumps(result, indent=2, default=str))
     else:
         for row in result["logs"]:
-            what = (f"scale {row['motor_current_scale']:.3f} +- {row['motor_current_scale_std']:.3f}, offset "
+            what = (f"scale {row['motor_current_scale']:.3f} +- {row['motor_current_scale_std']:.3f}, back-EMF gain "
+                    f"{row['backemf_gain']:+.4f} +- {row['backemf_gain_std']:.4f}, offset "
                     f"{row['load_offset_w']:+.1f} W, residual {row['model_residual_a']:.2f} A, "
                     f"{row['learning_rows']} learning updates" if row["taught"] else f"taught nothing: {row['why_not']}")
             print(f"{row['log']}: {what}")
         print(f"wrote {out}: motor_current_scale {result['motor_current_scale']:.3f} +- "
-              f"{result['motor_current_scale_std']:.3f}, load_offset_w {result['load_offset_w']:+.2f} +- "
+              f"{result['motor_current_scale_std']:.3f}, backemf_gain {result['backemf_gain']:+.4f} +- "
+              f"{result['backemf_gain_std']:.4f}, load_offset_w {result['load_offset_w']:+.2f} +- "
               f"{result['load_offset_std_w']:.2f} W, model_residual_a {result['model_residual_a']:.2f} A")
     return 0

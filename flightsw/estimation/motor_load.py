@@ -39,7 +39,7 @@ class MotorLoadModel:
     ``None`` when the inputs do not determine the load.
     """
 
-    __slots__ = ("kt", "ke", "r", "b", "c", "j", "eta", "n", "w_max")
+    __slots__ = ("kt", "ke", "r", "b", "c", "j", "eta", "n", "w_max", "last_backemf_a")
 
     def __init__(self, motor: Motor, count: int) -> None:
         self.kt = motor.kt_nm_a
@@ -51,6 +51,14 @@ class MotorLoadModel:
         self.eta = motor.esc_efficiency
         self.n = count
         self.w_max = motor.max_speed_rad_s
+        #: back-EMF current of the last ``current_a`` / ``electrical_current_a`` call [A]: per motor
+        #: the electrical route's bus current f (d V)^2 / (R_a V) - f d K_e w / R_a (Eq. 12 + 15,
+        #: f = 1/eta_esc driving, eta_esc regenerating) is a stall current less this back-EMF part
+        #: B = sum_i f d_i K_e w_i / R_a, taken with the electrical route's weight in the combined
+        #: estimate (0 for the torque and steady routes, which do not difference two large terms).
+        #: A plant with K_e' != K_e draws about (1 - K_e'/K_e) B more than the model says (the
+        #: estimator's ``backemf_gain``).
+        self.last_backemf_a = 0.0
 
     def steady_speed_rad_s(self, armature_voltage_v: float) -> float:
         """Equilibrium rotor speed for armature voltage d V (Eq. 8 + 12) [rad/s], odd in d V."""
@@ -93,6 +101,7 @@ class MotorLoadModel:
         sig_v2 = voltage_var_v2
         p_tot = 0.0
         var_tot = 0.0
+        b_tot = 0.0  # back-EMF power of the electrical route, weighted [W]
         w2 = omega_std * omega_std
         d2 = duty_std * duty_std
         eta = self.eta
@@ -130,9 +139,12 @@ class MotorLoadModel:
                     we = 1.0 / var_e if var_e > 0 else 1e12
                     p_i = (p_m * wm + p_e * we) / (wm + we)
                     var_i = 1.0 / (wm + we)
+                    b_i = we / (wm + we) * va * self.ke * w / self.r
                 else:
                     p_i, var_i = p_m, var_m
+                    b_i = 0.0
             else:
+                b_i = 0.0
                 d = duty[i]  # type: ignore[index]
                 va = d * voltage_v
                 w = self.steady_speed_rad_s(va)
@@ -145,6 +157,8 @@ class MotorLoadModel:
             f = inv_eta if p_i >= 0.0 else eta
             p_tot += p_i * f
             var_tot += var_i * f * f
+            b_tot += b_i * f
+        self.last_backemf_a = b_tot / voltage_v
         i_m = p_tot / voltage_v
         var = var_tot / (voltage_v * voltage_v) + (rel_std * i_m) ** 2
         # Voltage uncertainty in the P -> I conversion.
@@ -187,6 +201,7 @@ class MotorLoadModel:
         vv_rel = voltage_var_v2 / (v * v)
         p_tot = 0.0
         var_tot = 0.0
+        b_tot = 0.0  # back-EMF power v_a K_e w / R_a at the routes' weighted speed [W]
         bb = self.b + kt_r * ke
         bb2 = bb * bb
         for i in range(self.n):
@@ -213,11 +228,15 @@ class MotorLoadModel:
                 we = var_s / (var_s + var_e)
                 p = we * p_e + (1.0 - we) * p_s
                 var = var_e * var_s / (var_s + var_e)
+                wb = we * w + (1.0 - we) * ws
             else:
                 p, var = (p_e, var_e) if var_e <= var_s else (p_s, var_s)
+                wb = w if var_e <= var_s else ws
             f = inv_eta if p >= 0.0 else eta  # ESC, as in current_a()
             p_tot += p * f
             var_tot += var * f * f
+            b_tot += f * a * ke_r * wb
+        self.last_backemf_a = b_tot / v
         i_m = p_tot / v
         var = var_tot / (v * v) + (rel_std * i_m) ** 2 + (i_m / v) ** 2 * voltage_var_v2
         return i_m, var
@@ -252,17 +271,32 @@ class RotorSpeedFilter:
     chi-square; ``reset_count`` consecutive rejections restart the filter on
     the measurement (the model is off, not the sensor).
 
+    Drive-gain error (issue 12).  Each rotor also carries an unknown relative error beta
+    of its drive torque K_t v_a / R_a (dw/dt gets beta K_t v_a / (R_a J) more; a random
+    walk, ``bias_psd`` [1/s]; prior one-sigma ``bias_std`` [-]): what the plant's K_t,
+    R_a, b_p, c differ from the file by, to first order a relative error of the
+    equilibrium speed.  Without it
+    the model's mean reversion (time constant J R_a / (K_t K_e), 0.15 s on the sphere)
+    made the filter trust the model's equilibrium over the measurement (steady gain
+    0.004), so the filtered speed sat on the model's steady speed, 2-4 % off a plant
+    within the declared tolerances, and the electrical route turned that into 1.4-4.6 A of
+    load error (dI/dw = -K_e d / R_a per motor), changing with the duty, so no learned
+    scale absorbed it.  With beta the steady-state speed follows the measurement's mean;
+    its effect is proportional to the drive, so a lightly loaded rotor's speed is not
+    made noisier (an additive torque bias was: P_c RMSE 8-12 % on an exact model's
+    light-load transients against 5 %).
+
     Plain floats on purpose (one scalar filter per rotor; numpy would cost
     more than the arithmetic).  The power filter is plain floats too.
     """
 
     __slots__ = ("model", "n", "omega_var", "accel_psd", "path_frac", "gate", "reset_count",
                  "h_max", "fast_ratio", "_lam0", "w", "p", "va", "t", "reject_run", "_kk", "n_rejected",
-                 "_consts")
+                 "_consts", "bias_var0", "bias_psd", "tau", "p_wt", "p_tt")
 
     def __init__(self, model: MotorLoadModel, *, omega_std: float, accel_psd: float,
                  path_frac: float, gate_chi2: float, reset_count: int, h_max_s: float = 0.1,
-                 fast_ratio: float = 2.0) -> None:
+                 fast_ratio: float = 2.0, bias_std: float = 0.0, bias_psd: float = 0.0) -> None:
         self.model = model
         self.n = model.n
         self.omega_var = omega_std * omega_std
@@ -276,6 +310,8 @@ class RotorSpeedFilter:
         # slowest rotor decay rate (K_t K_e / R_a + b_p) / J [1/s]
         self._lam0 = (model.kt * model.ke / model.r + model.b) / model.j if model.j > 0 else math.inf
         self.fast_ratio = fast_ratio
+        self.bias_var0 = bias_std * bias_std  # drive-gain error prior variance [-]
+        self.bias_psd = bias_psd  # its random walk [1/s]
         self.n_rejected = 0
         # per-step constants: (K_t K_e / R_a + b_p) / J, 2 c / J, K_t / (R_a J)
         m = model
@@ -292,6 +328,13 @@ class RotorSpeedFilter:
         self.va: list[float] = [0.0] * self.n
         self.t = -math.inf
         self.reject_run = 0
+        self._reset_bias()
+
+    def _reset_bias(self) -> None:
+        """Drive-gain error back to its prior (it is the plant's: a restart on the measurement keeps it)."""
+        self.tau: list[float] = [0.0] * self.n  # beta [-]
+        self.p_wt: list[float] = [0.0] * self.n  # cov(w, beta) [rad/s]
+        self.p_tt: list[float] = [self.bias_var0] * self.n  # var(beta) [-]
 
     @property
     def enabled(self) -> bool:
@@ -321,6 +364,7 @@ class RotorSpeedFilter:
                 return False
             self.w = list(omega)
             self.p = [self.omega_var] * self.n
+            self.p_wt = [0.0] * self.n  # a fresh speed is uncorrelated with the bias
             self.va = va
             self.t = t_s
             return True
@@ -329,6 +373,8 @@ class RotorSpeedFilter:
         q0 = self.accel_psd * dt
         pf = self.path_frac * self._kk
         w_l, p_l, va0_l = self.w, self.p, self.va
+        tau_l, pwt_l, ptt_l = self.tau, self.p_wt, self.p_tt
+        qt = self.bias_psd * dt
         r = self.omega_var
         gate = self.gate
         rejected = False
@@ -341,20 +387,28 @@ class RotorSpeedFilter:
         for i in range(self.n):
             w = w_l[i]
             p = p_l[i]
+            tau = tau_l[i]
+            pwt = pwt_l[i]
+            ptt = ptt_l[i] + qt
             va0 = va0_l[i]
             dva = va[i] - va0
             ud = dva / dt
             for k in range(nsub):
                 u = va0 + dva * (k / nsub)
-                # f = dw/dt = bu (u - K_e w) - (b_p w + c w|w|) / J = bu u - (a0 + c|w|/J) w
+                # f = dw/dt = (1 + beta) bu u - bu K_e w - (b_p w + c w|w|) / J
+                #           = (1 + beta) bu u - (a0 + c|w|/J) w
                 cw = ch * (w if w >= 0.0 else -w)
                 lam = a0 + cw + cw  # -df/dw > 0
-                f = bu * u - (a0 + cw) * w
+                bq = bu * (1.0 + tau)
+                f = bq * u - (a0 + cw) * w
                 e = exp(-lam * h)
                 il = 1.0 / lam
+                gh = (1.0 - e) * il * bu * u  # dw_{k+1} / dbeta
                 # exact for the linearized rotor driven by a v_a ramp (first-order hold)
-                w += il * (f * (1.0 - e) + bu * ud * (lam * h - 1.0 + e) * il)
-                p *= e * e
+                w += il * (f * (1.0 - e) + bq * ud * (lam * h - 1.0 + e) * il)
+                # F = [[e, gh], [0, 1]] on (w, beta): P <- F P F'
+                p = e * e * p + 2.0 * e * gh * pwt + gh * gh * ptt
+                pwt = e * pwt + gh * ptt
             lam = a0 + c2 * (w if w >= 0.0 else -w)
             g = (1.0 - exp(-lam * dt)) / lam  # response to a held v_a error [rad/s per (rad/s^2)]
             gp = pf * g * dva
@@ -364,12 +418,19 @@ class RotorSpeedFilter:
                 y = omega[i] - w
                 s = p + r
                 if y * y <= gate * s:
-                    w += p / s * y
+                    kw, kt = p / s, pwt / s
+                    w += kw * y
+                    tau += kt * y
+                    ptt -= pwt * kt
+                    pwt *= r / s
                     p = p * r / s
                 else:
                     rejected = True
             w_l[i] = w
             p_l[i] = p
+            tau_l[i] = tau
+            pwt_l[i] = pwt
+            ptt_l[i] = ptt
         self.va = va
         self.t = t_s
         if rejected:

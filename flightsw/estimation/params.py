@@ -36,6 +36,9 @@ class EstimatorParams:
             ``motor_model_rel_std`` only (the default for now), 1 = the full
             tolerance (honest where I_PV is unobservable, less accurate where the
             model is exact).
+        prior_backemf_std: back-EMF gain k prior one-sigma floor [-] (mean 0); the
+            prior is the wider of this and the vehicle's K_e tolerance (uniform,
+            weighted by ``tolerance_prior_weight``): k ~ -dK_e / K_e.
         prior_offset_std_w: additive load offset prior one-sigma floor [W]
             (mean 0), combined with the vehicle's avionics-power tolerance.
 
@@ -55,6 +58,10 @@ class EstimatorParams:
     used when duty and rotor speed are both reported):
         rotor_accel_psd_rad2_s3: white unmodelled rotor acceleration, the
             speed variance grows by this times dt [rad^2/s^3].
+        rotor_drive_error_std: prior one-sigma of each rotor's relative drive-torque
+            error (the plant's K_t, R_a, b_p, c against the file's) [-].
+        rotor_drive_error_psd_1_s: its random walk [1/s] (it moves with the
+            operating point).
         duty_path_frac: the armature voltage between two samples departs
             from the straight line joining them by this fraction of its
             change [-] (sets the process noise while the commands move).
@@ -110,6 +117,7 @@ class EstimatorParams:
     prior_bias_std_a: float = 0.05
     prior_scale_std: float = 0.05
     prior_offset_std_w: float = 1.0
+    prior_backemf_std: float = 0.02
     tolerance_prior_weight: float = 0.0
     battery_current_std_a: float = 0.1
     battery_voltage_std_v: float = 0.05
@@ -122,6 +130,8 @@ class EstimatorParams:
     model_match_gain: float = 0.05
     irradiance_rel_std: float = 0.15
     rotor_accel_psd_rad2_s3: float = 1.0
+    rotor_drive_error_std: float = 0.1
+    rotor_drive_error_psd_1_s: float = 1.0e-5
     duty_path_frac: float = 0.2
     gate_chi2: float = 10.83
     gate_reset_count: int = 5
@@ -178,6 +188,6 @@ DEFAULT_UPPER = 1e6
 _UPPER = {
     "stale_timeout_s": 3600.0, "pv_stale_timeout_s": 3600.0, "stuck_window_s": 86400.0, "max_dt_s": 3600.0,
     "gate_chi2": 1e6, "gate_reset_count": 1e6, "stuck_min_samples": 1e6, "bounds_k_sigma": 100.0,
-    "pv_power_margin": 100.0, "prior_ipv_std_frac_isc": 100.0, "prior_scale_std": 10.0, "duty_std": 1.0,
+    "pv_power_margin": 100.0, "prior_ipv_std_frac_isc": 100.0, "prior_scale_std": 10.0, "prior_backemf_std": 10.0, "duty_std": 1.0,
     "motor_model_rel_std": 10.0, "model_match_gain": 1.0, "tolerance_prior_weight": 1.0, "irradiance_rel_std": 10.0, "duty_path_frac": 10.0, "pnon_max": 1e9,
 }

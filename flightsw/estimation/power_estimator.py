@@ -7,15 +7,28 @@ State (linear Kalman filter; the measurement update is :func:`kalman_update`, pl
           b      battery-current sensor bias                     [A]
           s      motor-model scale error (Eq. 12-15 is s-times off) [-]
           a      additive load offset the model does not see (avionics
-                 power error, other loads) [A] ]
+                 power error, other loads) [A]
+          k      back-EMF gain: the part of the plant's load proportional to the
+                 motors' back-EMF current B (Eq. 12) the model does not see [-] ]
 
-Measured beats modelled (issue 12): the motor-model row is I_L = I_av + a + s I_m;
-s and a are estimated while I_L is measured (ESC currents, or the battery current
+Measured beats modelled (issue 12): the motor-model row is I_L = I_av + a + s I_m + k B;
+s, a and k are estimated while I_L is measured (ESC currents, or the battery current
 with I_PV known: PV sensor, or a vehicle without PV), otherwise held as consider
 states with priors from the vehicle's ``[uncertainty]`` (``model_scale_tolerance``,
 weighted by ``tolerance_prior_weight``).  While the load is measured, the model
 row's variance is floored by the running mean of its squared innovation
 (covariance matching), so a model that is off lets the measurements pin P_c.
+
+Why k (issue 12).  Per motor the PWM form of Eq. (12) + (15) gives the bus current
+f (d V)(d V - K_e w) / (R_a V): a stall current f (d V)^2 / (R_a V) less a back-EMF current
+f d K_e w / R_a, both far larger than their difference near the back-EMF balance (the
+sphere's lightly loaded rotors: a back-EMF current of 20-220 A for I_m of 0-15 A).  A
+plant whose K_e, R_a, eta_esc differ from the file draws s1 I_m + s1 (1 - K_e'/K_e) B
+with s1 = R_a eta / (R_a' eta'), exactly on the electrical route: one scale on I_m fitted
+at some duties does not carry to others (mismatched sphere plants: 8 % of I_SC of load
+error after a least-squares fit of (s, a) on one flight, evaluated on another), the pair
+(s, k) does (4.3 %, and white).  B is :attr:`MotorLoadModel.last_backemf_a` (the
+electrical route's share of the combined estimate); k has the same observability as s.
 A measured row outside the gate is a glitch only if no other evidence vouches for
 it (see ``_gate``).  A vehicle without PV has I_PV = 0 with zero variance, P_g = 0,
 and ignores PV readings (counted as ``pv_ignored_no_pv``).
@@ -32,7 +45,7 @@ The predict (F = I, so P + Q dt on the diagonal) is done in plain floats;
 the update fuses all accepted rows at once (:func:`kalman_update`: R is
 diagonal, so the scalar updates one after the other are the batch update;
 the same result as filterpy's ``KalmanFilter.update`` to rounding, tested).
-x and P are plain Python lists (P flat, row-major): at 5 x 5, numpy calls
+x and P are plain Python lists (P flat, row-major): at 6 x 6, numpy calls
 cost more than the arithmetic.
 
 Measurements (each a row of H; all fused in one update):
@@ -116,14 +129,15 @@ from flightsw.estimation.params import EstimatorParams
 from flightsw.records import Estimate, Sample
 from flightsw.vehicle import Vehicle
 
-STATE_NAMES = ("ipv_a", "load_a", "ibat_bias_a", "motor_scale", "load_offset_a")
-IPV, LOAD, BIAS, SCALE, OFFSET = 0, 1, 2, 3, 4
-NX = 5
-# Measurement rows (H) and their nonzero columns, built once.
-_H_BAT, _NZ_BAT = (-1.0, 1.0, 1.0, 0.0, 0.0), (IPV, LOAD, BIAS)
-_H_ESC, _NZ_ESC = (0.0, 1.0, 0.0, 0.0, -1.0), (LOAD, OFFSET)
-_H_IPV, _NZ_IPV = (1.0, 0.0, 0.0, 0.0, 0.0), (IPV,)
-_NZ_MOTOR = (LOAD, SCALE, OFFSET)
+STATE_NAMES = ("ipv_a", "load_a", "ibat_bias_a", "motor_scale", "load_offset_a", "backemf_gain")
+IPV, LOAD, BIAS, SCALE, OFFSET, KEMF = 0, 1, 2, 3, 4, 5
+NX = 6
+# Measurement rows (H) and their nonzero columns, built once.  P is flat row-major NX x NX:
+# P[i][j] = Pl[6 i + j] (the hot paths index it with literals).
+_H_BAT, _NZ_BAT = (-1.0, 1.0, 1.0, 0.0, 0.0, 0.0), (IPV, LOAD, BIAS)
+_H_ESC, _NZ_ESC = (0.0, 1.0, 0.0, 0.0, -1.0, 0.0), (LOAD, OFFSET)
+_H_IPV, _NZ_IPV = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0), (IPV,)
+_NZ_MOTOR = (LOAD, SCALE, OFFSET, KEMF)
 #: row bits of measured channels (battery 1, ESC 4, PV 8, irradiance 16); the motor model is 2
 _MEASURED_BITS = 29
 _STATUS_WORD = {BAD: "bad", STUCK: "stuck"}
@@ -148,7 +162,9 @@ class PowerEstimator:
         self._motor = MotorLoadModel(vehicle.motor, self._n)
         self._rotor = RotorSpeedFilter(self._motor, omega_std=p.rotor_speed_std_rad_s,
                                        accel_psd=p.rotor_accel_psd_rad2_s3, path_frac=p.duty_path_frac,
-                                       gate_chi2=p.gate_chi2, reset_count=int(p.gate_reset_count))
+                                       gate_chi2=p.gate_chi2, reset_count=int(p.gate_reset_count),
+                                       bias_std=p.rotor_drive_error_std,
+                                       bias_psd=p.rotor_drive_error_psd_1_s)
         self._has_pv = vehicle.has_pv
         self._isc = vehicle.pv_isc_array_a
         self._ip_floor = max(1.0e-6 * self._isc, 1.0e-9)  # P_non denominator floor [A]
@@ -174,15 +190,31 @@ class PowerEstimator:
         u = vehicle.uncertainty
         self._offset_std0_w = math.hypot(p.prior_offset_std_w, u.avionics_power_w * vehicle.avionics_power_w / _SQRT3)
         self._scale0, self._offset0_w = 1.0, 0.0
+        # back-EMF gain k: a back-EMF constant error (k ~ -dK_e / K_e, see "Why k").  Until the
+        # load is first measured (k observable) it stays out of the filter's P (variance 0): its
+        # uncertainty is the K_e row of the systematic error (_systematic_var), as the scale's
+        # beyond its floor is; in P it weakened the model row on every sample (same-model
+        # quadrotor: I_PV 0.96 A RMSE against 0.09 A).  When learning starts its variance opens
+        # to the K_e tolerance (uniform), floored by prior_backemf_std.
+        self._kemf0 = 0.0
+        self._kemf_std0 = max(p.prior_backemf_std, u.ke_v_s_rad / _SQRT3)
+        self._kemf_in_p0 = False  # k's variance is in P from the start (a calibrated file)
+        self._scale_kemf_corr0 = 0.0
         # a vehicle file calibrated from real logs (``flightsw calibrate``): the learned
         # scale and offset, their one-sigmas and the model residual seen then
         self._calibrated = u.calibrated
         if u.calibrated:
             self._scale0, self._scale_std0 = u.motor_current_scale, u.motor_current_scale_std
             self._offset0_w, self._offset_std0_w = u.load_offset_w, max(u.load_offset_std_w, 1e-3)
+            if u.backemf_gain_std > 0.0:
+                self._kemf0, self._kemf_std0 = u.backemf_gain, u.backemf_gain_std
+                self._scale_kemf_corr0 = u.scale_backemf_correlation
+                self._kemf_in_p0 = True
         # Unobservable-subspace error (see "Observability"): the model error a plant
         # within the declared tolerances has, per parameter over |duty|.
         self._err_tab = model_error_table(vehicle, self._motor)
+        # ... and what of it a learned (s, a, k) leaves (used once k is in P)
+        self._err_tab_learned = model_error_table(vehicle, self._motor, after_fit=True)
         self._du_rel2 = self.model_scale_std ** 2 + self.model_spread_rel ** 2  # [-]
         # the part of a load step's error no learned constant scale absorbs (the spread
         # of the tolerance-driven error over operating points): kept after learning
@@ -193,19 +225,24 @@ class PowerEstimator:
         s_span = 4.0 * max(self._scale_std0, self.model_scale_std)
         self._scale_lo = max(0.05, self._scale0 - s_span)
         self._scale_hi = self._scale0 + s_span
+        k_span = 4.0 * max(self._kemf_std0, u.ke_v_s_rad / _SQRT3, 0.01)
+        self._kemf_lo, self._kemf_hi = self._kemf0 - k_span, self._kemf0 + k_span
         # white model-form error: the configured floor and the spread of the
         # tolerance-driven error over operating points (not a constant scale)
         self._model_rel = math.hypot(p.motor_model_rel_std, w_tol * self.model_spread_rel)
         q_ipv = p.q_ipv_a2_s if self._has_pv else 0.0
         # process noise by observability: (bias b, scale s, offset a) estimated or held
         self._q_sets = {(eb, es, ea): [q_ipv, p.q_load_a2_s, p.q_bias_a2_s if eb else 0.0,
-                                       p.q_scale_1_s if es else 0.0, p.q_offset_a2_s if ea else 0.0]
+                                       p.q_scale_1_s if es else 0.0, p.q_offset_a2_s if ea else 0.0,
+                                       p.q_scale_1_s if es else 0.0]
                         for eb in (False, True) for es in (False, True) for ea in (False, True)}
         # states held as consider states, by (bias, scale, offset) observability
-        self._held = {(eb, es, ea): tuple(i for i, on in ((BIAS, eb), (SCALE, es), (OFFSET, ea)) if not on)
+        self._held = {(eb, es, ea): tuple(i for i, on in ((BIAS, eb), (SCALE, es), (OFFSET, ea), (KEMF, es))
+                                          if not on)
                       for eb in (False, True) for es in (False, True) for ea in (False, True)}
         self._var_cap = np.array([self._ipv_max**2, self._load_max**2, 1.0e4,
-                                  (self._scale_hi - self._scale_lo) ** 2, self._load_max**2])
+                                  (self._scale_hi - self._scale_lo) ** 2, self._load_max**2,
+                                  (self._kemf_hi - self._kemf_lo) ** 2])
         self._var_cap_l = self._var_cap.tolist()
         self._r_bat = p.battery_current_std_a**2
         self._r_v = p.battery_voltage_std_v**2
@@ -239,15 +276,16 @@ class PowerEstimator:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget everything: back to the prior, counters zeroed."""
-        # State and covariance as Python lists (5x5 numpy ops cost more than the maths).
+        # State and covariance as Python lists (6x6 numpy ops cost more than the maths).
         self._x: list[float] | None = None
-        self._P: list[float] | None = None  # flat, row-major 5x5
+        self._P: list[float] | None = None  # flat, row-major 6x6
         self._t: float | None = None
         self._v = self._v_nom
         self._v_var = (0.5 * self._v_span) ** 2
         self._v_t = -math.inf
         self._omega_prev: tuple[float, ...] | None = None
         self._i_m_prev: float | None = None
+        self._b_emf_prev = 0.0  # back-EMF current B of the last motor-model row [A]
         self._omega_prev_t = -math.inf
         self._rotor.reset()
         self._last_acc: dict[str, tuple] = {}  # channel -> (t, z, I_m) of its last accepted row
@@ -261,6 +299,10 @@ class PowerEstimator:
         self._sys_var = 0.0  # systematic load-error variance in the reported covariance [A^2]
         self._sys_battery = False  # ... added along I_L + I_PV (battery measured), else along I_L
         self._learn_rows = 0  # motor-model rows fused while the load was measured (calibration evidence)
+        self._b_learn2 = 0.0  # sum of B^2 over those rows [A^2] (the back-EMF currents learned at)
+        if self._calibrated:
+            self._b_learn2 = self.vehicle.uncertainty.backemf_learned_rms_a ** 2
+            self._learn_rows = 1 if self._b_learn2 > 0.0 else 0
         self._last: Estimate | None = None
         self._nis = 0.0
         self._model_consider = False  # the motor-model row is a consider update this sample (_gate)
@@ -279,13 +321,17 @@ class PowerEstimator:
         ipv0 = p.prior_ipv_a if p.prior_ipv_a is not None else self.vehicle.solar_power_w / v_bus
         ipv0 = min(max(ipv0, 0.0), self._ipv_max) if self._has_pv else 0.0  # no PV: I_PV = 0 exactly
         load0 = p.prior_load_a if p.prior_load_a is not None else self.vehicle.avionics_power_w / v_bus
-        self._x = [ipv0, load0, 0.0, self._scale0, self._offset0_w / v_bus]
+        self._x = [ipv0, load0, 0.0, self._scale0, self._offset0_w / v_bus, self._kemf0]
         # Without a user prior the load mean is a placeholder (avionics only):
         # the first motor-model value re-centres it (see update).
         self._load_from_model = p.prior_load_a is None
-        self._P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
-                           p.prior_bias_std_a**2, self._scale_std0**2,
-                           (self._offset_std0_w / v_bus) ** 2]).ravel().tolist()
+        P = np.diag([(p.prior_ipv_std_frac_isc * self._isc) ** 2, p.prior_load_std_a**2,
+                     p.prior_bias_std_a**2, self._scale_std0**2,
+                     (self._offset_std0_w / v_bus) ** 2, self._kemf_std0**2 if self._kemf_in_p0 else 0.0])
+        self._kemf_open = self._kemf_in_p0
+        # a calibrated file's (s, k) correlation: B and I_m move together
+        P[SCALE, KEMF] = P[KEMF, SCALE] = self._scale_kemf_corr0 * self._scale_std0 * self._kemf_std0
+        self._P = P.ravel().tolist()
 
     @property
     def last_nis(self) -> float:
@@ -299,8 +345,8 @@ class PowerEstimator:
     def learned(self) -> dict[str, float]:
         """What the filter learned of the motor model (for ``flightsw calibrate``).
 
-        ``motor_current_scale`` s and ``load_offset_a`` a of I_L = I_av + a + s I_m
-        with their one-sigmas, ``model_residual_a`` (RMS motor-model innovation
+        ``motor_current_scale`` s, ``load_offset_a`` a and ``backemf_gain`` k of
+        I_L = I_av + a + s I_m + k B with their one-sigmas, ``scale_backemf_correlation``, ``model_residual_a`` (RMS motor-model innovation
         while the load was measured), ``learned_s`` (vehicle time the load was
         measured) and ``learning_rows`` (motor-model rows fused then: with few,
         s and a are still their prior).
@@ -309,10 +355,29 @@ class PowerEstimator:
         if x is None or P is None:
             self._init_state(self._v)
             x, P = self._x, self._P
-        return {"motor_current_scale": x[SCALE], "motor_current_scale_std": math.sqrt(max(P[NX * SCALE + SCALE], 0.0)),
+        sd_s = math.sqrt(max(P[NX * SCALE + SCALE], 0.0))
+        sd_k = math.sqrt(max(P[NX * KEMF + KEMF], 0.0))
+        corr = P[NX * SCALE + KEMF] / (sd_s * sd_k) if sd_s > 0.0 and sd_k > 0.0 else 0.0
+        return {"motor_current_scale": x[SCALE], "motor_current_scale_std": sd_s,
                 "load_offset_a": x[OFFSET], "load_offset_std_a": math.sqrt(max(P[NX * OFFSET + OFFSET], 0.0)),
+                "backemf_gain": x[KEMF], "backemf_gain_std": sd_k,
+                "scale_backemf_correlation": max(-1.0, min(1.0, corr)),
                 "model_residual_a": math.sqrt(self._model_y2), "learned_s": self._learned_s,
-                "learning_rows": self._learn_rows}
+                "learning_rows": self._learn_rows, "backemf_learned_rms_a": self._b_learned_rms()}
+
+    def _b_learned_rms(self) -> float:
+        """RMS back-EMF current B over the motor-model rows learned from [A] (0: none)."""
+        return math.sqrt(self._b_learn2 / self._learn_rows) if self._learn_rows else 0.0
+
+    def learned_load_std_a(self) -> float:
+        """One-sigma of the motor-model load I_av + a + s I_m + k B the learned (s, a, k) leave at the
+        last motor-model operating point [A] (their covariance, cross terms included; 0 before a sample)."""
+        P = self._P
+        if P is None or self._i_m_prev is None:
+            return 0.0
+        h = {SCALE: self._i_m_prev, OFFSET: 1.0, KEMF: self._b_emf_prev}
+        var = sum(hi * hj * P[NX * i + j] for i, hi in h.items() for j, hj in h.items())
+        return math.sqrt(var) if var > 0.0 else 0.0
 
     @property
     def stats(self) -> dict[str, int]:
@@ -384,7 +449,7 @@ class PowerEstimator:
         if self._x is None:
             self._init_state(v)
         xl = list(self._x)  # type: ignore[arg-type]
-        Pl = list(self._P)  # type: ignore[arg-type]  # flat, row-major 5x5
+        Pl = list(self._P)  # type: ignore[arg-type]  # flat, row-major 6x6
 
         # --- predict (random walk, exact for any dt): P' = P + Q dt on the diagonal.
         c_pv = self._c_pv
@@ -404,6 +469,12 @@ class PowerEstimator:
         # is always a consider state: its prior one-sigma stays in I_L's (or I_PV's) variance.
         est_bias = False
         est_scale = load_measured or esc_fresh
+        if est_scale and not self._kemf_open:
+            # k becomes observable: its prior variance enters P (see __init__), uncorrelated
+            for j in range(NX):
+                Pl[6 * KEMF + j] = Pl[6 * j + KEMF] = 0.0
+            Pl[35] = self._kemf_std0 * self._kemf_std0
+            self._kemf_open = True
         est_offset = load_measured
         if load_measured or esc_fresh:
             self._learned_s += dt if dt < p.stale_timeout_s else p.stale_timeout_s
@@ -414,12 +485,14 @@ class PowerEstimator:
                 reasons.append(f"time gap {dt:.1f} s")
             q = self._q_sets[(est_bias, est_scale, est_offset)]
             Pl[0] += q[0] * dt
-            Pl[6] += q[1] * dt
-            Pl[12] += q[2] * dt
-            Pl[18] += q[3] * dt
-            Pl[24] += q[4] * dt
+            Pl[7] += q[1] * dt
+            Pl[14] += q[2] * dt
+            Pl[21] += q[3] * dt
+            Pl[28] += q[4] * dt
+            Pl[35] += q[5] * dt
             cap = self._var_cap_l
-            if Pl[0] > cap[0] or Pl[6] > cap[1] or Pl[12] > cap[2] or Pl[18] > cap[3] or Pl[24] > cap[4]:
+            if (Pl[0] > cap[0] or Pl[7] > cap[1] or Pl[14] > cap[2] or Pl[21] > cap[3] or Pl[28] > cap[4]
+                    or Pl[35] > cap[5]):
                 Pl = _cap_variance(np.array(Pl).reshape(NX, NX), self._var_cap).ravel().tolist()
 
         # --- measurement rows: (name, z, h, r, nonzero indices of h, channel whose
@@ -477,6 +550,7 @@ class PowerEstimator:
                                          omega_std=p.rotor_speed_std_rad_s, rel_std=rel)
         if mres is not None:
             i_m, var_m = mres
+            b_emf = self._motor.last_backemf_a
             s_ = xl[SCALE]
             # Input-driven prediction of the load (B u term of the predict):
             # the load moves with the modelled motor current, so rotor transients
@@ -485,30 +559,32 @@ class PowerEstimator:
                 # First load information since the prior: start the load there
                 # (prior variance kept) instead of gating a flying vehicle's
                 # load against the hover-avionics placeholder for several samples.
-                xl[LOAD] = i_av + xl[OFFSET] + s_ * i_m
+                xl[LOAD] = i_av + xl[OFFSET] + s_ * i_m + xl[KEMF] * b_emf
                 self._load_from_model = False
             elif self._i_m_prev is not None and dt > 0.0:
                 du = i_m - self._i_m_prev
-                xl[LOAD] += s_ * du
-                # x_L += s du is linear in the scale state: F = I + du e_L e_s',
-                # P' = F P F' (the scale's uncertainty moves the load with it).
-                # While s is a held (consider) state only its variance is added
-                # (du^2 P_ss): a cross-covariance would let the update move I_L
+                da = b_emf - self._b_emf_prev
+                xl[LOAD] += s_ * du + xl[KEMF] * da
+                # x_L += s du + k dB is linear in the scale and back-EMF states:
+                # F = I + e_L (du e_s + dB e_k)', P' = F P F' (their uncertainty moves
+                # the load with it).  While s, k are held (consider) states only their
+                # variance is added: a cross-covariance would let the update move I_L
                 # "through s" and then put s back.
-                if du != 0.0 and est_scale:
+                if (du != 0.0 or da != 0.0) and est_scale:
                     for j in range(NX):
-                        Pl[5 + j] += du * Pl[15 + j]
+                        Pl[6 + j] += du * Pl[18 + j] + da * Pl[30 + j]
                     for i in range(NX):
-                        Pl[5 * i + 1] += du * Pl[5 * i + 3]
-                elif du != 0.0:
-                    Pl[6] += du * du * Pl[18]
+                        Pl[6 * i + 1] += du * Pl[6 * i + 3] + da * Pl[6 * i + 5]
+                elif du != 0.0 or da != 0.0:
+                    Pl[7] += du * du * Pl[21] + 2.0 * du * da * Pl[23] + da * da * Pl[35]
                 # a load step the model predicts is off by the model's relative error:
                 # its white part, and, while the load has never been measured, the
                 # vehicle's declared tolerances (a step is as wrong as the model)
-                Pl[6] += (rel * du) ** 2 + var_m + (self._du_rel2_step if not learned else self._du_rel2_learned) * du * du
+                Pl[7] += (rel * du) ** 2 + var_m + (self._du_rel2_step if not learned else self._du_rel2_learned) * du * du
             self._i_m_prev = i_m
-            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m, -1.0), s_ * s_ * var_m + var_av, _NZ_MOTOR,
-                         self._c_duty, 2))
+            self._b_emf_prev = b_emf
+            rows.append(("motor_model", i_av, (0.0, 1.0, 0.0, -i_m, -1.0, -b_emf), s_ * s_ * var_m + var_av,
+                         _NZ_MOTOR, self._c_duty, 2))
         else:
             self._i_m_prev = None
 
@@ -538,7 +614,7 @@ class PowerEstimator:
                 rows.append(("irradiance_w_m2", i_g, _H_IPV,
                              (p.irradiance_rel_std * i_g) ** 2 + (0.02 * self._isc) ** 2, _NZ_IPV, c_g, 16))
 
-        # --- gate each scalar innovation (plain floats: numpy is slower at 5x5),
+        # --- gate each scalar innovation (plain floats: numpy is slower at 6x6),
         # then one update with the accepted rows.
         self._nis, self.last_nis_dof = 0.0, 0
         updated = False
@@ -576,7 +652,7 @@ class PowerEstimator:
                         nis += nis_m
                         xn[0], xn[1], xn[2] = xm[0], xm[1], xm[2]
                         for i in (0, 1, 2):
-                            Pn[5 * i: 5 * i + 3] = Pm[5 * i: 5 * i + 3]
+                            Pn[6 * i: 6 * i + 3] = Pm[6 * i: 6 * i + 3]
                     else:
                         xn, Pn, nis = kalman_update(xl, Pl, acc)
                 except (ZeroDivisionError, OverflowError):  # S = 0 (cannot happen with R > 0): skip, below
@@ -618,7 +694,9 @@ class PowerEstimator:
         c3 = lo if c3 < lo else (hi if c3 > hi else c3)
         c4 = xl[OFFSET]
         c4 = -lm if c4 < -lm else (lm if c4 > lm else c4)
-        xl[IPV], xl[LOAD], xl[SCALE], xl[OFFSET] = c0, c1, c3, c4
+        c5 = xl[KEMF]
+        c5 = self._kemf_lo if c5 < self._kemf_lo else (self._kemf_hi if c5 > self._kemf_hi else c5)
+        xl[IPV], xl[LOAD], xl[SCALE], xl[OFFSET], xl[KEMF] = c0, c1, c3, c4, c5
         self._x, self._P = xl, Pl
         # --- honest when it cannot know: while nothing measures the load (no ESC
         # current, no PV sensor with the battery current), the load's error is the
@@ -643,6 +721,7 @@ class PowerEstimator:
             self._ipv_updates += 1
         if updated and mask & 2 and (load_measured or esc_fresh):
             self._learn_rows += 1
+            self._b_learn2 += self._b_emf_prev * self._b_emf_prev
         est = self._make_estimate(t, tuple(used), reasons, xl, Pr, self._convergence(prior_only, Pr[0]), notes)
         self._last = est
         return est
@@ -670,6 +749,16 @@ class PowerEstimator:
         spread term alone, the load 5 A low with a reported one-sigma of 1.2 A).
         """
         if self._learned_s >= self.params.converge_min_time_s:
+            if self._kemf_open and duty is not None and self._err_tab_learned:
+                # (s, a, k) learned: the tolerance error none of them absorbs at these duties, and
+                # the model's demonstrated error grown with how far B is beyond the back-EMF
+                # currents it was learned at (s, k, a from a narrow range are a compromise
+                # there: mismatched sphere, learned at B ~ 45 A, 0.9 A off at 200 A where the
+                # learned covariance said 0.29 A)
+                b_ref = self._b_learned_rms()
+                ext = abs(self._b_emf_prev) / b_ref - 1.0 if b_ref > 0.0 else 0.0
+                ext2 = ext * ext if ext > 0.0 else 0.0
+                return self._model_y2 * (1.0 + ext2) + self._tolerance_var(duty, v, self._err_tab_learned)
             var_l = (self.model_spread_rel * i_m) ** 2
             if duty is not None and self._err_tab:
                 var_t = self._tolerance_var(duty, v) - (self.model_scale_std * i_m) ** 2
@@ -680,7 +769,7 @@ class PowerEstimator:
             return self._av_tol_w2 / (v * v) + self._tolerance_var(duty, v)
         return (self.model_scale_std * i_m) ** 2 + self._av_tol_w2 / (v * v)
 
-    def _tolerance_var(self, duty: tuple[float, ...], v: float) -> float:
+    def _tolerance_var(self, duty: tuple[float, ...], v: float, table=None) -> float:
         """Motor-model load-error variance the declared tolerances give at these duties [A^2].
 
         :func:`model_error_table` summed over the motors at their |duty| (one
@@ -690,7 +779,7 @@ class PowerEstimator:
         sc = v / self._v_nom
         var_f = 0.0
         n = _ERR_GRID_N
-        for row in self._err_tab:
+        for row in (self._err_tab if table is None else table):
             e = 0.0
             for d_ in duty:
                 x = (d_ if d_ >= 0.0 else -d_) * n
@@ -710,11 +799,11 @@ class PowerEstimator:
         stream: I_PV RMSE 0.166 A against 0.085 A).
         """
         Pr = list(Pl)
-        Pr[6] += var_f
+        Pr[7] += var_f  # (I_L, I_L)
         if battery:
             Pr[0] += var_f
             Pr[1] += var_f
-            Pr[5] += var_f
+            Pr[6] += var_f
         return Pr
 
     # ----------------------------------------------------------------- gating
@@ -723,15 +812,16 @@ class PowerEstimator:
         zk, h, nzi = row[1], row[2], row[4]
         if nzi is _NZ_BAT:  # h = (-1, 1, 1) on (I_PV, I_L, b)
             return (zk + xl[0] - xl[1] - xl[2],
-                    Pl[0] + Pl[6] + Pl[12] + 2.0 * (Pl[7] - Pl[1] - Pl[2]))
-        if nzi is _NZ_MOTOR:  # h = (1, -I_m, -1) on (I_L, s, a)
-            h3 = h[3]
-            return (zk - xl[1] - h3 * xl[3] + xl[4],
-                    Pl[6] + h3 * h3 * Pl[18] + Pl[24] + 2.0 * (h3 * Pl[8] - Pl[9] - h3 * Pl[19]))
+                    Pl[0] + Pl[7] + Pl[14] + 2.0 * (Pl[8] - Pl[1] - Pl[2]))
+        if nzi is _NZ_MOTOR:  # h = (1, -I_m, -1, -A) on (I_L, s, a, k)
+            h3, h5 = h[3], h[5]
+            return (zk - xl[1] - h3 * xl[3] + xl[4] - h5 * xl[5],
+                    Pl[7] + h3 * h3 * Pl[21] + Pl[28] + h5 * h5 * Pl[35]
+                    + 2.0 * (h3 * Pl[9] - Pl[10] + h5 * Pl[11] - h3 * Pl[22] + h3 * h5 * Pl[23] - h5 * Pl[29]))
         if nzi is _NZ_ESC:  # h = (1, -1) on (I_L, a)
-            return zk - xl[1] + xl[4], Pl[6] + Pl[24] - 2.0 * Pl[9]
+            return zk - xl[1] + xl[4], Pl[7] + Pl[28] - 2.0 * Pl[10]
         i = nzi[0]
-        return zk - xl[i], Pl[6 * i]
+        return zk - xl[i], Pl[7 * i]
 
     def _open_along(self, row: tuple, Pl: list[float], y: float, hph: float, held: tuple[int, ...] = ()
                     ) -> list[float]:
@@ -798,8 +888,10 @@ class PowerEstimator:
             # disagrees with both)
             for r in rows:
                 if r[6] == 2:
-                    d = row[1] + xl[0] - xl[2] - (r[1] + xl[4] + xl[3] * i_m)
-                    var = (row[3] + r[3] + self._model_y2 + Pl[0] + Pl[12] + Pl[24] + i_m * i_m * Pl[18])
+                    b_emf = -r[2][5]
+                    d = row[1] + xl[0] - xl[2] - (r[1] + xl[4] + xl[3] * i_m + xl[5] * b_emf)
+                    var = (row[3] + r[3] + self._model_y2 + Pl[0] + Pl[14] + Pl[28] + i_m * i_m * Pl[21]
+                           + b_emf * b_emf * Pl[35])
                     if d * d <= gate * var:
                         return f"{name} agrees with the motor model's level (the predicted load carried its last error)"
         if name in ("battery_current_a", "esc_current_a"):
@@ -809,7 +901,7 @@ class PowerEstimator:
                     zb, rb = (row[1], row[3]) if name == "battery_current_a" else (r[1], r[3])
                     ze, re_ = (r[1], r[3]) if name == "battery_current_a" else (row[1], row[3])
                     d = zb - ze - (xl[4] - xl[0] + xl[2])
-                    var = (Pl[0] + Pl[12] + Pl[24] + 2.0 * (Pl[14] - Pl[2] - Pl[4])) + rb + re_
+                    var = (Pl[0] + Pl[14] + Pl[28] + 2.0 * (Pl[16] - Pl[2] - Pl[4])) + rb + re_
                     if d * d <= gate * var:
                         return f"{name} agrees with {other} against the motor model"
         seen = self._last_seen.get(name)
@@ -1030,7 +1122,7 @@ class PowerEstimator:
         ipv = xl[IPV]
         load = xl[LOAD]
         var_i = Pl[0]
-        var_l = Pl[6]
+        var_l = Pl[7]
         if var_i < 0.0:
             var_i = 0.0
         if var_l < 0.0:
@@ -1081,10 +1173,10 @@ class PowerEstimator:
             reason = "; ".join(dict.fromkeys(reasons)) if len(reasons) > 1 else reasons[0]
         else:
             reason = ""
-        Pt = tuple(Pl)  # slices of a tuple are tuples: the 5x5 rows without copies of lists
+        Pt = tuple(Pl)  # slices of a tuple are tuples: the 6x6 rows without copies of lists
         return Estimate(
             t, ipv, sd_i, pg, sd_pg, pc, sd_pc, pnon, sd_pn, v, ipv_b, pg_b, pc_b, used, degraded,
-            reason, (Pt[0:5], Pt[5:10], Pt[10:15], Pt[15:20], Pt[20:25]), STATE_NAMES, not not_converged,
+            reason, (Pt[0:6], Pt[6:12], Pt[12:18], Pt[18:24], Pt[24:30], Pt[30:36]), STATE_NAMES, not not_converged,
             not_converged,
         )
 
@@ -1096,8 +1188,12 @@ _SQRT3 = math.sqrt(3.0)
 _ERR_GRID_N = 20
 
 
-def _tolerance_errors(vehicle: Vehicle, model: MotorLoadModel, duties) -> list[tuple[str, list[float], list[float]]]:
+def _tolerance_errors(vehicle: Vehicle, model: MotorLoadModel, duties, regressors: list | None = None
+                      ) -> list[tuple[str, list[float], list[float]]]:
     """Per ``[uncertainty]`` parameter: (name, model - plant bus current of one motor [A], plant's [A]) per duty.
+
+    ``regressors``: when a list, it receives per parameter the model's (I_m, B) per duty [A]
+    (B the back-EMF current, :attr:`MotorLoadModel.last_backemf_a`).
 
     A plant with that parameter at the edge of its tolerance (file value times
     1 + tolerance) runs at steady state (Eq. 8 + 12 at equilibrium) at each
@@ -1124,7 +1220,7 @@ def _tolerance_errors(vehicle: Vehicle, model: MotorLoadModel, duties) -> list[t
         if key == "esc_efficiency":
             val = min(val, 1.0)
         plant = MotorLoadModel(replace(m, **{key: val}), 1)
-        errs, trues = [], []
+        errs, trues, regs = [], [], []
         for d in duties:
             w = plant.steady_speed_rad_s(d * v_bus)
             true = plant.current_a((d,), None, v_bus, 0.0, duty_std=0.0, omega_std=1.0, rel_std=0.0)
@@ -1136,14 +1232,19 @@ def _tolerance_errors(vehicle: Vehicle, model: MotorLoadModel, duties) -> list[t
             if true is None or est is None:
                 errs.append(0.0)
                 trues.append(0.0)
+                regs.append((0.0, 0.0))
                 continue
             errs.append(est[0] - true[0])
             trues.append(true[0])
+            regs.append((est[0], one.last_backemf_a))
         out.append((key, errs, trues))
+        if regressors is not None:
+            regressors.append(regs)
     return out
 
 
-def model_error_table(vehicle: Vehicle, model: MotorLoadModel) -> tuple[tuple[float, ...], ...]:
+def model_error_table(vehicle: Vehicle, model: MotorLoadModel, after_fit: bool = False
+                      ) -> tuple[tuple[float, ...], ...]:
     """One-sigma model error per ``[uncertainty]`` parameter over |duty| = k / 20, k = 0..20 [A per motor].
 
     The systematic error of the motor-load model (Eq. 8-15) that a plant
@@ -1152,12 +1253,26 @@ def model_error_table(vehicle: Vehicle, model: MotorLoadModel) -> tuple[tuple[fl
     within +-tolerance), at the nominal bus voltage.  The estimator sums the
     rows over the motors at their duties (one parameter errs alike on every
     motor) and in quadrature over parameters: the unobservable-subspace
-    systematic error added to the reported covariance (see ``PowerEstimator._systematic_var``).  Pure arithmetic.
+    systematic error added to the reported covariance (see ``PowerEstimator._systematic_var``).
+
+    ``after_fit``: what is left of each row after the least-squares fit of
+    e(d) = c_s I_m(d) + c_k B(d) + c_a over the grid (the errors a learned scale s,
+    back-EMF gain k and offset a absorb; B the back-EMF current).  Pure arithmetic.
     """
     if model.n == 0:
         return ()
     duties = [k / _ERR_GRID_N for k in range(_ERR_GRID_N + 1)]
-    return tuple(tuple(e / _SQRT3 for e in errs) for _, errs, _ in _tolerance_errors(vehicle, model, duties))
+    regs: list = []
+    rows = _tolerance_errors(vehicle, model, duties, regs)
+    if not after_fit:
+        return tuple(tuple(e / _SQRT3 for e in errs) for _, errs, _ in rows)
+    out = []
+    for (_, errs, _), reg in zip(rows, regs):
+        X = np.array([[im, b, 1.0] for im, b in reg])
+        e = np.array(errs)
+        coef, *_ = np.linalg.lstsq(X, e, rcond=None)
+        out.append(tuple(float(r) / _SQRT3 for r in e - X @ coef))
+    return tuple(out)
 
 
 def model_scale_tolerance(vehicle: Vehicle, model: MotorLoadModel) -> tuple[float, float]:
@@ -1188,36 +1303,36 @@ def model_scale_tolerance(vehicle: Vehicle, model: MotorLoadModel) -> tuple[floa
 
 
 def kalman_update(xl: list[float], Pl: list[float], rows: list[tuple]) -> tuple[list[float], list[float], float]:
-    """Kalman measurement update of the 5-state filter with ``rows``, in plain floats.
+    """Kalman measurement update of the 6-state filter with ``rows``, in plain floats.
 
-    ``xl`` the state, ``Pl`` its covariance (flat, row-major 5 x 5, symmetric),
-    ``rows`` measurement rows ``(name, z, h, r, ...)`` with ``h`` the 5-element
+    ``xl`` the state, ``Pl`` its covariance (flat, row-major 6 x 6, symmetric),
+    ``rows`` measurement rows ``(name, z, h, r, ...)`` with ``h`` the 6-element
     row of H and ``r`` its variance.  R is diagonal, so the batch update
     K = P H' (H P H' + R)^-1 equals the scalar updates one row after the other
     (each with the state and covariance the previous one left): per row
     S = h P h' + r, x += P h' (z - h x) / S, P -= (P h')(P h')' / S, the upper
     triangle computed and mirrored (P stays exactly symmetric).  The same
     result as filterpy's ``KalmanFilter.update`` to rounding (test), at about a
-    third of its cost at this size (numpy calls on 5 x 5 arrays cost more than
+    third of its cost at this size (numpy calls on 6 x 6 arrays cost more than
     the arithmetic).  Returns (x+, P+, NIS) as new lists and a float; the inputs are
     not changed.  NIS = y' S^-1 y of the batch update = the sum of the scalar
     updates' y_k^2 / S_k.  Raises ZeroDivisionError when some S is 0 (not with
     r > 0 and P PSD).
     """
     nis = 0.0
-    x0, x1, x2, x3, x4 = xl
-    (p00, p01, p02, p03, p04, _, p11, p12, p13, p14, _, _, p22, p23, p24, _, _, _, p33, p34,
-     _, _, _, _, p44) = Pl
+    x0, x1, x2, x3, x4, x5 = xl
+    (p00, p01, p02, p03, p04, p05, _, p11, p12, p13, p14, p15, _, _, p22, p23, p24, p25, _, _, _, p33, p34, p35, _, _, _, _, p44, p45, _, _, _, _, _, p55) = Pl
     for row in rows:
         z, h, r = row[1], row[2], row[3]
-        h0, h1, h2, h3, h4 = h
-        a0 = h0 * p00 + h1 * p01 + h2 * p02 + h3 * p03 + h4 * p04  # (P h')_i
-        a1 = h0 * p01 + h1 * p11 + h2 * p12 + h3 * p13 + h4 * p14
-        a2 = h0 * p02 + h1 * p12 + h2 * p22 + h3 * p23 + h4 * p24
-        a3 = h0 * p03 + h1 * p13 + h2 * p23 + h3 * p33 + h4 * p34
-        a4 = h0 * p04 + h1 * p14 + h2 * p24 + h3 * p34 + h4 * p44
-        si = 1.0 / (h0 * a0 + h1 * a1 + h2 * a2 + h3 * a3 + h4 * a4 + r)
-        y = z - h0 * x0 - h1 * x1 - h2 * x2 - h3 * x3 - h4 * x4
+        h0, h1, h2, h3, h4, h5 = h
+        a0 = h0 * p00 + h1 * p01 + h2 * p02 + h3 * p03 + h4 * p04 + h5 * p05  # (P h')_i
+        a1 = h0 * p01 + h1 * p11 + h2 * p12 + h3 * p13 + h4 * p14 + h5 * p15
+        a2 = h0 * p02 + h1 * p12 + h2 * p22 + h3 * p23 + h4 * p24 + h5 * p25
+        a3 = h0 * p03 + h1 * p13 + h2 * p23 + h3 * p33 + h4 * p34 + h5 * p35
+        a4 = h0 * p04 + h1 * p14 + h2 * p24 + h3 * p34 + h4 * p44 + h5 * p45
+        a5 = h0 * p05 + h1 * p15 + h2 * p25 + h3 * p35 + h4 * p45 + h5 * p55
+        si = 1.0 / (h0 * a0 + h1 * a1 + h2 * a2 + h3 * a3 + h4 * a4 + h5 * a5 + r)
+        y = z - h0 * x0 - h1 * x1 - h2 * x2 - h3 * x3 - h4 * x4 - h5 * x5
         g = y * si
         nis += y * g
         x0 += a0 * g
@@ -1225,24 +1340,30 @@ def kalman_update(xl: list[float], Pl: list[float], rows: list[tuple]) -> tuple[
         x2 += a2 * g
         x3 += a3 * g
         x4 += a4 * g
-        b0, b1, b2, b3, b4 = a0 * si, a1 * si, a2 * si, a3 * si, a4 * si
+        x5 += a5 * g
+        b0, b1, b2, b3, b4, b5 = a0 * si, a1 * si, a2 * si, a3 * si, a4 * si, a5 * si
         p00 -= a0 * b0
         p01 -= a0 * b1
         p02 -= a0 * b2
         p03 -= a0 * b3
         p04 -= a0 * b4
+        p05 -= a0 * b5
         p11 -= a1 * b1
         p12 -= a1 * b2
         p13 -= a1 * b3
         p14 -= a1 * b4
+        p15 -= a1 * b5
         p22 -= a2 * b2
         p23 -= a2 * b3
         p24 -= a2 * b4
+        p25 -= a2 * b5
         p33 -= a3 * b3
         p34 -= a3 * b4
+        p35 -= a3 * b5
         p44 -= a4 * b4
-    return [x0, x1, x2, x3, x4], [p00, p01, p02, p03, p04, p01, p11, p12, p13, p14, p02, p12, p22, p23, p24,
-                                  p03, p13, p23, p33, p34, p04, p14, p24, p34, p44], nis
+        p45 -= a4 * b5
+        p55 -= a5 * b5
+    return [x0, x1, x2, x3, x4, x5], [p00, p01, p02, p03, p04, p05, p01, p11, p12, p13, p14, p15, p02, p12, p22, p23, p24, p25, p03, p13, p23, p33, p34, p35, p04, p14, p24, p34, p44, p45, p05, p15, p25, p35, p45, p55], nis
 
 
 def _cap_variance(P: np.ndarray, cap: np.ndarray) -> np.ndarray:

@@ -106,10 +106,14 @@ SERVICE_STEPS = int(os.environ.get("FLIGHTSW_SERVICE_STEPS",
 def test_service_wiring_keeps_rss_flat(tmp_path):
     """SERVICE_STEPS pipeline steps through the service's own per-step wiring (pipeline, the bounded
     summary, the journal's batch committed by its writer thread): resident memory after the warm-up
-    (the first quarter: SQLite's page cache warm) stays flat, within 8 MiB, which includes the
-    summary's timeline ring filling (20,000 steps, about 3.5 MiB) in CI's short run.  CI: 30,000
-    steps (50 min of telemetry at 10 Hz; a leak of 1 kB a step shows); ``FLIGHTSW_FAULT_FULL=1``:
-    10^6 steps (28 h; 100 B a step shows)."""
+    (the first quarter: SQLite's page cache warm) stays flat.  Flat is judged by the Theil-Sen slope
+    of RSS over 12 checkpoints (the median of the pairwise slopes): below 512 B a step, which the
+    summary's timeline ring filling (20,000 steps, about 3.5 MiB, 180 B a step) passes and a leak of
+    1 kB a step does not; a one-off jump of the allocator's arenas (the writer thread's; 10-11 MiB
+    in 1 of 3-4 runs, old and new code alike) moves a minority of the pairs and not the median, where
+    an end-minus-warm difference failed on it.  The whole growth also stays within 24 MiB.  CI:
+    30,000 steps (50 min of telemetry at 10 Hz); ``FLIGHTSW_FAULT_FULL=1``: 10^6 steps (28 h; the
+    slope then sees 100 B a step)."""
     import dataclasses
     import io
 
@@ -138,20 +142,18 @@ def test_service_wiring_keeps_rss_flat(tmp_path):
     svc.journal = Journal(settings.journal.path, synchronous="NORMAL")
     svc.journal.start_writer(settings.journal.flush_interval_s)
     warm_at = SERVICE_STEPS // 4
-    rss_warm = 0
+    marks = {warm_at + (SERVICE_STEPS - warm_at) * q // 11 for q in range(12)}  # 12 checkpoints, the last at the end
+    rss: list[tuple[int, int]] = []
     try:
         for i in range(SERVICE_STEPS):
             k, j = divmod(i, len(lap))
             sample = dataclasses.replace(lap[j], t_s=lap[j].t_s + k * period)
             step = svc.pipeline.step(sample)
             svc.account_step(step, False, 0.5 + (i % 97) * 0.01)
-            if i + 1 == warm_at:
+            if i + 1 in marks:
                 svc.journal.flush()
                 gc.collect()
-                rss_warm = _rss_bytes()
-        svc.journal.flush()
-        gc.collect()
-        rss_end = _rss_bytes()
+                rss.append((i + 1, _rss_bytes()))
     finally:
         svc.journal.close()
     from flightsw.adapters.journal import JournalReader
@@ -161,7 +163,10 @@ def test_service_wiring_keeps_rss_flat(tmp_path):
     assert sm.steps == SERVICE_STEPS and len(sm.latency_ms) == SERVICE_STEPS
     assert len(sm.steps_log) == min(SUMMARY_KEEP, SERVICE_STEPS) and sm.latency_ms.buckets < 500
     assert abs(sm.latency_ms.quantile(0.5) - 0.98) < 0.02     # 0.5 .. 1.46 ms uniform: median 0.98
-    grown = rss_end - rss_warm
-    allowance = 8 * 2**20
-    assert grown < allowance, (f"RSS grew {grown / 2**20:.1f} MiB from step {warm_at} to {SERVICE_STEPS} "
-                               f"(allowance {allowance / 2**20:.0f} MiB)")
+    assert len(rss) == 12
+    slopes = sorted((r2 - r1) / (s2 - s1) for a, (s1, r1) in enumerate(rss) for (s2, r2) in rss[a + 1:])
+    slope = slopes[len(slopes) // 2]                                   # Theil-Sen [B per step]
+    grown = rss[-1][1] - rss[0][1]
+    assert slope < 512.0, (f"RSS grows {slope:.0f} B a step from step {warm_at} to {SERVICE_STEPS} "
+                           f"({grown / 2**20:.1f} MiB; allowance 512 B a step)")
+    assert grown < 24 * 2**20, f"RSS grew {grown / 2**20:.1f} MiB from step {warm_at} to {SERVICE_STEPS}"
