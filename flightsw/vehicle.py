@@ -165,7 +165,8 @@ class Uncertainty:
     backemf_gain: float = 0.0              # k of I_L = ... + s I_m + k B: a back-EMF constant error [-]
     backemf_gain_std: float = 0.0          # its one-sigma; 0 = not learned [-]
     scale_backemf_correlation: float = 0.0   # correlation of s and k as learned [-]
-    backemf_learned_rms_a: float = 0.0     # RMS back-EMF current B it was learned at [A]
+    backemf_learned_mean_a: float = 0.0    # mean back-EMF current B it was learned at [A]
+    backemf_learned_std_a: float = 0.0     # ... and its standard deviation then [A]
     calibrated_from: tuple[str, ...] = ()  # the logs it was learned from
 
     @property
@@ -292,9 +293,10 @@ def _uncertainty_rules() -> dict:
     rules["esc_efficiency"] = schema.in_range(0.0, 1.0, note=" (a relative half-width)")
     rules["motor_current_scale"] = schema.in_range(0.0, _UNCERTAINTY_MAX, lo_open=True)
     for k in ("motor_current_scale_std", "load_offset_std_w", "model_residual_a", "backemf_gain_std",
-              "backemf_learned_rms_a"):
+              "backemf_learned_std_a"):
         rules[k] = schema.in_range(0.0)
     rules["backemf_gain"] = schema.in_range(-_UNCERTAINTY_MAX, _UNCERTAINTY_MAX)
+    rules["backemf_learned_mean_a"] = schema.in_range(-1.0e6, 1.0e6)
     rules["scale_backemf_correlation"] = schema.in_range(-1.0, 1.0)
     return rules
 

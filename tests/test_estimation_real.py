@@ -308,7 +308,7 @@ def test_calibrated_vehicle_carries_to_operating_points_it_was_not_learned_at():
     drop = ("esc_current_a",)
     cal, res = bench.calibrated_from_flight("pv-sensor-absent", 17, drop, 240.0, 0.05)
     assert res["calibrated"] and cal.uncertainty.calibrated, res
-    assert cal.uncertainty.backemf_gain_std > 0.0 and cal.uncertainty.backemf_learned_rms_a > 0.0, res
+    assert cal.uncertainty.backemf_gain_std > 0.0 and cal.uncertainty.backemf_learned_std_a > 0.0, res
     rc = bench.score("pv-sensor-absent", duration_s=120.0, mismatch_seed=17, drop=drop, estimator_vehicle=cal)
     assert rc["ipv_rmse_pct_isc"] <= 5.0, rc
     assert rc["nees_in_band_frac"] >= 0.8, rc

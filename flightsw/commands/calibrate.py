@@ -122,7 +122,8 @@ def calibrate_flights(flights, base) -> tuple[Any, dict]:
             "uncertainty.backemf_gain": got["backemf_gain"],
             "uncertainty.backemf_gain_std": max(got["backemf_gain_std"], 1e-5),
             "uncertainty.scale_backemf_correlation": got["scale_backemf_correlation"],
-            "uncertainty.backemf_learned_rms_a": got["backemf_learned_rms_a"],
+            "uncertainty.backemf_learned_mean_a": got["backemf_learned_mean_a"],
+            "uncertainty.backemf_learned_std_a": got["backemf_learned_std_a"],
             "uncertainty.calibrated_from": tuple(prev.calibrated_from) + (Path(path).name,),
         })
         row["load_offset_w"] = got["load_offset_a"] * v_mean

@@ -275,7 +275,9 @@ class RotorSpeedFilter:
     of its drive torque K_t v_a / R_a (dw/dt gets beta K_t v_a / (R_a J) more; a random
     walk, ``bias_psd`` [1/s]; prior one-sigma ``bias_std`` [-]): what the plant's K_t,
     R_a, b_p, c differ from the file by, to first order a relative error of the
-    equilibrium speed.  Without it
+    equilibrium speed.  (Putting beta on the whole electrical torque K_t (v_a - K_e w) / R_a
+    with the R_a tolerance as its prior, physically closer for R_a, measured worse on the
+    bench's mismatched plants: calibrated I_PV worst 7.2 % of I_SC against 3.2 %.)  Without it
     the model's mean reversion (time constant J R_a / (K_t K_e), 0.15 s on the sphere)
     made the filter trust the model's equilibrium over the measurement (steady gain
     0.004), so the filtered speed sat on the model's steady speed, 2-4 % off a plant
@@ -393,13 +395,13 @@ class RotorSpeedFilter:
             va0 = va0_l[i]
             dva = va[i] - va0
             ud = dva / dt
+            bq = bu * (1.0 + tau)
             for k in range(nsub):
                 u = va0 + dva * (k / nsub)
                 # f = dw/dt = (1 + beta) bu u - bu K_e w - (b_p w + c w|w|) / J
                 #           = (1 + beta) bu u - (a0 + c|w|/J) w
                 cw = ch * (w if w >= 0.0 else -w)
                 lam = a0 + cw + cw  # -df/dw > 0
-                bq = bu * (1.0 + tau)
                 f = bq * u - (a0 + cw) * w
                 e = exp(-lam * h)
                 il = 1.0 / lam
@@ -412,7 +414,7 @@ class RotorSpeedFilter:
             lam = a0 + c2 * (w if w >= 0.0 else -w)
             g = (1.0 - exp(-lam * dt)) / lam  # response to a held v_a error [rad/s per (rad/s^2)]
             gp = pf * g * dva
-            gv = bu * g
+            gv = bq * g
             p += q0 + gp * gp + gv * gv * va_var
             if omega is not None:
                 y = omega[i] - w

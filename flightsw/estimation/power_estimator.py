@@ -24,11 +24,12 @@ f (d V)(d V - K_e w) / (R_a V): a stall current f (d V)^2 / (R_a V) less a back-
 f d K_e w / R_a, both far larger than their difference near the back-EMF balance (the
 sphere's lightly loaded rotors: a back-EMF current of 20-220 A for I_m of 0-15 A).  A
 plant whose K_e, R_a, eta_esc differ from the file draws s1 I_m + s1 (1 - K_e'/K_e) B
-with s1 = R_a eta / (R_a' eta'), exactly on the electrical route: one scale on I_m fitted
-at some duties does not carry to others (mismatched sphere plants: 8 % of I_SC of load
-error after a least-squares fit of (s, a) on one flight, evaluated on another), the pair
-(s, k) does (4.3 %, and white).  B is :attr:`MotorLoadModel.last_backemf_a` (the
-electrical route's share of the combined estimate); k has the same observability as s.
+with s1 = R_a eta / (R_a' eta'), exactly on the electrical route: one scale on I_m learned
+at some duties does not carry to others (bench plant 7, pv-sensor-stuck, no ESC current:
+learned at low load before the sensor sticks, 10 A off in a climb, I_PV 8.9 % of I_SC),
+the pair (s, k) does (0.69 %; tests/test_estimation_real.py).  B is
+:attr:`MotorLoadModel.last_backemf_a` (the electrical route's share of the combined
+estimate); k has the same observability as s.
 A measured row outside the gate is a glitch only if no other evidence vouches for
 it (see ``_gate``).  A vehicle without PV has I_PV = 0 with zero variance, P_g = 0,
 and ignores PV readings (counted as ``pv_ignored_no_pv``).
@@ -198,6 +199,7 @@ class PowerEstimator:
         # to the K_e tolerance (uniform), floored by prior_backemf_std.
         self._kemf0 = 0.0
         self._kemf_std0 = max(p.prior_backemf_std, u.ke_v_s_rad / _SQRT3)
+        self._kemf_std_tol = self._kemf_std0  # the K_e tolerance's k (a calibrated file keeps it)
         self._kemf_in_p0 = False  # k's variance is in P from the start (a calibrated file)
         self._scale_kemf_corr0 = 0.0
         # a vehicle file calibrated from real logs (``flightsw calibrate``): the learned
@@ -294,15 +296,23 @@ class PowerEstimator:
         # vehicle time the load was measured (scale and offset learned) [s]; a calibrated
         # vehicle file starts learned, with its residual as the model's error
         self._learned_s = self.params.converge_min_time_s if self._calibrated else 0.0
+        self._measured_s = 0.0  # ... in this flight only [s]
         if self._calibrated:
             self._model_y2 = self.vehicle.uncertainty.model_residual_a ** 2
         self._sys_var = 0.0  # systematic load-error variance in the reported covariance [A^2]
         self._sys_battery = False  # ... added along I_L + I_PV (battery measured), else along I_L
         self._learn_rows = 0  # motor-model rows fused while the load was measured (calibration evidence)
-        self._b_learn2 = 0.0  # sum of B^2 over those rows [A^2] (the back-EMF currents learned at)
+        # sums of B and B^2 over those rows [A, A^2]: the back-EMF currents learned at (a
+        # calibrated file carries their mean and spread as one pseudo-row each side of the mean)
+        self._b_learn1 = self._b_learn2 = 0.0
+        self._b_rows = 0
         if self._calibrated:
-            self._b_learn2 = self.vehicle.uncertainty.backemf_learned_rms_a ** 2
-            self._learn_rows = 1 if self._b_learn2 > 0.0 else 0
+            u = self.vehicle.uncertainty
+            m, sd = u.backemf_learned_mean_a, u.backemf_learned_std_a
+            if m != 0.0 or sd > 0.0:
+                self._b_rows = 2
+                self._b_learn1 = 2.0 * m
+                self._b_learn2 = (m - sd) ** 2 + (m + sd) ** 2
         self._last: Estimate | None = None
         self._nis = 0.0
         self._model_consider = False  # the motor-model row is a consider update this sample (_gate)
@@ -363,11 +373,17 @@ class PowerEstimator:
                 "backemf_gain": x[KEMF], "backemf_gain_std": sd_k,
                 "scale_backemf_correlation": max(-1.0, min(1.0, corr)),
                 "model_residual_a": math.sqrt(self._model_y2), "learned_s": self._learned_s,
-                "learning_rows": self._learn_rows, "backemf_learned_rms_a": self._b_learned_rms()}
+                "learning_rows": self._learn_rows, "backemf_learned_mean_a": self._b_learned()[0],
+                "backemf_learned_std_a": self._b_learned()[1]}
 
-    def _b_learned_rms(self) -> float:
-        """RMS back-EMF current B over the motor-model rows learned from [A] (0: none)."""
-        return math.sqrt(self._b_learn2 / self._learn_rows) if self._learn_rows else 0.0
+    def _b_learned(self) -> tuple[float, float]:
+        """(mean, standard deviation) of the back-EMF current B over the rows learned from [A] ((0, 0): none)."""
+        n = self._b_rows
+        if not n:
+            return 0.0, 0.0
+        m = self._b_learn1 / n
+        var = self._b_learn2 / n - m * m
+        return m, math.sqrt(var) if var > 0.0 else 0.0
 
     def learned_load_std_a(self) -> float:
         """One-sigma of the motor-model load I_av + a + s I_m + k B the learned (s, a, k) leave at the
@@ -478,6 +494,7 @@ class PowerEstimator:
         est_offset = load_measured
         if load_measured or esc_fresh:
             self._learned_s += dt if dt < p.stale_timeout_s else p.stale_timeout_s
+            self._measured_s += dt if dt < p.stale_timeout_s else p.stale_timeout_s
         learned = self._learned_s >= p.converge_min_time_s
         if dt > 0.0:
             if dt > p.max_dt_s:
@@ -721,6 +738,8 @@ class PowerEstimator:
             self._ipv_updates += 1
         if updated and mask & 2 and (load_measured or esc_fresh):
             self._learn_rows += 1
+            self._b_rows += 1
+            self._b_learn1 += self._b_emf_prev
             self._b_learn2 += self._b_emf_prev * self._b_emf_prev
         est = self._make_estimate(t, tuple(used), reasons, xl, Pr, self._convergence(prior_only, Pr[0]), notes)
         self._last = est
@@ -750,15 +769,29 @@ class PowerEstimator:
         """
         if self._learned_s >= self.params.converge_min_time_s:
             if self._kemf_open and duty is not None and self._err_tab_learned:
-                # (s, a, k) learned: the tolerance error none of them absorbs at these duties, and
-                # the model's demonstrated error grown with how far B is beyond the back-EMF
-                # currents it was learned at (s, k, a from a narrow range are a compromise
-                # there: mismatched sphere, learned at B ~ 45 A, 0.9 A off at 200 A where the
-                # learned covariance said 0.29 A)
-                b_ref = self._b_learned_rms()
-                ext = abs(self._b_emf_prev) / b_ref - 1.0 if b_ref > 0.0 else 0.0
-                ext2 = ext * ext if ext > 0.0 else 0.0
-                return self._model_y2 * (1.0 + ext2) + self._tolerance_var(duty, v, self._err_tab_learned)
+                # (s, a, k) learned: the tolerance error none of them absorbs at these duties,
+                # the demonstrated residual, and the slope in B known only as well as the residual
+                # over B's spread while learning allows (at most the K_e tolerance): the filter's
+                # own covariance of k counts every row as independent, but the residual is
+                # model-form error, not white noise (mismatched sphere plants learned at B 45-75 A:
+                # 0.9-4 A off at 200-260 A where the learned covariance said 0.07-0.3 A)
+                b_mean, b_sd = self._b_learned()
+                sd_k = self._kemf_std_tol
+                r2 = self._model_y2
+                if b_sd > 0.0 and r2 < (sd_k * b_sd) ** 2:
+                    sd_k = math.sqrt(r2) / b_sd
+                db = self._b_emf_prev - b_mean
+                var = r2 + (sd_k * db) ** 2 + self._tolerance_var(duty, v, self._err_tab_learned)
+                if self._calibrated and self._measured_s < self.params.converge_min_time_s:
+                    # learned on another flight, not yet confirmed on this one: that flight may not
+                    # have flown this regime (calibrated on clear-sky legs, flown with one rotor
+                    # working against the other: 2-6 A off where the learned terms said 0.5 A, NEES
+                    # in band 0.53-0.71 in 3 of 20 plants), so the declared tolerances at these duties
+                    # less what the learned scale explains stay the floor
+                    var_t = r2 + self._tolerance_var(duty, v) - (self.model_scale_std * i_m) ** 2
+                    if var_t > var:
+                        var = var_t
+                return var
             var_l = (self.model_spread_rel * i_m) ** 2
             if duty is not None and self._err_tab:
                 var_t = self._tolerance_var(duty, v) - (self.model_scale_std * i_m) ** 2
