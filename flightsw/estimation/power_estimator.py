@@ -213,10 +213,9 @@ class PowerEstimator:
                 self._scale_kemf_corr0 = u.scale_backemf_correlation
                 self._kemf_in_p0 = True
         # Unobservable-subspace error (see "Observability"): the model error a plant
-        # within the declared tolerances has, per parameter over |duty|.
-        self._err_tab = model_error_table(vehicle, self._motor)
-        # ... and what of it a learned (s, a, k) leaves (used once k is in P)
-        self._err_tab_learned = model_error_table(vehicle, self._motor, after_fit=True)
+        # within the declared tolerances has, per parameter over |duty|, and what of it a
+        # learned (s, a, k) leaves (used once k is in P)
+        self._err_tab, self._err_tab_learned = model_error_tables(vehicle, self._motor)
         self._du_rel2 = self.model_scale_std ** 2 + self.model_spread_rel ** 2  # [-]
         # the part of a load step's error no learned constant scale absorbs (the spread
         # of the tolerance-driven error over operating points): kept after learning
@@ -365,6 +364,7 @@ class PowerEstimator:
         if x is None or P is None:
             self._init_state(self._v)
             x, P = self._x, self._P
+        b_mean, b_sd = self._b_learned()
         sd_s = math.sqrt(max(P[NX * SCALE + SCALE], 0.0))
         sd_k = math.sqrt(max(P[NX * KEMF + KEMF], 0.0))
         corr = P[NX * SCALE + KEMF] / (sd_s * sd_k) if sd_s > 0.0 and sd_k > 0.0 else 0.0
@@ -373,8 +373,8 @@ class PowerEstimator:
                 "backemf_gain": x[KEMF], "backemf_gain_std": sd_k,
                 "scale_backemf_correlation": max(-1.0, min(1.0, corr)),
                 "model_residual_a": math.sqrt(self._model_y2), "learned_s": self._learned_s,
-                "learning_rows": self._learn_rows, "backemf_learned_mean_a": self._b_learned()[0],
-                "backemf_learned_std_a": self._b_learned()[1]}
+                "learning_rows": self._learn_rows, "backemf_learned_mean_a": b_mean,
+                "backemf_learned_std_a": b_sd}
 
     def _b_learned(self) -> tuple[float, float]:
         """(mean, standard deviation) of the back-EMF current B over the rows learned from [A] ((0, 0): none)."""
@@ -753,7 +753,7 @@ class PowerEstimator:
         are off by the model's systematic error, which no amount of data
         averages away.  Its one-sigma is, before the scale and offset were ever
         learned, the vehicle's declared ``[uncertainty]`` propagated through
-        the model at the current duties (:func:`model_error_table`, summed over
+        the model at the current duties (:func:`model_error_tables`, summed over
         motors, quadrature over parameters, plus the avionics-power tolerance);
         after they were learned (the load measured for ``converge_min_time_s``, or a
         calibrated vehicle file), the running mean squared model residual seen then
@@ -805,7 +805,7 @@ class PowerEstimator:
     def _tolerance_var(self, duty: tuple[float, ...], v: float, table=None) -> float:
         """Motor-model load-error variance the declared tolerances give at these duties [A^2].
 
-        :func:`model_error_table` summed over the motors at their |duty| (one
+        :func:`model_error_tables` summed over the motors at their |duty| (one
         parameter errs alike on every motor), in quadrature over parameters,
         scaled to the bus voltage ``v``.
         """
@@ -1217,7 +1217,7 @@ class PowerEstimator:
 _SQRT3 = math.sqrt(3.0)
 
 
-#: duty grid of :func:`model_error_table` (|duty| 0, 0.05, ..., 1)
+#: duty grid of :func:`model_error_tables` (|duty| 0, 0.05, ..., 1)
 _ERR_GRID_N = 20
 
 
@@ -1276,9 +1276,10 @@ def _tolerance_errors(vehicle: Vehicle, model: MotorLoadModel, duties, regressor
     return out
 
 
-def model_error_table(vehicle: Vehicle, model: MotorLoadModel, after_fit: bool = False
-                      ) -> tuple[tuple[float, ...], ...]:
-    """One-sigma model error per ``[uncertainty]`` parameter over |duty| = k / 20, k = 0..20 [A per motor].
+def model_error_tables(vehicle: Vehicle, model: MotorLoadModel
+                       ) -> tuple[tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...]]:
+    """(raw, after fit): one-sigma model error per ``[uncertainty]`` parameter over |duty| = k / 20, k = 0..20
+    [A per motor].
 
     The systematic error of the motor-load model (Eq. 8-15) that a plant
     within the vehicle's declared tolerances has: for each parameter the
@@ -1288,24 +1289,24 @@ def model_error_table(vehicle: Vehicle, model: MotorLoadModel, after_fit: bool =
     motor) and in quadrature over parameters: the unobservable-subspace
     systematic error added to the reported covariance (see ``PowerEstimator._systematic_var``).
 
-    ``after_fit``: what is left of each row after the least-squares fit of
+    After fit: what is left of each row after the least-squares fit of
     e(d) = c_s I_m(d) + c_k B(d) + c_a over the grid (the errors a learned scale s,
-    back-EMF gain k and offset a absorb; B the back-EMF current).  Pure arithmetic.
+    back-EMF gain k and offset a absorb; B the back-EMF current).  Both from one pass
+    over the grid.  Pure arithmetic.
     """
     if model.n == 0:
-        return ()
+        return (), ()
     duties = [k / _ERR_GRID_N for k in range(_ERR_GRID_N + 1)]
     regs: list = []
     rows = _tolerance_errors(vehicle, model, duties, regs)
-    if not after_fit:
-        return tuple(tuple(e / _SQRT3 for e in errs) for _, errs, _ in rows)
+    raw = tuple(tuple(e / _SQRT3 for e in errs) for _, errs, _ in rows)
     out = []
     for (_, errs, _), reg in zip(rows, regs):
         X = np.array([[im, b, 1.0] for im, b in reg])
         e = np.array(errs)
         coef, *_ = np.linalg.lstsq(X, e, rcond=None)
         out.append(tuple(float(r) / _SQRT3 for r in e - X @ coef))
-    return tuple(out)
+    return raw, tuple(out)
 
 
 def model_scale_tolerance(vehicle: Vehicle, model: MotorLoadModel) -> tuple[float, float]:
